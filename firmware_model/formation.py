@@ -26,7 +26,7 @@ from firmware_model.controller import (
     new_outputs,
     new_state,
 )
-from firmware_model.geometry import PATH_PERIMETER, arc_coordinate
+from firmware_model.geometry import PATH_PERIMETER, arc_coordinate, wrap_arc
 from firmware_model.params import CONTROL_PARAM_BY_NAME, CONTROL_PARAMS
 from firmware_model.slots import (
     B_SEQ,
@@ -42,6 +42,7 @@ from firmware_model.slots import (
     O_EH_BAR,
     O_OMEGA,
     O_U,
+    P_ETM_HORIZON,
     P_ETM_PRED,
     P_SLOT,
     P_U0,
@@ -141,8 +142,9 @@ def guidance_kernel(
     broadcast into ``own``; returns whether it fired.
     """
     jump = extra_jump_m + predict_neighbours(
-        path, t_s, nb_bc, nb_prev, nb_fresh, nb_pred, nb_weight, nb_arc, nb_rate, nb_w
-    )
+        path, t_s, nb_bc, nb_prev, nb_fresh, nb_pred, nb_weight, nb_arc, nb_rate, nb_w,
+        params[P_ETM_HORIZON],
+    )  # fmt: skip
     u_prev = state[S_U]
     follower_control(
         params, path, state, out, x, y, heading, vgx, vgy, dt_s, leader_arc_m, leader_weight,
@@ -183,6 +185,9 @@ class FormationGuidance:
         self.out = new_outputs()
         self.own = _empty()
         self.virtual_leader: tuple[float, float] | None = None  # (arc at t0, t0)
+        self._leader_anchor: tuple[float, float, float, float] | None = None
+        """(x, y, lead, t0) of the leader's last broadcast: its position and how far its
+        reference point was ahead of it along its own path; re-projected on every path."""
         self._path_jump_m = 0.0
         self._last_fix = (0.0, 0.0, 0.0)  # position and time of the last step
         self._order = sorted(self.neighbours)
@@ -225,8 +230,23 @@ class FormationGuidance:
     def set_path(self, path: np.ndarray) -> None:
         """Use a new ellipse; the step it causes in e_h_bar is compensated like a jump."""
         if self.path is not None and self.started and not self.is_leader:
-            self._path_jump_m += self._arc_error(path) - self._arc_error(self.path)
+            before = self._arc_error(self.path)
+            self._anchor_virtual_leader(path)
+            self._path_jump_m += self._arc_error(path) - before
         self.path = path.copy()
+        self._anchor_virtual_leader(self.path)
+
+    def _anchor_virtual_leader(self, path: np.ndarray) -> None:
+        """A follower's ell_0(t) on ``path``: the leader's broadcast position projected on
+        it, plus the lead of the leader's reference along the leader's own path. Arc
+        numbers are not comparable between two ellipses (the leader may fly the mission's
+        while this FC flies the ground station's fit of the leader's track), positions and
+        along-track offsets are."""
+        if self._leader_anchor is None or self.is_leader:
+            return
+        x, y, lead_m, t0_s = self._leader_anchor
+        arc_m = (arc_coordinate(path, x, y)[0] + lead_m) % path[PATH_PERIMETER]
+        self.set_virtual_leader(arc_m, t0_s)
 
     def set_virtual_leader(self, arc_m: float, t0_s: float) -> None:
         """The leader's arc is ``arc_m + u0 (t - t0)``: a known function of time."""
@@ -245,10 +265,13 @@ class FormationGuidance:
         slot_m: float = 0.0,
         predictor: int | None = None,
         reference_arc_m: float = math.nan,
+        arc_m: float = math.nan,
     ) -> bool:
         """Store a received broadcast; returns False if it is not a neighbour's or is stale.
 
-        A leader broadcast carrying its reference arc makes ell_0(t) a known function of time.
+        A leader broadcast carrying its reference arc makes ell_0(t) a known function of time;
+        with the leader's own arc ``arc_m`` too it is anchored by position (see
+        ``_anchor_virtual_leader``), else the arc number is taken as it is.
         """
         track = self.leader if sysid == self.leader_sysid else self.neighbours.get(sysid)
         if track is None:
@@ -270,7 +293,13 @@ class FormationGuidance:
             self._nb_pred[track.index] = track.predictor
             self._nb_fresh[track.index] = track.previous[B_VALID]
         if track is self.leader and math.isfinite(reference_arc_m):
-            self.set_virtual_leader(reference_arc_m, t_s)
+            if math.isfinite(arc_m) and self.path is not None:
+                lead_m = wrap_arc(reference_arc_m - arc_m, self.path[PATH_PERIMETER])
+                self._leader_anchor = (x, y, lead_m, t_s)
+                self._anchor_virtual_leader(self.path)
+            else:
+                self._leader_anchor = None
+                self.set_virtual_leader(reference_arc_m, t_s)
         return True
 
     def start(self, t_s: float, x: float, y: float) -> None:
@@ -303,7 +332,7 @@ class FormationGuidance:
         no_jumps = np.zeros(len(self._order))
         predict_neighbours(
             path, t_s, self._nb_bc, self._nb_prev, no_jumps, self._nb_pred, self._nb_weight,
-            arcs, np.zeros(len(self._order)), weights,
+            arcs, np.zeros(len(self._order)), weights, self.params[P_ETM_HORIZON],
         )  # fmt: skip
         return cooperative_arc_error(
             self.params, path, own_arc, leader_arc, leader_w, arcs, weights, self._nb_slot

@@ -98,6 +98,8 @@ CONTROL_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("ETM_THETA", 0.05, 1e-4, 1000.0, "s", "dynamic ETM weight theta_e"),
     ParamDef("ETM_TMIN", 0.0, 0.0, 10.0, "s", "minimum inter-event time"),
     ParamDef("USDE_JUMP", 1, 0, 1, "", "shift the speed USDE by neighbour-estimate jumps", "int"),
+    ParamDef("ETM_TMAX", 0.0, 0.0, 60.0, "s", "maximum inter-event time (0: off, the paper)"),
+    ParamDef("ETM_HORIZON", 0.0, 0.0, 60.0, "s", "neighbour prediction horizon, then along path"),
 )
 
 CONTROL_PARAM_BY_NAME: dict[str, ParamDef] = {p.name: p for p in CONTROL_PARAMS}

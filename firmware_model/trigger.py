@@ -9,6 +9,11 @@ Predictors:
   * straight line (the paper): x_hat = xbar + (t - t_k) xbar_dot;
   * constant turn: the broadcast ground velocity rotates at the broadcast course rate,
     which removes the centripetal term that dominates dead-reckoning error on an ellipse.
+
+A receiver whose neighbour's broadcast is older than the horizon ``ETM_HORIZON`` (> 0;
+broadcasts were lost: the sender promises one every ``ETM_TMAX``) stops dead-reckoning in
+the plane and advances the neighbour along the path at its arc rate at the horizon: an
+agent in formation follows the ellipse, a stale velocity vector does not.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ from firmware_model.slots import (
     P_ETM_PRED,
     P_ETM_TAU,
     P_ETM_THETA,
+    P_ETM_TMAX,
     P_ETM_TMIN,
     S_ETA,
     S_TRIGGERS,
@@ -61,6 +67,21 @@ def predict(broadcast: np.ndarray, t_s: float, predictor: int) -> tuple[float, f
     x = broadcast[B_X] + along * vx - across * vy
     y = broadcast[B_Y] + along * vy + across * vx
     return x, y, cw * vx - sw * vy, sw * vx + cw * vy
+
+
+@njit(cache=True)
+def predict_arc(
+    path: np.ndarray, broadcast: np.ndarray, t_s: float, predictor: int, horizon_s: float
+) -> tuple[float, float]:
+    """Predicted arc coordinate and arc rate of a neighbour at ``t_s`` (module docstring)."""
+    late_s = t_s - broadcast[B_T] - horizon_s
+    t_pred = t_s - late_s if horizon_s > 0.0 and late_s > 0.0 else t_s
+    xh, yh, vxh, vyh = predict(broadcast, t_pred, predictor)
+    arc, ex, ey = arc_coordinate(path, xh, yh)
+    rate = ex * vxh + ey * vyh
+    if t_pred < t_s:
+        arc += rate * (t_s - t_pred)
+    return arc, rate
 
 
 @njit(cache=True)
@@ -114,7 +135,10 @@ def event_trigger(
     dynamic = int(params[P_ETM_MODE]) == ETM_DYNAMIC
     eta = state[S_ETA]
     limit = threshold + eta / params[P_ETM_THETA] if dynamic else threshold
-    fire = err2 >= limit and (t_s - own_broadcast[B_T]) >= params[P_ETM_TMIN]
+    since_s = t_s - own_broadcast[B_T]
+    tmax = params[P_ETM_TMAX]
+    overdue = tmax > 0.0 and since_s >= tmax  # refreshes what a lost broadcast left stale
+    fire = (err2 >= limit or overdue) and since_s >= params[P_ETM_TMIN]
     if dynamic:
         residual = threshold if fire else threshold - err2  # e resets to 0 at a trigger
         state[S_ETA] = max(0.0, eta + dt_s * (-params[P_ETM_BETA] * eta + residual))
@@ -142,6 +166,7 @@ def predict_neighbours(
     arc_out: np.ndarray,
     rate_out: np.ndarray,
     weight_out: np.ndarray,
+    horizon_s: float,
 ) -> float:
     """Predicted arc and arc rate of every neighbour at ``t_s`` (rows of ``broadcasts``).
 
@@ -157,14 +182,12 @@ def predict_neighbours(
             weight_out[k] = 0.0
             continue
         predictor = int(predictors[k])
-        xh, yh, vxh, vyh = predict(bc, t_s, predictor)
-        arc, ex, ey = arc_coordinate(path, xh, yh)
+        arc, rate = predict_arc(path, bc, t_s, predictor, horizon_s)
         arc_out[k] = arc
-        rate_out[k] = ex * vxh + ey * vyh
+        rate_out[k] = rate
         weight_out[k] = weights[k]
         if fresh[k] != 0.0:
-            xo, yo, _, _ = predict(previous[k], t_s, predictor)
-            old_arc = arc_coordinate(path, xo, yo)[0]
+            old_arc = predict_arc(path, previous[k], t_s, predictor, horizon_s)[0]
             jump += estimate_jump(path, weights[k], old_arc, arc)
             fresh[k] = 0.0
     return jump

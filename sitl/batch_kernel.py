@@ -26,12 +26,19 @@ from firmware_model.slots import (
     O_OMEGA,
     O_SIZE,
     O_U,
+    P_ETM_HORIZON,
     P_ETM_PRED,
     P_SLOT,
     P_U0,
     S_U,
 )
-from firmware_model.trigger import course_rate, event_trigger, predict, write_broadcast
+from firmware_model.trigger import (
+    course_rate,
+    event_trigger,
+    predict,
+    predict_arc,
+    write_broadcast,
+)
 from sitl.world import (
     V_GUST_X,
     V_GUST_Y,
@@ -228,15 +235,16 @@ def run_steps(
                 true_arc[i], true_grad[i, 0], true_grad[i, 1] = arc_coordinate(path, v[V_X], v[V_Y])
             # neighbour estimates from the last broadcasts (same for every receiver here)
             for j in range(n_followers):
-                xh, yh, vxh, vyh = predict(broadcasts[r, j], t, int(params[j, P_ETM_PRED]))
-                arc_h, ex, ey = arc_coordinate(path, xh, yh)
+                pred_j = int(params[j, P_ETM_PRED])
+                horizon_j = params[j, P_ETM_HORIZON]
+                arc_h, rate_h = predict_arc(path, broadcasts[r, j], t, pred_j, horizon_j)
                 nb_arc[j] = arc_h
-                nb_rate[j] = ex * vxh + ey * vyh
+                nb_rate[j] = rate_h
                 nb_jump[j] = 0.0
                 if fresh[r, j] != 0.0:
-                    xo, yo, _, _ = predict(previous[r, j], t, int(params[j, P_ETM_PRED]))
-                    nb_jump[j] = arc_coordinate(path, xo, yo)[0]
+                    nb_jump[j] = predict_arc(path, previous[r, j], t, pred_j, horizon_j)[0]
                     fresh[r, j] = 0.0
+                xh, yh, _, _ = predict(broadcasts[r, j], t, pred_j)
                 err = math.hypot(xh - vehicles[r, j, V_X], yh - vehicles[r, j, V_Y])
                 acc[r, j, A_NB_ERR_MAX] = max(acc[r, j, A_NB_ERR_MAX], err)
                 if recording:

@@ -17,13 +17,19 @@ import numpy as np
 from firmware_model.estimator import EstimatorConfig, OnboardEstimator
 from firmware_model.formation import FormationGuidance
 from firmware_model.geometry import (
+    PATH_A,
+    PATH_B,
+    PATH_CX,
+    PATH_CY,
     PATH_PERIMETER,
+    PATH_PHI,
     arc_coordinate,
     make_path,
     path_function,
     wrap_arc,
 )
-from firmware_model.slots import P_UMAX, P_WMAX, param_vector
+from firmware_model.slots import B_VALID, P_ETM_HORIZON, P_UMAX, P_WMAX, param_vector
+from firmware_model.trigger import predict_arc
 from sitl.fc.endpoint import FlightControllerEndpoint
 from sitl.fleet_physics import FleetPhysics
 from sitl.navigation import Navigation
@@ -50,10 +56,36 @@ class TruthAccumulator:
     max_path_m: float = 0.0
     max_arc_m: float = 0.0
     max_nb_err_m: float = 0.0
+    """Largest error of the prediction this follower's neighbours are meant to hold of it
+    (its own last broadcast, predicted; what the trigger bounds)."""
+    max_nb_held_err_m: float = 0.0
+    """Largest along-path error of what this follower actually holds of its neighbours
+    (the arc it predicts from the last broadcast it received from each, against their
+    true arc): with lost broadcasts this exceeds ``max_nb_err_m``."""
     samples: int = 0
     path_sq: float = 0.0
     arc_sq: float = 0.0
     triggers_at_start: int = -1
+    commanded_path: np.ndarray | None = None
+    """The ellipse the follower was measured on, at the last sample."""
+
+
+@dataclass
+class EstimateAccumulator:
+    """Position-estimate error of one FC against the truth."""
+
+    samples: int = 0
+    sum_sq_m2: float = 0.0
+    max_m: float = 0.0
+
+    def add(self, error_m: float) -> None:
+        self.samples += 1
+        self.sum_sq_m2 += error_m * error_m
+        self.max_m = max(self.max_m, error_m)
+
+    @property
+    def rms_m(self) -> float | None:
+        return math.sqrt(self.sum_sq_m2 / self.samples) if self.samples else None
 
 
 @dataclass
@@ -66,6 +98,7 @@ class Fleet:
     truth_path: np.ndarray
     metrics_after_s: float
     truth: dict[int, TruthAccumulator] = field(default_factory=dict)
+    estimates: dict[int, EstimateAccumulator] = field(default_factory=dict)
     _formation_start: dict[int, float] = field(default_factory=dict)
     _next_metrics_s: float = 0.0
 
@@ -76,20 +109,26 @@ class Fleet:
         if now_s + 1e-9 >= self._next_metrics_s:
             self._next_metrics_s = now_s + 0.01
             self.sample_truth(now_s)
+            self.sample_estimates(now_s)
 
     def sample_truth(self, now_s: float) -> None:
-        """Add one sample of every in-formation follower to the truth metrics."""
-        path = self.truth_path
-        perimeter = path[PATH_PERIMETER]
+        """Add one sample of every in-formation follower to the truth metrics.
+
+        Each follower is measured on the ellipse it was commanded (its FC's path: the
+        ground station's fit, or the scenario's path when a test sends that), with its
+        true position and the true positions of its leader and neighbours.
+        """
         for group_start in range(0, len(self.units), GROUP):
             group = self.units[group_start : group_start + GROUP]
             if any(u.vehicle.phase.name != "formation" for u in group):
                 continue
-            arcs = [
-                arc_coordinate(path, u.vehicle.body[V_X], u.vehicle.body[V_Y])[0] for u in group
-            ]
             for k, unit in enumerate(group[1:], start=1):
                 v = unit.vehicle
+                path = v.guidance.path if v.guidance.path is not None else self.truth_path
+                perimeter = path[PATH_PERIMETER]
+                arcs = [
+                    arc_coordinate(path, u.vehicle.body[V_X], u.vehicle.body[V_Y])[0] for u in group
+                ]
                 start = self._formation_start.setdefault(v.sysid, now_s)
                 if now_s - start < self.metrics_after_s:
                     continue
@@ -113,8 +152,37 @@ class Fleet:
                     acc.max_nb_err_m,
                     g.own_prediction_error(now_s, v.body[V_X], v.body[V_Y]),
                 )
+                horizon_s = g.params[P_ETM_HORIZON]
+                for j, track in g.neighbours.items():
+                    if track.broadcast[B_VALID]:
+                        held_arc = predict_arc(
+                            path, track.broadcast, now_s, track.predictor, horizon_s
+                        )[0]
+                        true_arc = arcs[j - group[0].vehicle.sysid]
+                        held = abs(wrap_arc(held_arc - true_arc, perimeter))
+                        acc.max_nb_held_err_m = max(acc.max_nb_held_err_m, held)
+                acc.commanded_path = path
                 acc.samples += 1
                 acc.path_sq += d * d
+
+    def sample_estimates(self, now_s: float) -> None:
+        """Add one sample of each in-formation FC's position-estimate error (3D, truth)."""
+        for unit in self.units:
+            v = unit.vehicle
+            if v.phase.name != "formation":
+                continue
+            est = v.nav.estimate(now_s)
+            err = math.sqrt(
+                (est.x_m - v.body[V_X]) ** 2 + (est.y_m - v.body[V_Y]) ** 2 + (est.z_m - v.z_m) ** 2
+            )
+            self.estimates.setdefault(v.sysid, EstimateAccumulator()).add(err)
+
+    def estimate_metrics(self) -> list[dict]:
+        """Per FC: RMS and max of its position-estimate error while in formation."""
+        return [
+            {"id": sysid, "samples": acc.samples, "rms_m": acc.rms_m, "max_m": acc.max_m}
+            for sysid, acc in sorted(self.estimates.items())
+        ]
 
     def listeners(self) -> list[list[int]]:
         """For each vehicle, the indices of the vehicles that listen to its broadcasts."""
@@ -155,10 +223,21 @@ class Fleet:
                         else None
                     ),
                     "neighbour_estimate_error_max_m": acc.max_nb_err_m,
+                    "neighbour_held_arc_error_max_m": acc.max_nb_held_err_m,
+                    "commanded_ellipse": _ellipse_row(acc.commanded_path),
                     "triggers": v.guidance.triggers,
                 }
             )
         return rows
+
+
+def _ellipse_row(path: np.ndarray | None) -> dict[str, float] | None:
+    """A path array's ellipse as JSON-ready numbers."""
+    if path is None:
+        return None
+    keys = ("center_x_m", "center_y_m", "semi_major_m", "semi_minor_m", "rotation_rad")
+    slots = (PATH_CX, PATH_CY, PATH_A, PATH_B, PATH_PHI)
+    return {key: float(path[slot]) for key, slot in zip(keys, slots, strict=True)}
 
 
 def _world_arrays(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:

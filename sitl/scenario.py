@@ -272,6 +272,61 @@ class LinksSpec:
 
 
 @dataclass(frozen=True)
+class CameraSpec:
+    """One Vicon camera of the hall: where it hangs and where it looks."""
+
+    name: str
+    x_m: float
+    y_m: float
+    z_m: float
+    look_at_x_m: float = 0.0
+    look_at_y_m: float = 0.0
+    look_at_z_m: float = 0.5
+    fov_deg: float = 90.0
+
+    def check(self, key: str) -> None:
+        if not 0 < self.fov_deg < 180:
+            raise ScenarioError(f"{key}.fov_deg: must be in (0, 180), got {self.fov_deg}")
+        if (self.x_m, self.y_m, self.z_m) == (self.look_at_x_m, self.look_at_y_m, self.look_at_z_m):
+            raise ScenarioError(f"{key}: the camera looks at its own position")
+
+
+@dataclass(frozen=True)
+class ViconSpec:
+    """The SITL's emulated Vicon (sitl/vicon.py): the hall, its cameras, noise, dropouts.
+
+    Without ``cameras`` the hall gets six: four corners and the middle of both long walls,
+    ``camera_height_m`` up, aimed at the centre.
+    """
+
+    hall_x_m: float = 10.0
+    hall_y_m: float = 8.0
+    camera_height_m: float = 3.0
+    cameras: tuple[CameraSpec, ...] = ()
+    rate_hz: float = 120.0
+    position_noise_std_m: float = 0.0025
+    latency_min_s: float = 0.005
+    latency_max_s: float = 0.010
+    dropout_start_prob: float = 0.01
+    dropout_max_frames: int = 3
+
+    def check(self) -> None:
+        _positive(self, "hall_x_m", "hall_y_m", "camera_height_m", "rate_hz")
+        _non_negative(self, "position_noise_std_m", "latency_min_s", "dropout_start_prob")
+        if self.latency_max_s < self.latency_min_s:
+            raise ScenarioError("vicon.latency_max_s: must be >= vicon.latency_min_s")
+        if self.dropout_start_prob > 1:
+            raise ScenarioError("vicon.dropout_start_prob: must be <= 1")
+        if self.dropout_max_frames < 1:
+            raise ScenarioError("vicon.dropout_max_frames: must be >= 1")
+        names = [c.name for c in self.cameras]
+        for k, camera in enumerate(self.cameras, start=1):
+            camera.check(f"vicon.cameras.{k}")
+            if names.count(camera.name) > 1:
+                raise ScenarioError(f"vicon.cameras.{k}: duplicate camera name {camera.name!r}")
+
+
+@dataclass(frozen=True)
 class Scenario:
     """Everything a headless run needs."""
 
@@ -292,6 +347,7 @@ class Scenario:
     monte_carlo: MonteCarloSpec = field(default_factory=MonteCarloSpec)
     thresholds: ThresholdSpec = field(default_factory=ThresholdSpec)
     links: LinksSpec = field(default_factory=LinksSpec)
+    vicon: ViconSpec = field(default_factory=ViconSpec)
 
     def check(self) -> None:
         _positive(self, "duration_s", "control_dt_s")
@@ -311,6 +367,7 @@ class Scenario:
             part.check()
         self.thresholds.check()
         self.links.check()
+        self.vicon.check()
         self.topology.build(len(self.followers))
 
     def control_values(self, follower: int) -> dict[str, float]:
@@ -344,6 +401,7 @@ _SECTIONS = {
     NoiseSpec: "noise.",
     MonteCarloSpec: "monte_carlo.",
     ThresholdSpec: "thresholds.",
+    ViconSpec: "vicon.",
 }
 
 

@@ -294,6 +294,7 @@ class SimulatedVehicle:
             msg.slot,
             msg.predictor,
             msg.reference_arc,
+            msg.arc,
         )
 
     def on_param_change(self, name: str, value: float) -> None:

@@ -26,12 +26,15 @@ from typing import Protocol
 
 import numpy as np
 
+from sitl.scenario import ViconSpec
 from sitl.vicon import (
     DEFAULT_MAX_DATAGRAM_BYTES,
     DEFAULT_PORT,
     BodyPose,
+    ViconCamera,
     ViconConfig,
     ViconEmulator,
+    default_cameras,
     encode_frame_datagrams,
 )
 from sitl.world import V_THETA, V_X, V_Y
@@ -197,6 +200,28 @@ class ViconStreamer:
         self._queue.clear()
         with contextlib.suppress(OSError):
             self.sock.close()
+
+
+def vicon_config(spec: ViconSpec) -> ViconConfig:
+    """The emulator's configuration from a scenario's ``[vicon]`` section."""
+    cameras = tuple(
+        ViconCamera(
+            c.name,
+            (c.x_m, c.y_m, c.z_m),
+            (c.look_at_x_m, c.look_at_y_m, c.look_at_z_m),
+            fov_deg=c.fov_deg,
+        )
+        for c in spec.cameras
+    ) or default_cameras(spec.hall_x_m, spec.hall_y_m, spec.camera_height_m)
+    return ViconConfig(
+        rate_hz=spec.rate_hz,
+        pos_noise_std_m=spec.position_noise_std_m,
+        latency_min_s=spec.latency_min_s,
+        latency_max_s=spec.latency_max_s,
+        dropout_start_prob=spec.dropout_start_prob,
+        dropout_max_frames=spec.dropout_max_frames,
+        cameras=cameras,
+    )
 
 
 def truth_pose(x_m: float, y_m: float, z_m: float, heading_rad: float) -> BodyPose:

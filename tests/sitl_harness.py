@@ -77,6 +77,7 @@ def _start(tmp: Path, vehicles: int, args: list[str], flash_dir: Path | None) ->
         "--gcs-port", str(gcs_port),
         "--flash-dir", str(flash),
         "--metrics-json", str(metrics),
+        "--vicon-port", "0",  # off unless the test asks for it (a later --vicon-port wins)
         *args,
     ]  # fmt: skip
     process = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

@@ -135,3 +135,31 @@ def test_neighbour_table_rejects_stale_and_foreign_broadcasts() -> None:
     with pytest.raises(ValueError, match="FORM_K1"):
         g.set_param("FORM_K1", -1)
     assert g.param_values()["FORM_K1"] == 0.03
+
+
+def test_follower_anchors_the_leader_reference_by_position_on_its_own_ellipse() -> None:
+    """The leader flies one ellipse, this follower a slightly different one (the ground
+    station's fit): the leader's reference arc number would name another point on the
+    follower's ellipse; its position plus its along-track lead does not."""
+    leader_path = make_path(0.0, 0.0, 3.0, 2.0, 0.0, -1)
+    fit_path = make_path(0.02, -0.01, 3.02, 1.99, 0.01, -1)  # arc origin moved
+    g = FormationGuidance(2, {}, 1.0, {"FORM_U0": 0.5})
+    g.set_path(fit_path)
+    x, y = 3.0 * np.cos(2.0), 2.0 * np.sin(2.0)  # the leader, on its ellipse
+    lead_m = 0.04  # its reference point is 4 cm ahead of it
+    leader_arc = arc_coordinate(leader_path, x, y)[0]
+    assert g.on_neighbour_state(
+        LEADER_SYSID, x, y, 0.0, 0.0, 0.0, 10.0, 1,
+        reference_arc_m=leader_arc + lead_m, arc_m=leader_arc,
+    )  # fmt: skip
+    arc0, t0 = g.virtual_leader
+    assert t0 == 10.0
+    assert arc0 == pytest.approx(arc_coordinate(fit_path, x, y)[0] + lead_m, abs=1e-9)
+    assert abs((leader_arc + lead_m) - arc0) > 0.03  # what the raw number would have been
+    # a new fit re-projects the same anchor
+    moved = make_path(0.05, 0.0, 3.0, 2.0, 0.0, -1)
+    g.set_path(moved)
+    assert g.virtual_leader[0] == pytest.approx(arc_coordinate(moved, x, y)[0] + lead_m)
+    # without the leader's own arc, the reference number is taken as it is
+    assert g.on_neighbour_state(LEADER_SYSID, x, y, 0.0, 0.0, 0.0, 11.0, 2, reference_arc_m=5.0)
+    assert g.virtual_leader == (5.0, 11.0)

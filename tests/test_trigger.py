@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from firmware_model.geometry import arc_coordinate, make_path
 from firmware_model.params import ETM_DYNAMIC, PREDICTOR_STRAIGHT, PREDICTOR_TURN
 from firmware_model.slots import (
     B_SEQ,
@@ -24,6 +25,7 @@ from firmware_model.trigger import (
     event_trigger,
     new_broadcast,
     predict,
+    predict_arc,
     write_broadcast,
 )
 
@@ -101,6 +103,42 @@ def test_minimum_inter_event_time_is_respected() -> None:
     assert np.diff(times).min() >= 0.05 - 1e-9
     params[P_ETM_TMIN] = 0.0
     assert len(_trigger_times(params, 2.0, 0.001)) > len(times)
+
+
+def test_maximum_inter_event_time_forces_a_broadcast_on_an_exact_prediction() -> None:
+    """On a circle the constant-turn prediction is exact, so only ETM_TMAX fires."""
+    params = param_vector({"ETM_MU": 0.05**2, "ETM_PRED": PREDICTOR_TURN})
+    assert _trigger_times(params, 5.0, 0.001) == []
+    params = param_vector({"ETM_MU": 0.05**2, "ETM_PRED": PREDICTOR_TURN, "ETM_TMAX": 0.5})
+    times = _trigger_times(params, 5.0, 0.001)
+    assert len(times) == 9  # 0.5 s .. 4.5 s
+    assert np.diff([0.0, *times]) == pytest.approx(0.5, abs=1.5e-3)
+
+
+def test_prediction_past_the_horizon_follows_the_path() -> None:
+    """A neighbour flying the ellipse, last heard 3 s ago: dead reckoning in the plane
+    leaves the ellipse; past the horizon the prediction advances along it instead."""
+    path = make_path(0.0, 0.0, 3.0, 2.0, 0.0, -1)
+    speed = 0.5
+    a = math.pi  # the end of the major axis: the sharpest turn
+    x, y = 3.0 * math.cos(a), 2.0 * math.sin(a)
+    tx, ty = -3.0 * math.sin(a), 2.0 * math.cos(a)
+    norm = math.hypot(tx, ty)
+    tx, ty = tx / norm, ty / norm
+    arc0 = arc_coordinate(path, x, y)[0]
+    if arc_coordinate(path, x + 0.01 * tx, y + 0.01 * ty)[0] < arc0:  # the way arcs grow
+        tx, ty = -tx, -ty
+    bc = new_broadcast()
+    write_broadcast(bc, x, y, speed * tx, speed * ty, 0.0, 0.0)
+    truth_arc = arc0 + speed * 3.0  # it flew on along the ellipse
+    along = predict_arc(path, bc, 3.0, PREDICTOR_STRAIGHT, 1.0)[0]
+    straight = predict_arc(path, bc, 3.0, PREDICTOR_STRAIGHT, 0.0)[0]
+    assert abs(along - truth_arc) < 0.5 * abs(straight - truth_arc)
+    assert abs(along - truth_arc) < 0.05
+    # inside the horizon both are the plain prediction
+    assert predict_arc(path, bc, 0.5, PREDICTOR_STRAIGHT, 1.0) == predict_arc(
+        path, bc, 0.5, PREDICTOR_STRAIGHT, 0.0
+    )
 
 
 def test_dynamic_trigger_keeps_eta_non_negative_and_fires_less_often() -> None:

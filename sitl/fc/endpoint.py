@@ -163,6 +163,18 @@ class EndpointStats:
     unhandled: int = 0
     handler_errors: int = 0
     messages_out: int = 0
+    ellipses: int = 0
+    """FORMATION_ELLIPSE packets received, first and last at these simulated times."""
+    ellipse_first_s: float | None = None
+    ellipse_last_s: float | None = None
+
+    @property
+    def ellipse_rate_hz(self) -> float | None:
+        """Mean rate of the ellipse packets in simulated time."""
+        first, last = self.ellipse_first_s, self.ellipse_last_s
+        if first is None or last is None or last <= first:
+            return None
+        return (self.ellipses - 1) / (last - first)
 
     @property
     def errors(self) -> int:
@@ -199,7 +211,7 @@ class FlightControllerEndpoint:
         boot_s: float = 0.0,
         compid: int = dialect.MAV_COMP_ID_AUTOPILOT1,
         boot_time_s: float = 1.0,
-        mission_capacity: int = 64,
+        mission_capacity: int = 500,
         mission_item_timeout_s: float = 0.25,
         mission_retries: int = 5,
         send_param_error: bool = False,
@@ -429,6 +441,11 @@ class FlightControllerEndpoint:
         return [] if outcome.result == dialect.MAV_RESULT_ACCEPTED else list(outcome.follow_up)
 
     def _on_ellipse(self, msg: Msg, now_s: float) -> list[Msg]:
+        stats = self.stats
+        stats.ellipses += 1
+        if stats.ellipse_first_s is None:
+            stats.ellipse_first_s = now_s
+        stats.ellipse_last_s = now_s
         self.vehicle.on_ellipse(msg, now_s)
         self._mode = modes.transition(
             self._mode, modes.EllipseReceived(), self._mode_config, now_s
