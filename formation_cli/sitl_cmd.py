@@ -34,6 +34,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default="internal",
         help="internal: the SITL feeds mocap fixes to each FC; mavlink: only from the GCS",
     )
+    p.add_argument("--vicon-host", default="127.0.0.1", help="where the Vicon stream goes")
+    p.add_argument(
+        "--vicon-port",
+        type=int,
+        default=51001,
+        help="UDP port of the emulated Vicon Tracker's Object Stream (120 Hz); 0: off (51001)",
+    )
+    p.add_argument(
+        "--control-port",
+        type=int,
+        default=None,
+        help="UDP port of the SITL control channel (JSON: wind, links, cameras; "
+        "docs/web_view.md); default off",
+    )
     p.add_argument("--flash-dir", type=Path, default=Path(".sitl-flash"))
     p.add_argument("--duration", type=float, help="stop after this much simulated time [s]")
     p.add_argument("--metrics-json", type=Path, help="write truth metrics here on exit")
@@ -94,6 +108,9 @@ def run(args: argparse.Namespace) -> int:
         links_bypass=bypass,
         api_bypass=args.api_bypass,
         metrics_from_s=args.metrics_from,
+        vicon_host=args.vicon_host,
+        vicon_port=args.vicon_port or None,
+        control_port=args.control_port,
     )
     sitl = Sitl(config)
     install_signal_handlers(sitl)
@@ -101,7 +118,8 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"SITL ready: {args.vehicles} vehicles, scenario {config.scenario.name}, "
         f"speed {args.speed:g}x, API {args.host}:{args.api_base}-{last}, "
-        f"telemetry to {args.gcs_host}:{args.gcs_port}, links {_links_text(config)}",
+        f"telemetry to {args.gcs_host}:{args.gcs_port}, links {_links_text(config)}, "
+        f"Vicon {_vicon_text(config)}",
         flush=True,
     )
     try:
@@ -111,7 +129,8 @@ def run(args: argparse.Namespace) -> int:
     stats = sitl.clock.deadlines
     print(
         f"SITL stopped at t={sitl.clock.now_s:.2f} s: {stats.ticks} ticks, "
-        f"{stats.missed} missed deadlines",
+        f"{stats.missed} missed deadlines, achieved {sitl.clock.achieved_speed:.2f}x "
+        f"(slipped {stats.slipped_s:.2f} s)",
         file=sys.stderr,
         flush=True,
     )
@@ -121,6 +140,12 @@ def run(args: argparse.Namespace) -> int:
 def _toml_string(text: str) -> str:
     """A TOML basic string of ``text`` (a profile name or path) for a --set override."""
     return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def _vicon_text(config) -> str:
+    if config.vicon_port is None:
+        return "off"
+    return f"to {config.vicon_host}:{config.vicon_port}"
 
 
 def _links_text(config) -> str:

@@ -21,11 +21,13 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 from typing import Any
 
 from firmware_model.mavlink import dialect
 from gcs.ellipse_fit import EllipseParams, SlidingEllipseFitter, SlidingFitterConfig
 from gcs.mavlink_link import Address, MavlinkLink
+from gcs.operator.tlog import TlogWriter
 from gcs.scheduler import ClockSource, Periodic, TimeBase
 from gcs.uplink import EllipseUplink, PoseForwarder
 from gcs.vehicles import VehicleRegistry
@@ -119,6 +121,9 @@ class GcsConfig:
     link_timeout_s: float = 3.0
     fit_leader_modes: tuple[int, ...] | None = (FORMATION_MODE,)
     """Leader custom modes in which its poses feed the fit; None = always (no MAVLink)."""
+    fit_max_leader_path_error_m: float | None = 0.05
+    """A leader that reports FORMATION_STATUS feeds the fit only while its path error is
+    within this: its approach to the path is not part of the path (docs/gcs.md); None: off."""
     fit_cpu_share: float = 0.5
     """At most this fraction of wall time is spent fitting; further fits are deferred."""
     leader_flies_mission: bool = True
@@ -130,6 +135,8 @@ class GcsConfig:
     fitter: SlidingFitterConfig = field(default_factory=SlidingFitterConfig)
     sysid: int = 255
     compid: int = dialect.MAV_COMP_ID_MISSIONPLANNER
+    tlog_path: Path | None = None
+    """Record every MAVLink packet sent and received to this .tlog (None: no log)."""
 
     def __post_init__(self) -> None:
         _check_port("port", self.port)
@@ -158,6 +165,11 @@ class GcsConfig:
                 raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
         if not 0 < self.fit_cpu_share <= 1:
             raise ValueError(f"fit_cpu_share must be in (0, 1], got {self.fit_cpu_share}")
+        gate = self.fit_max_leader_path_error_m
+        if gate is not None and not (isinstance(gate, (int, float)) and gate > 0):
+            raise ValueError(f"fit_max_leader_path_error_m must be > 0 or None, got {gate!r}")
+        if self.tlog_path is not None:
+            object.__setattr__(self, "tlog_path", Path(self.tlog_path))
         if not 1 <= self.sysid <= 255:
             raise ValueError(f"sysid must be 1-255, got {self.sysid}")
 
@@ -236,9 +248,13 @@ class GroundStation:
         self._fit_requested_since_s: float | None = None
         self.link: MavlinkLink | None = None
         self.vicon: ViconInput | None = None
+        self.tlog: TlogWriter | None = None
         self.selector = selectors.DefaultSelector()
         try:
-            self.link = MavlinkLink(cfg.host, cfg.port, cfg.sysid, cfg.compid)
+            if cfg.tlog_path is not None:
+                self.tlog = TlogWriter(cfg.tlog_path)
+            tap = self.tlog.write_datagram if self.tlog is not None else None
+            self.link = MavlinkLink(cfg.host, cfg.port, cfg.sysid, cfg.compid, tap=tap)
             self.vicon = ViconInput(
                 cfg.vicon_host,
                 cfg.vicon_port,
@@ -251,6 +267,10 @@ class GroundStation:
             self.close()
             raise
         self.poses = PoseForwarder(lambda: self.vicon.receiver.trackers if self.vicon else {})
+        self.after_poll: Callable[[GroundStation], None] | None = None
+        """Called in the loop's thread after every wake-up (the web view's snapshots)."""
+        self.last_input_time_s: float | None = None
+        """``time.time()`` of the last wake-up that received a datagram."""
         self.selector.register(self.vicon.sock, selectors.EVENT_READ, "vicon")
         self.selector.register(self.link.sock, selectors.EVENT_READ, "mavlink")
 
@@ -296,7 +316,11 @@ class GroundStation:
         if modes is None:
             return True
         leader = self.registry.vehicle(self.config.leader_sysid, self.config.target_compid)
-        return leader is not None and leader.custom_mode in modes
+        if leader is None or leader.custom_mode not in modes:
+            return False
+        limit = self.config.fit_max_leader_path_error_m
+        status = leader.last.get("FORMATION_STATUS")
+        return limit is None or status is None or abs(status.path_error) <= limit
 
     def handle_vicon(self, arrival: ViconArrival) -> None:
         """One Vicon datagram (already through the receiver): fit input, clock, schedule."""
@@ -389,6 +413,8 @@ class GroundStation:
         timeout = self._timeout_s(wall) if timeout_s is None else timeout_s
         events = self.selector.select(timeout)
         self.stats.wakeups += 1
+        if events:
+            self.last_input_time_s = time.time()
         for key, _ in sorted(events, key=lambda e: e[0].data != "vicon"):
             if key.data == "vicon" and self.vicon is not None:
                 for _ in range(VICON_BATCH):
@@ -402,6 +428,8 @@ class GroundStation:
         if self.timebase.source(self._wall()) is ClockSource.WALL:
             self.run_due(None)
         self.run_pending_fit()
+        if self.after_poll is not None:
+            self.after_poll(self)
 
     def run(self, stop_event: threading.Event, duration_s: float | None = None) -> None:
         """Serve until ``stop_event`` is set or ``duration_s`` of wall time has passed."""
@@ -416,7 +444,7 @@ class GroundStation:
             self.stats.wall_s += self._wall() - wall0
 
     def close(self) -> None:
-        """Close both sockets (idempotent); the ports are free afterwards."""
+        """Close both sockets and the .tlog (idempotent); the ports are free afterwards."""
         for sock_owner in (self.vicon, self.link):
             if sock_owner is None:
                 continue
@@ -424,6 +452,8 @@ class GroundStation:
                 self.selector.unregister(sock_owner.sock)
             sock_owner.close()
         self.selector.close()
+        if self.tlog is not None:
+            self.tlog.close()
 
     # ------------------------------------------------------------------ report
 

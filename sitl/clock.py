@@ -6,6 +6,13 @@ advanced in fixed ticks by the owner; the clock only says when a tick is due on 
 and how late the loop is, which is how missed deadlines are counted: a tick that runs
 more than ``miss_budget_s`` (10 ms, one guidance period at 1x) of wall time after its
 deadline is a missed deadline.
+
+A loop that cannot keep up does not run a long backlog of ticks in one burst (simulated
+time would then jump past its inputs, and every FC would see its ellipse stream stop):
+once it is more than ``max_lag_s`` of wall time behind, the clock *slips*, i.e. it moves
+its wall origin forward so the simulation runs slower than ``speed`` (like a physics
+simulator's real-time factor below 1). ``slipped_s`` counts the wall time given up and
+``achieved_speed`` says how fast simulated time really ran.
 """
 
 from __future__ import annotations
@@ -22,6 +29,8 @@ class DeadlineStats:
     ticks: int = 0
     missed: int = 0
     max_late_s: float = 0.0
+    slipped_s: float = 0.0
+    """Wall seconds the clock gave up because the loop was more than max_lag_s behind."""
 
 
 class SimClock:
@@ -33,6 +42,7 @@ class SimClock:
         speed: float = 1.0,
         wall: Callable[[], float] = time.monotonic,
         miss_budget_s: float = 0.010,
+        max_lag_s: float = 0.100,
     ) -> None:
         if tick_s <= 0:
             raise ValueError(f"tick must be positive, got {tick_s}")
@@ -41,6 +51,7 @@ class SimClock:
         self.tick_s = tick_s
         self.speed = speed
         self.miss_budget_s = miss_budget_s
+        self.max_lag_s = max_lag_s
         self._wall = wall
         self._wall_start = wall()
         self.ticks = 0
@@ -56,9 +67,22 @@ class SimClock:
         return self._wall_start + ticks * self.tick_s / self.speed
 
     def due_ticks(self) -> int:
-        """How many ticks are due now (0 when the loop is ahead of the wall clock)."""
-        elapsed = (self._wall() - self._wall_start) * self.speed
+        """How many ticks are due now (0 when the loop is ahead of the wall clock); slips
+        the clock first if the loop is more than ``max_lag_s`` behind."""
+        now = self._wall()
+        lag = now - self.wall_deadline(self.ticks + 1)
+        if lag > self.max_lag_s:
+            slip = lag - self.max_lag_s
+            self._wall_start += slip
+            self.deadlines.slipped_s += slip
+        elapsed = (now - self._wall_start) * self.speed
         return max(0, int(elapsed / self.tick_s) - self.ticks)
+
+    @property
+    def achieved_speed(self) -> float:
+        """Simulated seconds per wall second since the start (``speed`` unless it slipped)."""
+        wall = self._wall() - (self._wall_start - self.deadlines.slipped_s)
+        return self.now_s / wall if wall > 0 else self.speed
 
     def advance(self) -> float:
         """Advance one tick, recording how late it ran; returns the new simulated time."""

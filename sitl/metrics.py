@@ -94,33 +94,75 @@ def distribution(result: BatchResult) -> list[dict[str, Any]]:
     return rows
 
 
+def threshold_failures(
+    vid: int,
+    path_error_m: float,
+    arc_error_m: float | None,
+    neighbour_error_m: float | None,
+    mean_interval_s: float | None,
+    thresholds,
+    after_s: float,
+    settled: bool = True,
+) -> list[str]:
+    """The failed claims of one follower (``settled``: its path error ended inside the
+    threshold)."""
+    th = thresholds
+    failures = []
+    if not settled or path_error_m > th.path_error_m:
+        failures.append(
+            f"vehicle {vid}: path error {path_error_m:.3f} m "
+            f"> {th.path_error_m} m after {after_s:g} s"
+        )
+    if arc_error_m is not None and arc_error_m > th.arc_error_m:
+        failures.append(f"vehicle {vid}: arc error {arc_error_m:.3f} m > {th.arc_error_m} m")
+    if neighbour_error_m is not None and neighbour_error_m >= th.neighbour_error_m:
+        failures.append(
+            f"vehicle {vid}: neighbour estimate error "
+            f"{neighbour_error_m:.3f} m >= {th.neighbour_error_m} m"
+        )
+    if mean_interval_s is not None and mean_interval_s < th.min_mean_interval_s:
+        failures.append(
+            f"vehicle {vid}: mean inter-event interval {mean_interval_s:.3f} s "
+            f"< {th.min_mean_interval_s} s"
+        )
+    return failures
+
+
 def check_thresholds(result: BatchResult, run: int = 0) -> list[str]:
     """Failed claims of a run, as human-readable lines (empty when everything holds)."""
-    th = result.scenario.thresholds
     failures = []
     for m in follower_metrics(result, run):
-        vid = m["id"]
-        if m["settle_time_s"] is None or m["max_path_error_after_30s_m"] > th.path_error_m:
-            failures.append(
-                f"vehicle {vid}: path error {m['max_path_error_after_30s_m']:.3f} m "
-                f"> {th.path_error_m} m after {result.scenario.metrics_after_s:g} s"
-            )
-        if m["max_arc_error_after_30s_m"] > th.arc_error_m:
-            failures.append(
-                f"vehicle {vid}: arc error {m['max_arc_error_after_30s_m']:.3f} m "
-                f"> {th.arc_error_m} m"
-            )
-        if m["neighbour_estimate_error_max_m"] >= th.neighbour_error_m:
-            failures.append(
-                f"vehicle {vid}: neighbour estimate error "
-                f"{m['neighbour_estimate_error_max_m']:.3f} m >= {th.neighbour_error_m} m"
-            )
-        mean_interval = m["mean_interval_s"]
-        if mean_interval is not None and mean_interval < th.min_mean_interval_s:
-            failures.append(
-                f"vehicle {vid}: mean inter-event interval {mean_interval:.3f} s "
-                f"< {th.min_mean_interval_s} s"
-            )
+        failures += threshold_failures(
+            m["id"],
+            m["max_path_error_after_30s_m"],
+            m["max_arc_error_after_30s_m"],
+            m["neighbour_estimate_error_max_m"],
+            m["mean_interval_s"],
+            result.scenario.thresholds,
+            result.scenario.metrics_after_s,
+            settled=m["settle_time_s"] is not None,
+        )
+    return failures
+
+
+def check_sitl_rows(rows: list[dict[str, Any]], thresholds, after_s: float) -> list[str]:
+    """The same claims on the SITL's truth metrics (``followers`` of ``--metrics-json``);
+    a follower without samples (it never got into formation) fails."""
+    failures = []
+    for r in rows:
+        if not r.get("samples"):
+            failures.append(f"vehicle {r['id']}: no truth samples (never in formation)")
+            continue
+        rate = r.get("trigger_rate_hz")
+        failures += threshold_failures(
+            r["id"],
+            r["max_path_error_m"],
+            r["max_arc_error_m"],
+            r["neighbour_estimate_error_max_m"],
+            1.0 / rate if rate else None,
+            thresholds,
+            after_s,
+        )
     return failures
 
 

@@ -39,10 +39,12 @@ import numpy as np
 from firmware_model import modes
 from firmware_model.mavlink import dialect
 from sitl.clock import SimClock
+from sitl.control import SitlControl
 from sitl.fleet import Fleet, build_fleet, warm_up_compiled_code
 from sitl.medium import BridgeReporter, Delivery, DeliveryKind, WifiMedium
 from sitl.scenario import LinksSpec, Scenario
 from sitl.udp import UdpLink
+from sitl.vicon_stream import ViconStreamer, fleet_poses, vicon_config
 
 log = logging.getLogger(__name__)
 
@@ -51,8 +53,10 @@ ENDPOINT_EVERY = 4  # FC services and telemetry: 50 Hz (the fastest stream rate)
 NEIGHBOUR_MSG_ID = dialect.MAVLINK_MSG_ID_FORMATION_NEIGHBOUR_STATE
 METRICS_PERIOD_S = 0.01  # the fleet's truth metrics sample period
 LINK_STATS_PERIOD_S = 1.0  # FORMATION_LINK_STATS from every bridge
+MAX_TICKS_PER_RECEIVE = 4  # a late loop still reads its sockets every 20 ms of sim time
 MAX_RESOLVE_ROUNDS = 64  # deliveries -> replies -> deliveries within one tick
 LINKS_SEED_TAG = 0x4C494E4B  # "LINK": the medium's random stream, apart from the fleet's
+VICON_SEED_TAG = 0x5649434F  # "VICO": the mocap noise and dropouts
 
 
 @dataclass(frozen=True)
@@ -97,6 +101,9 @@ class SitlConfig:
     links_bypass: bool = False  # --links none: no link emulation (zero-latency pass-through)
     api_bypass: bool = False  # API-port traffic skips the medium (the GCS link still uses it)
     metrics_from_s: float | None = None  # also report metrics accumulated from this time
+    vicon_host: str = "127.0.0.1"
+    vicon_port: int | None = None  # the Vicon Object Stream goes here at 120 Hz; None: off
+    control_port: int | None = None  # the SITL control channel (sitl/control.py); None: off
 
 
 def message_id(packet: bytes) -> int:
@@ -111,6 +118,8 @@ class Sitl:
 
     def __init__(self, config: SitlConfig) -> None:
         config.ports.check(config.vehicles)
+        if config.vicon_port is not None and not 1 <= config.vicon_port <= 65535:
+            raise ValueError(f"vicon_port must be a UDP port 1-65535, got {config.vicon_port}")
         self.config = config
         warm_up_compiled_code(config.scenario)
         self.fleet: Fleet = build_fleet(
@@ -141,14 +150,23 @@ class Sitl:
         self._next_from_s = 0.0
         if config.metrics_from_s is not None:
             self._from_fleet = dataclasses.replace(
-                self.fleet, truth={}, _formation_start={}, metrics_after_s=0.0
+                self.fleet, truth={}, estimates={}, _formation_start={}, metrics_after_s=0.0
             )
             self._windows.append((self._from_fleet, {}))
         self._followers = sum(1 for u in self.fleet.units if not u.vehicle.guidance.is_leader)
         self.selector = selectors.DefaultSelector()
         self.links: list[tuple[UdpLink, UdpLink]] = []
+        self.vicon: ViconStreamer | None = None
+        self.control: SitlControl | None = None
         ports = config.ports
         try:
+            if config.vicon_port is not None:
+                self.vicon = ViconStreamer(
+                    config.vicon_host,
+                    config.vicon_port,
+                    np.random.default_rng([VICON_SEED_TAG, config.seed]),
+                    vicon_config(config.scenario.vicon),
+                )
             for index in range(config.vehicles):
                 api = UdpLink.bind(f"vehicle {index + 1} API", ports.host, ports.api_base + index)
                 gcs = UdpLink.bind(
@@ -160,6 +178,9 @@ class Sitl:
                 self.links.append((api, gcs))
                 self.selector.register(api.sock, selectors.EVENT_READ, (index, api, True))
                 self.selector.register(gcs.sock, selectors.EVENT_READ, (index, gcs, False))
+            if config.control_port is not None:
+                self.control = SitlControl(self, ports.host, config.control_port)
+                self.selector.register(self.control.sock, selectors.EVENT_READ, None)
         except OSError:
             self.close()
             raise
@@ -203,6 +224,9 @@ class Sitl:
     def _receive(self, timeout_s: float) -> None:
         now = self.clock.now_s
         for key, _ in self.selector.select(timeout=max(0.0, timeout_s)):
+            if key.data is None and self.control is not None:  # the control channel
+                self.control.handle()
+                continue
             index, link, is_api = key.data
             if is_api and self.config.api_bypass:
                 endpoint = self.fleet.units[index].endpoint
@@ -219,6 +243,8 @@ class Sitl:
         """One simulated tick of the whole fleet."""
         now = self.clock.advance()
         self.fleet.advance(now, TICK_S)
+        if self.vicon is not None:
+            self.vicon.tick(now, fleet_poses(self.fleet.units))
         self._advance_windows(now)
         if self._autostart_pending and now >= self.config.start_at_s:
             self._autostart_pending = False
@@ -267,7 +293,7 @@ class Sitl:
         duration = self.config.duration_s
         while not self.stop_event.is_set():
             self._receive(min(self.clock.seconds_until_next(), 0.02))
-            for _ in range(self.clock.due_ticks()):
+            for _ in range(min(self.clock.due_ticks(), MAX_TICKS_PER_RECEIVE)):
                 self.step()
                 if duration is not None and self.clock.now_s >= duration:
                     self.stop_event.set()
@@ -281,7 +307,13 @@ class Sitl:
                     self.selector.unregister(link.sock)
                 link.close()
         self.links = []
+        if self.control is not None:
+            with contextlib.suppress(KeyError, ValueError):
+                self.selector.unregister(self.control.sock)
+            self.control.close()
         self.selector.close()
+        if self.vicon is not None:
+            self.vicon.close()
         if self.config.metrics_path is not None and hasattr(self, "clock"):  # not if set-up failed
             self.config.metrics_path.parent.mkdir(parents=True, exist_ok=True)
             self.config.metrics_path.write_text(json.dumps(self.report(), indent=2))
@@ -297,14 +329,19 @@ class Sitl:
                 "ticks": stats.ticks,
                 "missed": stats.missed,
                 "max_late_s": stats.max_late_s,
+                "slipped_s": stats.slipped_s,
+                "achieved_speed": self.clock.achieved_speed,
             },
             "followers": self._follower_rows(0),
+            "estimators": self.fleet.estimate_metrics(),
             "endpoints": [
                 {
                     "sysid": unit.endpoint.sysid,
                     "malformed": unit.endpoint.stats.errors,
                     "messages_in": unit.endpoint.stats.messages,
                     "messages_out": unit.endpoint.stats.messages_out,
+                    "ellipse_packets": unit.endpoint.stats.ellipses,
+                    "ellipse_rate_hz": unit.endpoint.stats.ellipse_rate_hz,
                 }
                 for unit in self.fleet.units
             ],
@@ -313,6 +350,7 @@ class Sitl:
                 api_bypass=self.config.api_bypass,
                 seed_offset=self.config.scenario.links.seed_offset,
             ),
+            "vicon": self.vicon.report() if self.vicon is not None else None,
         }
         if self._from_fleet is not None:
             report["followers_from"] = {

@@ -130,8 +130,8 @@ def encode_frame_datagrams(
 class Occluder(Protocol):
     """Anything that can block the line of sight between a camera and a body."""
 
-    def blocks_segment(self, p0_m: np.ndarray, p1_m: np.ndarray) -> bool:
-        """True if the segment from ``p0_m`` to ``p1_m`` passes through the occluder."""
+    def blocks_segments(self, p0_m: np.ndarray, p1_m: np.ndarray) -> np.ndarray:
+        """Per row of the (k, 3) arrays: the segment ``p0_m -> p1_m`` passes through it."""
         ...
 
 
@@ -142,14 +142,15 @@ class SphereOccluder:
     centre_m: tuple[float, float, float]
     radius_m: float
 
-    def blocks_segment(self, p0_m: np.ndarray, p1_m: np.ndarray) -> bool:
-        """Closest point of the segment to the centre lies inside the sphere."""
+    def blocks_segments(self, p0_m: np.ndarray, p1_m: np.ndarray) -> np.ndarray:
+        """The closest point of each segment to the centre lies inside the sphere."""
         c = np.asarray(self.centre_m, dtype=float)
         d = p1_m - p0_m
-        dd = float(d @ d)
-        s = 0.0 if dd == 0.0 else min(1.0, max(0.0, float((c - p0_m) @ d) / dd))
-        closest = p0_m + s * d
-        return float(np.sum((closest - c) ** 2)) < self.radius_m**2
+        dd = np.einsum("ij,ij->i", d, d)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            s = np.where(dd > 0.0, np.einsum("ij,ij->i", c - p0_m, d) / dd, 0.0)
+        closest = p0_m + np.clip(s, 0.0, 1.0)[:, None] * d
+        return np.einsum("ij,ij->i", closest - c, closest - c) < self.radius_m**2
 
 
 @dataclass(frozen=True)
@@ -161,29 +162,25 @@ class CylinderOccluder:
     z_min_m: float = 0.0
     z_max_m: float = 3.0
 
-    def blocks_segment(self, p0_m: np.ndarray, p1_m: np.ndarray) -> bool:
-        """The segment part inside the infinite cylinder overlaps [z_min, z_max]."""
+    def blocks_segments(self, p0_m: np.ndarray, p1_m: np.ndarray) -> np.ndarray:
+        """The part of each segment inside the infinite cylinder overlaps [z_min, z_max]."""
         d = p1_m - p0_m
-        w = p0_m[:2] - np.asarray(self.centre_xy_m, dtype=float)
-        qa = float(d[:2] @ d[:2])
-        qb = 2.0 * float(w @ d[:2])
-        qc = float(w @ w) - self.radius_m**2
-        if qa == 0.0:  # vertical segment
-            if qc >= 0.0:
-                return False
-            s_lo, s_hi = 0.0, 1.0
-        else:
-            disc = qb * qb - 4.0 * qa * qc
-            if disc <= 0.0:
-                return False
-            root = math.sqrt(disc)
-            s_lo = max(0.0, (-qb - root) / (2.0 * qa))
-            s_hi = min(1.0, (-qb + root) / (2.0 * qa))
-            if s_lo >= s_hi:
-                return False
-        z_a = p0_m[2] + s_lo * d[2]
-        z_b = p0_m[2] + s_hi * d[2]
-        return max(min(z_a, z_b), self.z_min_m) < min(max(z_a, z_b), self.z_max_m)
+        w = p0_m[:, :2] - np.asarray(self.centre_xy_m, dtype=float)
+        qa = np.einsum("ij,ij->i", d[:, :2], d[:, :2])
+        qb = 2.0 * np.einsum("ij,ij->i", w, d[:, :2])
+        qc = np.einsum("ij,ij->i", w, w) - self.radius_m**2
+        vertical = qa == 0.0
+        disc = qb * qb - 4.0 * qa * qc
+        root = np.sqrt(np.maximum(disc, 0.0))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            s_lo = np.where(vertical, 0.0, np.maximum(0.0, (-qb - root) / (2.0 * qa)))
+            s_hi = np.where(vertical, 1.0, np.minimum(1.0, (-qb + root) / (2.0 * qa)))
+        crosses = np.where(vertical, qc < 0.0, (disc > 0.0) & (s_lo < s_hi))
+        z_a = p0_m[:, 2] + s_lo * d[:, 2]
+        z_b = p0_m[:, 2] + s_hi * d[:, 2]
+        overlap_lo = np.maximum(np.minimum(z_a, z_b), self.z_min_m)
+        overlap_hi = np.minimum(np.maximum(z_a, z_b), self.z_max_m)
+        return crosses & (overlap_lo < overlap_hi)
 
 
 @dataclass(frozen=True)
@@ -309,10 +306,6 @@ BodyPose = tuple[Sequence[float], Sequence[float]]
 """(pos_m[3], euler_xyz_rad[3])."""
 
 
-def _wrap_pi(angle_rad: float) -> float:
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
-
-
 class ViconEmulator:
     """Turns true body poses into Vicon frames: noise, latency, dropouts, occlusion.
 
@@ -333,6 +326,18 @@ class ViconEmulator:
         self._cam_range = np.array([c.max_range_m for c in cams])
         self._cam_usable = np.array([not c.blocked for c in cams], dtype=bool)
 
+    def set_camera_blocked(self, name: str, blocked: bool) -> None:
+        """Blind (or restore) camera ``name`` from now on (ValueError for an unknown name)."""
+        names = [c.name for c in self.config.cameras]
+        if name not in names:
+            raise ValueError(f"no camera {name!r} (cameras: {', '.join(names)})")
+        self._cam_usable[names.index(name)] = not blocked
+
+    def camera_blocked(self) -> dict[str, bool]:
+        """Camera name -> blinded now."""
+        cams = self.config.cameras
+        return {c.name: not bool(u) for c, u in zip(cams, self._cam_usable, strict=True)}
+
     def frame_number_at(self, t_s: float) -> int:
         """The frame number of the capture at time ``t_s`` (wraps at 2**32)."""
         n = round(t_s * self.config.rate_hz) + self.config.first_frame_number
@@ -340,29 +345,37 @@ class ViconEmulator:
 
     def cameras_seeing(self, point_m: np.ndarray, extra_occluders: Sequence[Occluder] = ()) -> int:
         """Number of cameras with an unobstructed view of ``point_m``."""
-        point = np.asarray(point_m, dtype=float)
-        ray = point - self._cam_pos
-        dist = np.linalg.norm(ray, axis=1)
+        points = np.asarray(point_m, dtype=float).reshape(1, 3)
+        return int(self.cameras_seeing_points(points, extra_occluders)[0])
+
+    def cameras_seeing_points(
+        self, points_m: np.ndarray, extra_occluders: Sequence[Occluder] = ()
+    ) -> np.ndarray:
+        """Per row of the (n, 3) ``points_m``: the number of cameras with a clear view."""
+        ray = points_m[:, None, :] - self._cam_pos[None, :, :]  # (n, c, 3)
+        dist = np.linalg.norm(ray, axis=2)
         with np.errstate(invalid="ignore", divide="ignore"):
-            cos_angle = np.sum(ray * self._cam_axis, axis=1) / dist
+            cos_angle = np.einsum("ncj,cj->nc", ray, self._cam_axis) / dist
         in_view = self._cam_usable & (dist > 0) & (dist <= self._cam_range)
         in_view &= cos_angle >= self._cam_cos_half_fov
         occluders = tuple(self.config.occluders) + tuple(extra_occluders)
-        if not occluders:
-            return int(np.count_nonzero(in_view))
-        return sum(
-            1
-            for i in np.flatnonzero(in_view)
-            if not any(o.blocks_segment(self._cam_pos[i], point) for o in occluders)
-        )
+        if occluders and in_view.any():
+            body_i, cam_i = np.nonzero(in_view)
+            p0, p1 = self._cam_pos[cam_i], points_m[body_i]
+            blocked = np.zeros(len(body_i), dtype=bool)
+            for occluder in occluders:
+                blocked |= occluder.blocks_segments(p0, p1)
+            in_view[body_i[blocked], cam_i[blocked]] = False
+        return np.count_nonzero(in_view, axis=1)
 
-    def _in_dropout(self, name: str, rng: np.random.Generator) -> bool:
+    def _in_dropout(self, name: str, start_draw: float, rng: np.random.Generator) -> bool:
+        """Advance ``name``'s dropout burst; ``start_draw`` ~ U(0, 1) may start a new one."""
         cfg = self.config
         left = self._burst_left.get(name, 0)
         if left > 0:
             self._burst_left[name] = left - 1
             return True
-        if cfg.dropout_start_prob > 0 and rng.random() < cfg.dropout_start_prob:
+        if start_draw < cfg.dropout_start_prob:
             length = int(rng.integers(cfg.dropout_min_frames, cfg.dropout_max_frames + 1))
             self.burst_lengths[length] += 1
             self._burst_left[name] = length - 1
@@ -380,31 +393,30 @@ class ViconEmulator:
         cfg = self.config
         visible: dict[str, ViconBodySample] = {}
         occluded: dict[str, str] = {}
-        for name, (pos_m, euler) in bodies.items():
-            p = np.asarray(pos_m, dtype=float).reshape(3)
-            r = np.asarray(euler, dtype=float).reshape(3)
-            # Noise is drawn for every body in every frame, so the random stream does not
-            # depend on the camera geometry.
-            dropped = self._in_dropout(name, rng)
-            n_cams = self.cameras_seeing(p, extra_occluders)
-            noise_p = rng.normal(0.0, cfg.pos_noise_std_m, 3)
-            noise_r = rng.normal(0.0, cfg.rot_noise_std_rad, 3)
-            if cfg.outlier_prob > 0 and rng.random() < cfg.outlier_prob:
-                direction = rng.normal(size=3)
-                noise_p = noise_p + cfg.outlier_magnitude_m * direction / np.linalg.norm(direction)
-            if dropped:
+        names = list(bodies)
+        n = len(names)
+        positions = np.array([bodies[k][0] for k in names], dtype=float).reshape(n, 3)
+        angles = np.array([bodies[k][1] for k in names], dtype=float).reshape(n, 3)
+        cameras = self.cameras_seeing_points(positions, extra_occluders).tolist()
+        # Every draw is made for every body in every frame, so the random stream does not
+        # depend on the camera geometry or on which bodies are visible.
+        start_draws = rng.random(n).tolist()
+        noisy_mm = (positions + rng.normal(0.0, cfg.pos_noise_std_m, (n, 3))) * 1000.0
+        noisy_rad = angles + rng.normal(0.0, cfg.rot_noise_std_rad, (n, 3))
+        if cfg.outlier_prob > 0:
+            outlier = rng.random(n) < cfg.outlier_prob
+            direction = rng.normal(size=(n, 3))
+            direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+            noisy_mm += (1000.0 * cfg.outlier_magnitude_m) * outlier[:, None] * direction
+        noisy_rad = (noisy_rad + math.pi) % (2.0 * math.pi) - math.pi
+        for i, name in enumerate(names):
+            if self._in_dropout(name, start_draws[i], rng):
                 occluded[name] = "dropout"
-                continue
-            if n_cams < cfg.min_cameras:
+            elif cameras[i] < cfg.min_cameras:
                 occluded[name] = "line_of_sight"
-                continue
-            pos_mm = (p + noise_p) * 1000.0
-            rot = [_wrap_pi(float(v)) for v in r + noise_r]
-            visible[name] = ViconBodySample(
-                (float(pos_mm[0]), float(pos_mm[1]), float(pos_mm[2])),
-                (rot[0], rot[1], rot[2]),
-                n_cams,
-            )
+            else:
+                pos_mm, rot = noisy_mm[i].tolist(), noisy_rad[i].tolist()
+                visible[name] = ViconBodySample(tuple(pos_mm), tuple(rot), cameras[i])
         latency_s = float(rng.uniform(cfg.latency_min_s, cfg.latency_max_s))
         return ViconFrame(
             frame_number=self.frame_number_at(t_s),

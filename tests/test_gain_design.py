@@ -95,6 +95,12 @@ def test_minimise_gamma_infimum_not_attained(w0):
     assert coarse.gamma > 2.0 > bounded.gamma
 
 
+def _sorted_spectrum(eigs: np.ndarray) -> np.ndarray:
+    """Eigenvalues by real part (rounded: a conjugate pair's real parts differ by 1e-15), then
+    imaginary part."""
+    return eigs[np.lexsort((eigs.imag, np.round(eigs.real, 9)))]
+
+
 @pytest.mark.parametrize("name", TOPOLOGIES)
 def test_gain_stabilises_consensus_for_every_eigenvalue(design, name):
     _, a, b, _, d = design
@@ -105,7 +111,7 @@ def test_gain_stabilises_consensus_for_every_eigenvalue(design, name):
     # Same spectrum as the full stacked error system I (x) A + (L+B) (x) B K.
     full = np.kron(np.eye(4), a) + np.kron(lpb, b @ d.K)
     np.testing.assert_allclose(
-        np.sort_complex(np.linalg.eigvals(full)), np.sort_complex(eigs.ravel()), atol=1e-8
+        _sorted_spectrum(np.linalg.eigvals(full)), _sorted_spectrum(eigs.ravel()), atol=1e-8
     )
     # The opposite sign convention must be detected as unstable.
     assert not gd.is_consensus_stable(a, b, -d.K, lpb)

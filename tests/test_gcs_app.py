@@ -379,6 +379,36 @@ def test_leader_outside_formation_mode_does_not_feed_the_fit() -> None:
         fleet.close()
 
 
+def _formation_status(path_error_m: float) -> dialect.MAVLink_formation_status_message:
+    return dialect.MAVLink_formation_status_message(
+        0, path_error_m, 0.0, 0.0, 0.0, 0.0, 0.5, 0.0, 0, 0, 0.0, 0, 0, 0, 0
+    )
+
+
+def test_leader_off_its_path_does_not_feed_the_fit() -> None:
+    """A leader that reports FORMATION_STATUS feeds the fit only once it is on its path."""
+    mav_port, vicon_port = gcs_ports()
+    fleet = FakeFleet(mav_port, sysids=(1,))
+    try:
+        with running_gcs(GcsConfig(port=mav_port, vicon_port=vicon_port)) as gcs:
+            fleet.heartbeat(1)
+            assert fleet.wait_for(lambda: gcs.registry.vehicle(1) is not None)
+            fleet.send(1, _formation_status(0.2))  # still converging onto its ellipse
+            assert fleet.wait_for(lambda: "FORMATION_STATUS" in gcs.registry.vehicle(1).last)
+            sent = feed_vicon(vicon_port, 0, int(2 * RATE_HZ), speed=SPEED)
+            assert fleet.wait_for(lambda: gcs.vicon.receiver.stats.datagrams >= sent)
+            assert gcs.fitter.n_points == 0
+            fleet.send(1, _formation_status(-0.01))  # on it
+            assert fleet.wait_for(
+                lambda: gcs.registry.vehicle(1).last["FORMATION_STATUS"].path_error < 0
+            )
+            more = feed_vicon(vicon_port, int(2 * RATE_HZ), int(3 * RATE_HZ), speed=SPEED)
+            assert fleet.wait_for(lambda: gcs.vicon.receiver.stats.datagrams >= sent + more)
+            assert gcs.fitter.n_points > 0
+    finally:
+        fleet.close()
+
+
 def test_config_validation_names_the_field() -> None:
     with pytest.raises(ValueError, match="port must be a UDP port"):
         GcsConfig(port=0)

@@ -43,6 +43,10 @@ def test_a_scenario_loads_from_a_path(tmp_path: Path) -> None:
         ("topology='ring'", "topology.name: unknown topology 'ring'"),
         ("control_dt_s=0.5", "control_dt_s"),
         ("duration_s", "expected key=value"),
+        ("vicon.latency_max_s=0.001", "vicon.latency_max_s: must be >= vicon.latency_min_s"),
+        ("vicon.hall_x_m=0", "vicon.hall_x_m: must be positive"),
+        ("vicon.cameras=[{name='a', x_m=1, y_m=1, z_m=3, fov_deg=200}]", "vicon.cameras.1.fov_deg"),
+        ("vicon.cameras=[{name='a', x_m=1}]", "vicon.cameras.1.y_m: missing"),
     ],
 )
 def test_bad_overrides_name_the_key(override: str, message: str) -> None:
@@ -55,6 +59,22 @@ def test_overrides_apply() -> None:
     assert s.followers[1].lane_m == 5.0
     assert s.control["FORM_K1"] == 0.05
     assert s.wind.scale == 0.5
+
+
+def test_vicon_cameras_come_from_the_scenario() -> None:
+    from sitl.vicon_stream import vicon_config
+
+    default = vicon_config(load_scenario("lab").vicon)
+    assert len(default.cameras) == 6
+    assert {c.position_m for c in default.cameras} >= {(-5.0, -4.0, 3.0), (5.0, 4.0, 3.0)}
+    cams = "[{name='n', x_m=0, y_m=6, z_m=4}, {name='s', x_m=0, y_m=-6, z_m=4, fov_deg=70}]"
+    custom = load_scenario("lab", [f"vicon.cameras={cams}", "vicon.position_noise_std_m=0.001"])
+    config = vicon_config(custom.vicon)
+    assert [(c.name, c.position_m, c.fov_deg) for c in config.cameras] == [
+        ("n", (0.0, 6.0, 4.0), 90.0),
+        ("s", (0.0, -6.0, 4.0), 70.0),
+    ]
+    assert config.pos_noise_std_m == 0.001
 
 
 def test_custom_edge_topology(tmp_path: Path) -> None:
