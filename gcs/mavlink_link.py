@@ -4,13 +4,15 @@ Every vehicle sends its telemetry to the GCS port (14550 by default, QGroundCont
 the GCS answers each vehicle at the address its packets come from (learnt by
 :class:`gcs.vehicles.VehicleRegistry`). Outbound messages are encoded here, as system 255,
 component 190 (MAV_COMP_ID_MISSIONPLANNER), with one sequence counter for the link.
-Send errors are counted, never raised.
+Send errors are counted, never raised. An optional ``tap`` sees every datagram received and
+every packet sent (e.g. :meth:`gcs.operator.tlog.TlogWriter.write_datagram`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import socket
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from firmware_model.mavlink import dialect, make_mav
@@ -56,10 +58,12 @@ class MavlinkLink:
         port: int = 14550,
         sysid: int = 255,
         compid: int = dialect.MAV_COMP_ID_MISSIONPLANNER,
+        tap: Callable[[bytes], None] | None = None,
     ) -> None:
         self.sock = bind_udp("GCS MAVLink", host, port)
         self.mav = make_mav(sysid, compid)
         self.counters = LinkCounters()
+        self.tap = tap
 
     @property
     def address(self) -> Address:
@@ -83,6 +87,8 @@ class MavlinkLink:
                 continue
             self.counters.datagrams_in += 1
             self.counters.bytes_in += len(data)
+            if self.tap is not None:
+                self.tap(data)
             out.append((data, (str(addr[0]), int(addr[1]))))
         return out
 
@@ -101,6 +107,8 @@ class MavlinkLink:
             return False
         self.counters.datagrams_out += 1
         self.counters.bytes_out += len(packet)
+        if self.tap is not None:
+            self.tap(packet)
         return True
 
     def send(self, msg: Msg, addr: Address) -> bool:

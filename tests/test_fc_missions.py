@@ -200,9 +200,9 @@ def test_timeout_after_retries_keeps_the_stored_mission(fc_with_mission) -> None
     start = gcs.now + 1.0
     gcs.send(dialect.MAVLink_mission_count_message(1, 1, 3, MISSION), start)
     gcs.send(fm.takeoff_item(0, 1.0).to_message(1, 1))
-    received = gcs.run(start + 3.0, dt=0.01)
+    received = gcs.run(start + 6.0, dt=0.01)
     requests = of_type(received, "MISSION_REQUEST_INT")
-    assert [r.seq for r in requests] == [1] * 5, "five retries of the missing item"
+    assert [r.seq for r in requests] == [1] * 19, "every 250 ms for 5 s (PX4's policy)"
     times = [
         t for t, m in gcs.log if t >= start and m.get_type() == "MISSION_REQUEST_INT" and m.seq
     ]
@@ -210,7 +210,7 @@ def test_timeout_after_retries_keeps_the_stored_mission(fc_with_mission) -> None
     assert all(g == pytest.approx(0.25, abs=0.011) for g in gaps), gaps
     assert final_ack(received) == dialect.MAV_MISSION_OPERATION_CANCELLED
     cancel_time = next(t for t, m in gcs.log if m.get_type() == "MISSION_ACK" and t > start)
-    assert cancel_time - start == pytest.approx(1.5, abs=0.02)
+    assert cancel_time - start == pytest.approx(5.0, abs=0.02)
     assert not fc.missions.uploading
     assert same(formation_mission(), fc.missions.items)
 

@@ -528,7 +528,7 @@ def test_mission_item_rejections_keep_the_stored_mission(vehicle2: StdClient, ca
 
 
 def test_mission_too_many_items_is_no_space(vehicle2: StdClient) -> None:
-    result = upload(vehicle2, [], count=65)  # capacity 64
+    result = upload(vehicle2, [], count=501)  # capacity 500
     assert (result.type, result.requests) == (C.MAV_MISSION_NO_SPACE, [])
     assert download(vehicle2) == GOOD_MISSION
 
@@ -551,8 +551,8 @@ def test_mission_out_of_sequence_items_end_in_invalid_sequence(vehicle2: StdClie
 def test_mission_upload_without_items_times_out_after_retries(vehicle2: StdClient) -> None:
     result = upload(vehicle2, OTHER_MISSION, reply=lambda seq: None)
     assert result.type == C.MAV_MISSION_OPERATION_CANCELLED
-    assert result.requests == [0] * 6, "the request and 5 retries"
-    assert 1.2 < result.seconds < 3.0, "250 ms per retry (simulated = wall time at speed 1)"
+    assert result.requests == [0] * 20, "the request and a retry every 250 ms for 5 s"
+    assert 4.7 < result.seconds < 7.0, "5 s without progress (simulated = wall time at speed 1)"
     assert download(vehicle2) == GOOD_MISSION
 
 
@@ -560,7 +560,7 @@ def test_mission_upload_abandoned_midway_keeps_the_stored_mission(vehicle2: StdC
     four = [*OTHER_MISSION, TAKEOFF, TAKEOFF]
     result = upload(vehicle2, four, reply=lambda seq: (seq, four[seq]) if seq < 2 else None)
     assert result.type == C.MAV_MISSION_OPERATION_CANCELLED
-    assert result.requests == [0, 1] + [2] * 6
+    assert result.requests == [0, 1] + [2] * 20
     assert download(vehicle2) == GOOD_MISSION
 
 

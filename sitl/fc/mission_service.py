@@ -3,13 +3,17 @@
 Upload: MISSION_COUNT -> MISSION_REQUEST_INT(0..n-1) -> MISSION_ACK. Items go to a staging
 list; the stored mission is replaced (and written to flash) only after the last item has
 arrived and the whole mission validated, so every failure leaves it intact. The vehicle
-re-requests an item after ``item_timeout_s`` (spec: 250 ms) up to ``max_retries`` (spec: 5)
-times, then gives up with MISSION_ACK OPERATION_CANCELLED. An out-of-sequence item is
-dropped and the expected one re-requested (spec); a duplicate of the previous item is
-dropped silently; each counts as a retry, and running out of retries that way ends with
-INVALID_SEQUENCE. ``seq >= count`` is INVALID_SEQUENCE at once. A new MISSION_COUNT restarts
-the upload; MISSION_ACK from the uploader cancels it silently. Legacy MISSION_ITEM replies
-are accepted (float local x/y converted to metres * 1e4).
+re-requests a missing item every ``item_timeout_s`` (spec: 250 ms) until
+``upload_timeout_s`` (5 s) have passed without progress (the count or an expected item),
+then gives up with MISSION_ACK OPERATION_CANCELLED. This is PX4's policy (retry every
+250 ms, 5 s protocol timeout) rather than the spec's recommended 5 retries: with 30 %
+loss each way a request/item round trip fails half of the time, and 5 retries would
+abandon most 100-item uploads. An out-of-sequence item is dropped and the expected one
+re-requested (spec); a duplicate of the previous item is dropped silently; each counts as
+a retry, and more than ``max_retries`` (5) of those in a row end with INVALID_SEQUENCE.
+``seq >= count`` is INVALID_SEQUENCE at once. A new MISSION_COUNT restarts the upload;
+MISSION_ACK from the uploader cancels it silently. Legacy MISSION_ITEM replies are
+accepted (float local x/y converted to metres * 1e4).
 
 Download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT and legacy
 MISSION_REQUEST are both answered with MISSION_ITEM_INT; the client's MISSION_ACK ends it.
@@ -47,7 +51,10 @@ class _Upload:
     count: int
     items: list[MissionItem] = field(default_factory=list)
     last_request_s: float = 0.0
+    progress_s: float = 0.0
+    """When the count or the last expected item arrived."""
     retries: int = 0
+    """Out-of-sequence and duplicate items since the last expected one."""
 
     @property
     def expected(self) -> int:
@@ -61,15 +68,17 @@ class MissionService:
         self,
         flash: MissionFlash,
         *,
-        capacity: int = 64,
+        capacity: int = 500,
         item_timeout_s: float = 0.25,
         max_retries: int = 5,
+        upload_timeout_s: float = 5.0,
         on_changed: Callable[[], None] | None = None,
     ) -> None:
         self._flash = flash
         self.capacity = capacity
         self.item_timeout_s = item_timeout_s
         self.max_retries = max_retries
+        self.upload_timeout_s = upload_timeout_s
         self._on_changed = on_changed or (lambda: None)
         report = flash.load()
         self.load_report = report
@@ -153,11 +162,10 @@ class MissionService:
         up = self._upload
         if up is None or now_s - up.last_request_s < self.item_timeout_s:
             return []
-        if up.retries >= self.max_retries:
+        if now_s - up.progress_s >= self.upload_timeout_s:
             log.warning("mission upload timed out at item %d of %d", up.expected, up.count)
             self._upload = None
             return [self._ack(up.peer, dialect.MAV_MISSION_OPERATION_CANCELLED, TYPE_MISSION)]
-        up.retries += 1
         up.last_request_s = now_s
         return [self._request(up)]
 
@@ -185,7 +193,7 @@ class MissionService:
             return [self._ack(peer, dialect.MAV_MISSION_NO_SPACE, mission_type)]
         if count == 0:
             return [self._ack(peer, self._store((), "upload of 0 items"), mission_type)]
-        self._upload = _Upload(peer=peer, count=count, last_request_s=now_s)
+        self._upload = _Upload(peer=peer, count=count, last_request_s=now_s, progress_s=now_s)
         return [self._request(self._upload)]
 
     def _on_item(self, msg: Msg, now_s: float) -> list[Msg]:
@@ -214,7 +222,7 @@ class MissionService:
             return self._fail(up, check.result, f"item {seq}: {check.reason}")
         up.items.append(item)
         up.retries = 0
-        up.last_request_s = now_s
+        up.last_request_s = up.progress_s = now_s
         if up.expected < up.count:
             return [self._request(up)]
         self._upload = None

@@ -1,0 +1,289 @@
+"""The formation mission: an ellipse, altitude, speed, lanes, slots, failsafe action.
+
+:class:`FormationMission` turns into each vehicle's items (``to_items(sysid)``), the
+formation mission of docs/protocol.md section 5.3::
+
+    0  MAV_CMD_NAV_TAKEOFF          to altitude_m
+    1  MAV_CMD_DO_FORMATION_SLOT    lane, slot, direction, failsafe action
+    2  MAV_CMD_NAV_FORMATION_ORBIT  the ellipse, speed, altitude_m
+    3  MAV_CMD_NAV_LAND             (if ``land``)
+
+Lanes and slots are per system id; vehicles without an entry get the SITL lab scenario's
+(by role in a group of five: leader lane 0 / slot 0, F1-F4 lanes 0, 0.5, 0, 0.5 m and slots
+-0.5, -0.5, -1.0, -1.0 m), so a mission with only the ellipse, altitude and speed is
+complete for the whole fleet. The TOML file (``.toml``) holds the same fields at the top
+level plus ``[lanes_m]`` / ``[slots_m]`` tables keyed by system id; errors name the file and
+the line of the offending key. :func:`load_mission_file` reads either this or a QGC WPL 110
+file (``.waypoints``, ``.txt``, ``.mission``).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import MISSING, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from firmware_model.mission import (
+    FRAME_LOCAL_NED,
+    MissionItem,
+    land_item,
+    orbit_item,
+    slot_item,
+    takeoff_item,
+    validate_mission,
+)
+from firmware_model.params import CONTROL_PARAM_BY_NAME
+from gcs.operator.wpl import MissionFileError, read_wpl
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+GROUP = 5
+LAB_LANES_M = (0.0, 0.0, 0.5, 0.0, 0.5)
+"""The lab scenario's lane s_d by role (leader, F1-F4)."""
+LAB_SLOTS_M = (0.0, -0.5, -0.5, -1.0, -1.0)
+"""The lab scenario's arc slot p_i by role (leader, F1-F4)."""
+FAILSAFE_ACTIONS = {"continue": 0, "hold": 1, "land": 2}
+WPL_SUFFIXES = (".waypoints", ".txt", ".mission", ".wpl")
+
+
+def failsafe_number(action: str | int) -> int:
+    """0/1/2 or continue/hold/land -> 0/1/2 (ValueError otherwise)."""
+    if isinstance(action, str) and action.strip().lower() in FAILSAFE_ACTIONS:
+        return FAILSAFE_ACTIONS[action.strip().lower()]
+    if not isinstance(action, bool) and isinstance(action, int) and action in (0, 1, 2):
+        return action
+    raise ValueError(f"failsafe_action {action!r}: use continue, hold or land (0, 1, 2)")
+
+
+def _finite(name: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class FormationMission:
+    """What the operator plans; every field is checked on construction (ValueError)."""
+
+    center_x_m: float
+    """Ellipse centre, world x (east), m."""
+    center_y_m: float
+    """Ellipse centre, world y (north), m."""
+    semi_major_m: float
+    semi_minor_m: float
+    rotation_rad: float
+    """Rotation of the semi-major axis, CCW from world +x (east)."""
+    altitude_m: float
+    """Take-off and flight altitude above the hall origin, m, positive up."""
+    speed_mps: float
+    """Leader speed u0 (0 = keep the vehicle's FORM_U0)."""
+    lanes_m: Mapping[int, float] = field(default_factory=dict)
+    """Lane offset s_d by system id (missing: lab default by role)."""
+    slots_m: Mapping[int, float] = field(default_factory=dict)
+    """Arc slot p_i by system id, negative = behind the leader (missing: lab default)."""
+    direction: int = -1
+    """Direction of travel: -1 clockwise, +1 counter-clockwise."""
+    failsafe_action: int | str = "hold"
+    """continue / hold / land (0 / 1 / 2), the FC's action on ellipse or GCS loss."""
+    land: bool = True
+    """End the mission with a NAV_LAND item."""
+
+    def __post_init__(self) -> None:
+        for name in ("center_x_m", "center_y_m", "rotation_rad"):
+            object.__setattr__(self, name, _finite(name, getattr(self, name)))
+        for name in ("semi_major_m", "semi_minor_m"):
+            value = _finite(name, getattr(self, name))
+            if not 0 < value <= 10_000:
+                raise ValueError(f"{name} must be in (0, 10000] m, got {value:g}")
+            object.__setattr__(self, name, value)
+        alt = _finite("altitude_m", self.altitude_m)
+        if not 0 < alt <= 500:
+            raise ValueError(f"altitude_m must be in (0, 500] m (positive up), got {alt:g}")
+        object.__setattr__(self, "altitude_m", alt)
+        speed = _finite("speed_mps", self.speed_mps)
+        if speed != 0:
+            try:
+                CONTROL_PARAM_BY_NAME["FORM_U0"].validate(speed)
+            except ValueError as exc:
+                raise ValueError(f"speed_mps: {exc} (or 0 = keep FORM_U0)") from None
+        object.__setattr__(self, "speed_mps", speed)
+        if isinstance(self.direction, bool) or self.direction not in (-1, 1):
+            raise ValueError(f"direction must be -1 (clockwise) or +1, got {self.direction!r}")
+        object.__setattr__(self, "failsafe_action", failsafe_number(self.failsafe_action))
+        if not isinstance(self.land, bool):
+            raise ValueError(f"land must be true or false, got {self.land!r}")
+        for table, param in (("lanes_m", "FORM_LANE"), ("slots_m", "FORM_SLOT")):
+            checked = {}
+            for sysid, value in dict(getattr(self, table)).items():
+                if isinstance(sysid, bool) or not isinstance(sysid, int) or not 1 <= sysid <= 254:
+                    raise ValueError(f"{table}: key {sysid!r} is not a system id 1-254")
+                try:
+                    checked[sysid] = CONTROL_PARAM_BY_NAME[param].validate(
+                        _finite(f"{table}.{sysid}", value)
+                    )
+                except ValueError as exc:
+                    raise ValueError(f"{table}.{sysid}: {exc}") from None
+            object.__setattr__(self, table, checked)
+
+    def lane_m(self, sysid: int) -> float:
+        """Lane of ``sysid`` (the lab default by role when not given)."""
+        return self.lanes_m.get(sysid, LAB_LANES_M[(sysid - 1) % GROUP])
+
+    def slot_m(self, sysid: int) -> float:
+        """Arc slot of ``sysid`` (the lab default by role when not given)."""
+        return self.slots_m.get(sysid, LAB_SLOTS_M[(sysid - 1) % GROUP])
+
+    def to_items(self, sysid: int, frame: int = FRAME_LOCAL_NED) -> list[MissionItem]:
+        """Vehicle ``sysid``'s mission items."""
+        items = [
+            takeoff_item(0, self.altitude_m, frame),
+            slot_item(
+                1, self.lane_m(sysid), self.slot_m(sysid), self.direction, int(self.failsafe_action)
+            ),
+            orbit_item(
+                2,
+                self.center_x_m,
+                self.center_y_m,
+                self.semi_major_m,
+                self.semi_minor_m,
+                self.rotation_rad,
+                self.speed_mps,
+                self.altitude_m,
+                frame,
+            ),
+        ]
+        if self.land:
+            items.append(land_item(3, frame))
+        check = validate_mission(items, len(items))
+        if not check.ok:  # the constructor's checks make this unreachable; keep it loud
+            raise ValueError(f"vehicle {sysid}: {check.reason}")
+        return items
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any]) -> FormationMission:
+        """From a TOML-like table (unknown keys: KeyError naming the key)."""
+        names = {f.name for f in fields(cls)}
+        kwargs: dict[str, Any] = {}
+        for key, value in data.items():
+            if key not in names:
+                raise KeyError(f"{key}: unknown key (known: {', '.join(sorted(names))})")
+            if key in ("lanes_m", "slots_m"):
+                if not isinstance(value, Mapping):
+                    raise ValueError(f"{key} must be a table of system id = metres")
+                table = {}
+                for k, v in value.items():
+                    if not str(k).isdigit():
+                        raise ValueError(f"{key}.{k}: key must be a system id")
+                    table[int(k)] = v
+                value = table
+            kwargs[key] = value
+        missing = [
+            f.name
+            for f in fields(cls)
+            if f.name not in kwargs and f.default is MISSING and f.default_factory is MISSING
+        ]
+        if missing:
+            raise KeyError(f"missing key(s): {', '.join(missing)}")
+        return cls(**kwargs)
+
+
+# ---------------------------------------------------------------- TOML file
+
+_HEADER = re.compile(r"^\s*\[\s*([^\]]+?)\s*\]")
+_KEY = re.compile(r"^\s*\"?([A-Za-z0-9_\-]+)\"?\s*=")
+
+
+def _key_line(text: str, table: str, key: str) -> int:
+    """1-based line of ``key`` inside ``[table]`` ("" = top level); the table header line
+    (or 1) when the key is not written out."""
+    current = ""
+    header_line = None
+    for number, line in enumerate(text.splitlines(), start=1):
+        head = _HEADER.match(line)
+        if head:
+            current = head.group(1).strip().strip('"')
+            if current == (table or key) and header_line is None:
+                header_line = number
+            continue
+        match = _KEY.match(line)
+        if match and current == table and match.group(1) == key:
+            return number
+    return header_line or 1
+
+
+def _error_line(text: str, message: str) -> int:
+    """The line an error message is about: its leading ``key`` or ``table.key``."""
+    head = message.split(":", 1)[0].split(" ", 1)[0]
+    if "." in head:
+        table, key = head.split(".", 1)
+        return _key_line(text, table, key)
+    if message.startswith("missing key"):
+        return 1
+    return _key_line(text, "", head)
+
+
+def parse_mission_toml(text: str, source: str = "<mission>") -> FormationMission:
+    """A FormationMission from TOML text; MissionFileError naming ``source:line``."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        match = re.search(r"line (\d+)", str(exc))
+        end = max(1, len(text.splitlines()))  # "at end of document"
+        line = match.group(1) if match else str(end if "end of document" in str(exc) else 1)
+        raise MissionFileError(f"{source}:{line}: TOML syntax: {exc}") from None
+    try:
+        return FormationMission.from_mapping(data)
+    except (KeyError, ValueError, TypeError) as exc:
+        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
+        raise MissionFileError(f"{source}:{_error_line(text, str(message))}: {message}") from None
+
+
+def format_mission_toml(mission: FormationMission) -> str:
+    """The TOML text of ``mission`` (round-trips through :func:`parse_mission_toml`)."""
+    actions = {v: k for k, v in FAILSAFE_ACTIONS.items()}
+    lines = ["# formation mission (docs/operator.md)"]
+    for f in fields(mission):
+        value = getattr(mission, f.name)
+        if f.name in ("lanes_m", "slots_m"):
+            continue
+        if f.name == "failsafe_action":
+            lines.append(f'failsafe_action = "{actions[int(value)]}"')
+        elif isinstance(value, bool):
+            lines.append(f"{f.name} = {'true' if value else 'false'}")
+        else:
+            lines.append(f"{f.name} = {value!r}")
+    for table in ("lanes_m", "slots_m"):
+        values = getattr(mission, table)
+        if values:
+            lines += ["", f"[{table}]", *(f"{k} = {float(v)!r}" for k, v in sorted(values.items()))]
+    return "\n".join(lines) + "\n"
+
+
+def read_mission_toml(path: Path | str) -> FormationMission:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise MissionFileError(f"{path}: cannot read: {exc}") from None
+    return parse_mission_toml(text, str(path))
+
+
+def load_mission_file(path: Path | str) -> FormationMission | list[MissionItem]:
+    """A formation mission (``.toml``) or mission items (QGC WPL: ``.waypoints``, ``.txt``,
+    ``.mission``, ``.wpl``); MissionFileError naming the file (and line) if it is bad."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".toml":
+        return read_mission_toml(path)
+    if suffix in WPL_SUFFIXES:
+        return read_wpl(path)
+    raise MissionFileError(
+        f"{path}: unknown mission file type {suffix or '(none)'!r}: use .toml (formation "
+        f"mission) or {', '.join(WPL_SUFFIXES)} (QGC WPL 110)"
+    )

@@ -1,0 +1,258 @@
+"""Client side of the MAVLink parameter protocol: full download, read, verified set.
+
+Full download (the way QGroundControl and MAVProxy recover): PARAM_REQUEST_LIST, collect
+the PARAM_VALUE stream by ``param_index`` until every index of ``param_count`` is in or the
+stream pauses (``idle_timeout_s``), then request each missing index with
+PARAM_REQUEST_READ, ``batch`` at a time, each up to ``read_retries`` times. No answer to the
+list request at all: it is sent again (``list_retries``, QGC's 4).
+
+Set: PARAM_SET with the parameter's MAV_PARAM_TYPE (learnt from an earlier PARAM_VALUE, or
+read first), then the vehicle's PARAM_VALUE echo decides: the requested value (as float32,
+integers C-cast) means accepted; another value means rejected (the echo carries the value
+the vehicle kept). No echo: PARAM_SET again. Values travel C-cast (the value is the float of
+the integer), as this project's FCs, ArduPilot and MAVProxy do.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import struct
+from dataclasses import dataclass, field
+
+from firmware_model.mavlink import dialect
+from gcs.operator.connection import VEHICLE_COMPID, OperatorConnection
+from gcs.operator.results import OperatorError, ParamSetResult, VehicleTimeoutError
+
+INT_TYPES = frozenset(range(dialect.MAV_PARAM_TYPE_UINT8, dialect.MAV_PARAM_TYPE_INT64 + 1))
+REAL32 = dialect.MAV_PARAM_TYPE_REAL32
+
+
+@dataclass(frozen=True)
+class ParamTiming:
+    """Timeouts [s] and retry counts of the parameter client."""
+
+    list_timeout_s: float = 1.0
+    """Wait for the first PARAM_VALUE after PARAM_REQUEST_LIST."""
+    list_retries: int = 10
+    """QGC: 4; more, because a 30 % bursty link can lose ten round trips in a row."""
+    idle_timeout_s: float = 0.15
+    """A pause this long ends the stream phase of a download."""
+    read_timeout_s: float = 0.3
+    read_retries: int = 10
+    """Re-requests of one missing index (QGC: 5; 10 keeps a 30 % loss link complete)."""
+    batch: int = 8
+    """Missing indices requested at once."""
+    set_timeout_s: float = 1.0
+    set_retries: int = 5
+
+
+class ParamFetchError(OperatorError):
+    """A full download ended with indices missing; ``partial`` has what arrived."""
+
+    def __init__(self, message: str, partial: dict[str, float], missing: list[int]) -> None:
+        super().__init__(message)
+        self.partial = partial
+        self.missing = missing
+
+
+def param_name(raw: str | bytes) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return raw.split("\x00", 1)[0]
+
+
+def f32(value: float) -> float:
+    """``value`` as the float32 a PARAM_VALUE carries."""
+    return struct.unpack("<f", struct.pack("<f", float(value)))[0]
+
+
+def wire_value(value: float, param_type: int) -> float:
+    """What the vehicle echoes for ``value`` of ``param_type`` (C-cast)."""
+    if param_type in INT_TYPES:
+        return float(round(value))
+    return f32(value)
+
+
+@dataclass
+class VehicleParams:
+    """What the client knows of one vehicle's parameters."""
+
+    values: dict[str, float] = field(default_factory=dict)
+    types: dict[str, int] = field(default_factory=dict)
+    index: dict[str, int] = field(default_factory=dict)
+    count: int | None = None
+
+    def note(self, msg: dialect.MAVLink_message) -> str:
+        name = param_name(msg.param_id)
+        self.values[name] = float(msg.param_value)
+        self.types[name] = int(msg.param_type)
+        if self.count is None or msg.param_count == self.count:
+            self.count = int(msg.param_count)
+            if 0 <= msg.param_index < msg.param_count:
+                self.index[name] = int(msg.param_index)
+        return name
+
+
+class ParamClient:
+    """Parameter requests to the vehicles of one connection; caches what it has seen."""
+
+    def __init__(self, conn: OperatorConnection, timing: ParamTiming | None = None) -> None:
+        self.conn = conn
+        self.timing = timing or ParamTiming()
+        self.compid = VEHICLE_COMPID
+        self.cache: dict[int, VehicleParams] = {}
+
+    def known(self, sysid: int) -> VehicleParams:
+        return self.cache.setdefault(sysid, VehicleParams())
+
+    def _sub(self, sysid: int):
+        return self.conn.subscribe(sysid, ("PARAM_VALUE",))
+
+    # ------------------------------------------------------------------ download
+
+    async def fetch_all(self, sysid: int) -> dict[str, float]:
+        """Every parameter of vehicle ``sysid`` in index order (ParamFetchError if some
+        index never arrives, VehicleTimeoutError if nothing does)."""
+        t = self.timing
+        known = self.known(sysid)
+        by_index: dict[int, tuple[str, float]] = {}
+        count: int | None = None
+        loop = asyncio.get_running_loop()
+
+        def take(msg: dialect.MAVLink_message) -> None:
+            nonlocal count
+            name = known.note(msg)
+            if count is None:
+                count = int(msg.param_count)
+            if msg.param_count == count and 0 <= msg.param_index < count:
+                by_index[int(msg.param_index)] = (name, float(msg.param_value))
+
+        with self._sub(sysid) as sub:
+            request = dialect.MAVLink_param_request_list_message(sysid, self.compid)
+            self.conn.send(sysid, request)
+            lists_sent = 1
+            while count is None or len(by_index) < count:
+                msg = await sub.get(t.list_timeout_s if count is None else t.idle_timeout_s)
+                if msg is not None:
+                    take(msg)
+                    continue
+                if count is not None:
+                    break
+                if lists_sent > t.list_retries:
+                    raise VehicleTimeoutError(
+                        f"vehicle {sysid}: no PARAM_VALUE after {lists_sent} PARAM_REQUEST_LIST"
+                    )
+                self.conn.send(sysid, request)
+                lists_sent += 1
+            tries: dict[int, int] = {}
+            while len(by_index) < count:
+                missing = [i for i in range(count) if i not in by_index]
+                given_up = [i for i in missing if tries.get(i, 0) > t.read_retries]
+                if given_up:
+                    partial = {n: v for _, (n, v) in sorted(by_index.items())}
+                    raise ParamFetchError(
+                        f"vehicle {sysid}: {len(missing)} of {count} parameters missing after "
+                        f"{t.read_retries + 1} requests each (indices {missing[:10]})",
+                        partial,
+                        missing,
+                    )
+                batch = missing[: t.batch]
+                for i in batch:
+                    tries[i] = tries.get(i, 0) + 1
+                    self.conn.send(
+                        sysid,
+                        dialect.MAVLink_param_request_read_message(sysid, self.compid, b"", i),
+                    )
+                deadline = loop.time() + t.read_timeout_s
+                while (
+                    any(i not in by_index for i in batch) and (left := deadline - loop.time()) > 0
+                ):
+                    msg = await sub.get(left)
+                    if msg is None:
+                        break
+                    take(msg)
+        return {name: value for _, (name, value) in sorted(by_index.items())}
+
+    # ------------------------------------------------------------------ single reads
+
+    async def read(self, sysid: int, name: str) -> float:
+        """One parameter by name (VehicleTimeoutError: no answer; the FC ignores unknown names)."""
+        t = self.timing
+        check_param_name(name)
+        with self._sub(sysid) as sub:
+            for _ in range(t.set_retries + 1):
+                self.conn.send(
+                    sysid,
+                    dialect.MAVLink_param_request_read_message(
+                        sysid, self.compid, name.encode("ascii"), -1
+                    ),
+                )
+                msg = await self._wait_named(sub, name, t.set_timeout_s)
+                if msg is not None:
+                    self.known(sysid).note(msg)
+                    return float(msg.param_value)
+        raise VehicleTimeoutError(
+            f"vehicle {sysid}: no PARAM_VALUE for {name} after {t.set_retries + 1} requests "
+            "(unknown parameter, or no link)"
+        )
+
+    async def _wait_named(self, sub, name: str, timeout_s: float):
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        while (left := deadline - loop.time()) > 0:
+            msg = await sub.get(left)
+            if msg is None:
+                return None
+            if param_name(msg.param_id) == name:
+                return msg
+        return None
+
+    # ------------------------------------------------------------------ set
+
+    async def set(self, sysid: int, name: str, value: float) -> ParamSetResult:
+        """Set ``name`` on vehicle ``sysid`` and verify it from the echo."""
+        check_param_name(name)
+        if not math.isfinite(value):
+            return ParamSetResult(False, None, f"{name}: value {value} is not finite (not sent)")
+        known = self.known(sysid)
+        if name not in known.types:
+            try:
+                await self.read(sysid, name)
+            except VehicleTimeoutError as exc:
+                return ParamSetResult(False, None, str(exc))
+        ptype = known.types[name]
+        want = wire_value(value, ptype)
+        t = self.timing
+        rejected: float | None = None
+        with self._sub(sysid) as sub:
+            for _ in range(t.set_retries + 1):
+                self.conn.send(
+                    sysid,
+                    dialect.MAVLink_param_set_message(
+                        sysid, self.compid, name.encode("ascii"), float(want), ptype
+                    ),
+                )
+                loop = asyncio.get_running_loop()
+                deadline = loop.time() + t.set_timeout_s
+                while (left := deadline - loop.time()) > 0:
+                    msg = await self._wait_named(sub, name, left)
+                    if msg is None:
+                        break
+                    known.note(msg)
+                    echoed = float(msg.param_value)
+                    if f32(echoed) == f32(want):
+                        return ParamSetResult(True, echoed, "set")
+                    rejected = echoed  # maybe an older PARAM_VALUE: wait for the timeout
+                if rejected is not None:
+                    return ParamSetResult(
+                        False, rejected, f"rejected: the vehicle kept {name} = {rejected:g}"
+                    )
+        return ParamSetResult(
+            False, None, f"no PARAM_VALUE echo after {t.set_retries + 1} PARAM_SET"
+        )
+
+
+def check_param_name(name: str) -> None:
+    if not (1 <= len(name) <= 16 and name.isascii() and name.isprintable() and " " not in name):
+        raise ValueError(f"{name!r} is not a MAVLink parameter id (1-16 ASCII characters)")
