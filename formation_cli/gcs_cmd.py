@@ -80,6 +80,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="send the leader the fit too (default: the leader gets the mission ellipse)",
     )
     p.add_argument("--config", type=Path, help="TOML file with GcsConfig keys (CLI wins)")
+    p.add_argument(
+        "--view-port",
+        type=int,
+        default=None,
+        help="serve the live 3D web view on this port (0: any free one; default: no view)",
+    )
+    p.add_argument("--view-host", default="127.0.0.1", help="web view address (127.0.0.1)")
+    p.add_argument(
+        "--api-base",
+        type=int,
+        default=14540,
+        help="the vehicles' API ports for the view's operator controls (14540)",
+    )
+    p.add_argument("--tlog", type=Path, metavar="FILE", help="record every MAVLink packet here")
     p.add_argument("--duration", type=float, help="stop after this many wall seconds")
     p.add_argument("--status-json", type=Path, help="write the status here on exit")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -131,6 +145,7 @@ def run(args: argparse.Namespace) -> int:
         pose_rate_hz=args.pose_rate,
         ellipse_rate_hz=args.ellipse_rate,
         leader_sysid=args.leader,
+        tlog_path=args.tlog,
     )
     gcs = GroundStation(config)
     stop = threading.Event()
@@ -151,9 +166,12 @@ def run(args: argparse.Namespace) -> int:
         f"{config.ellipse_rate_hz:g} Hz, poses {config.pose_rate_hz:g} Hz, {mission}",
         flush=True,
     )
+    view = _start_view(args, gcs, config) if args.view_port is not None else None
     try:
         gcs.run(stop, args.duration)
     finally:
+        if view is not None:
+            view.close()  # a GcsViewSession
         gcs.close()
         status = gcs.status()
         if args.status_json is not None:
@@ -167,6 +185,17 @@ def run(args: argparse.Namespace) -> int:
         flush=True,
     )
     return 0
+
+
+def _start_view(args: argparse.Namespace, gcs, config):
+    """The web view of this GCS (gcs/web), with operator controls on the API ports."""
+    from gcs.web.session import GcsViewSession
+
+    session = GcsViewSession.start(
+        gcs, host=args.view_host, port=args.view_port, api_base=args.api_base
+    )
+    print(f"web view: {session.view.url}", flush=True)
+    return session
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,7 +10,16 @@ from __future__ import annotations
 import argparse
 import sys
 
-from formation_cli import gcs_cmd, sim_cmd, sitl_cmd
+from formation_cli import (
+    cmd_cmd,
+    demo_cmd,
+    gcs_cmd,
+    log_cmd,
+    mission_cmd,
+    param_cmd,
+    sim_cmd,
+    sitl_cmd,
+)
 
 EXIT_BAD_INPUT = 2
 
@@ -24,6 +33,11 @@ def build_parser() -> argparse.ArgumentParser:
     sim_cmd.add_parser(sub)
     sitl_cmd.add_parser(sub)
     gcs_cmd.add_parser(sub)
+    demo_cmd.add_parser(sub)
+    mission_cmd.add_parser(sub)
+    param_cmd.add_parser(sub)
+    cmd_cmd.add_parser(sub)
+    log_cmd.add_parser(sub)
     return parser
 
 

@@ -1,0 +1,464 @@
+"""``formation demo``: the SITL, the ground station and the web view in one command.
+
+It starts the SITL as a subprocess (the scenario's vehicles on free ports; lab: esp32 links,
+the Vicon stream on, ``--vision mavlink``), runs the ground station in this process (Vicon
+in, ellipse fit, 20 Hz uplink, pose forwarding), serves the web view and then flies the
+mission as an operator would, through the operator API: upload the scenario's formation
+mission, arm, start. It runs until Ctrl-C (or ``--duration`` seconds of simulated time),
+then shuts everything down (nothing stays bound) and prints the SITL's truth metrics,
+checked against the scenario's thresholds (exit 1 if one is missed).
+
+``--replay FILE`` plays a .tlog into the view instead (no SITL, no GCS).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from contextlib import ExitStack
+from dataclasses import dataclass
+from pathlib import Path
+
+log = logging.getLogger("formation.demo")
+
+READY_TIMEOUT_S = 120.0
+EXIT_FAILED = 1
+METRIC_COLUMNS = (
+    ("max_path_error_m", "path max m", "{:.3f}"),
+    ("rms_path_error_m", "path rms m", "{:.3f}"),
+    ("max_arc_error_m", "arc max m", "{:.3f}"),
+    ("rms_arc_error_m", "arc rms m", "{:.3f}"),
+    ("neighbour_estimate_error_max_m", "nb err m", "{:.3f}"),
+    ("trigger_rate_hz", "trig Hz", "{:.2f}"),
+    ("delivery_ratio", "delivered", "{:.0%}"),
+    ("samples", "samples", "{:d}"),
+)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="SITL + ground station + live 3D web view; flies the mission (Ctrl-C stops)",
+        description=(
+            "Start the SITL (a subprocess), the ground station and the web view, upload the "
+            "scenario's formation mission, arm and start the fleet through the operator API, "
+            "print the view's URL and run until Ctrl-C or --duration. On exit: the SITL's "
+            "truth metrics against the scenario's thresholds (exit 1 if one is missed)."
+        ),
+    )
+    p.add_argument("--scenario", default="lab", help="lab (default) or paper, or a TOML path")
+    p.add_argument(
+        "--links",
+        default=None,
+        help="link profile of every vehicle (lab: esp32; paper: the scenario's, ideal)",
+    )
+    p.add_argument("--speed", type=float, default=1.0, help="simulated/wall time factor (1)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    p.add_argument("--headless", action="store_true", help="no web view")
+    p.add_argument("--view-host", default="127.0.0.1", help="web view address (127.0.0.1)")
+    p.add_argument("--view-port", type=int, default=8080, help="web view port (8080; 0: any)")
+    p.add_argument("--replay", type=Path, metavar="FILE", help="play a .tlog into the view")
+    p.add_argument("--replay-speed", type=float, default=1.0)
+    p.add_argument("--tlog", type=Path, help="record the operator's MAVLink traffic here")
+    p.add_argument("--metrics-json", type=Path, help="write the SITL's truth metrics here")
+    p.add_argument(
+        "--no-start",
+        action="store_true",
+        help="upload the mission but do not arm/start (use the view's buttons)",
+    )
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("-v", "--verbose", action="store_true")
+    p.set_defaults(func=run)
+
+
+# --------------------------------------------------------------------------- ports
+
+
+def free_udp_block(count: int, start: int = 20000, stop: int = 60000) -> int:
+    """The first port of ``count`` consecutive free UDP ports on loopback."""
+    base = start
+    while base + count < stop:
+        socks = []
+        try:
+            for k in range(count):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + k))
+            return base
+        except OSError:
+            base += count + 1
+        finally:
+            for s in socks:
+                s.close()
+    raise OSError(f"no block of {count} free UDP ports in {start}-{stop}")
+
+
+@dataclass(frozen=True)
+class DemoPorts:
+    """The UDP ports of one demo (all on 127.0.0.1)."""
+
+    api_base: int
+    local_base: int
+    gcs: int
+    vicon: int
+    control: int
+
+    @classmethod
+    def free(cls, vehicles: int) -> DemoPorts:
+        base = free_udp_block(2 * vehicles + 3, start=21000 + (int(time.time()) % 200) * 100)
+        return cls(base, base + vehicles, base + 2 * vehicles, base + 2 * vehicles + 1,
+                   base + 2 * vehicles + 2)  # fmt: skip
+
+
+# --------------------------------------------------------------------------- SITL process
+
+
+class SitlProcess:
+    """``formation sitl`` as a child process, its output kept."""
+
+    def __init__(self, cmd: list[str]) -> None:
+        self.cmd = cmd
+        self.lines: list[str] = []
+        self.process = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+        )
+        self._ready = threading.Event()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.process.stdout is not None
+        for line in self.process.stdout:
+            self.lines.append(line.rstrip())
+            log.debug("sitl: %s", line.rstrip())
+            if line.startswith("SITL ready"):
+                self._ready.set()
+        self._ready.set()
+
+    def wait_ready(self, timeout_s: float = READY_TIMEOUT_S) -> None:
+        if not self._ready.wait(timeout_s) or self.process.poll() is not None:
+            self.stop()
+            raise RuntimeError("the SITL did not start:\n" + "\n".join(self.lines[-20:]))
+
+    def stop(self, timeout_s: float = 30.0) -> int:
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+        try:
+            return self.process.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            return self.process.wait()
+
+
+# --------------------------------------------------------------------------- pieces
+
+
+def formation_mission(scenario):
+    """The scenario's formation mission (gcs.operator.FormationMission) for every vehicle."""
+    from gcs.operator import FormationMission
+
+    p = scenario.path
+    lanes = {k + 2: f.lane_m for k, f in enumerate(scenario.followers)}
+    slots = {k + 2: f.slot_m for k, f in enumerate(scenario.followers)}
+    return FormationMission(
+        center_x_m=p.center_x_m,
+        center_y_m=p.center_y_m,
+        semi_major_m=p.semi_major_m,
+        semi_minor_m=p.semi_minor_m,
+        rotation_rad=p.rotation_rad,
+        altitude_m=1.5,
+        speed_mps=float(scenario.control.get("FORM_U0", 0.0)),
+        lanes_m={1: 0.0, **lanes},
+        slots_m={1: 0.0, **slots},
+        direction=p.direction,
+    )
+
+
+def scene_config(scenario, lab_scale: bool):
+    """The view's scene for a scenario: the hall and cameras, lanes, slots, topology."""
+    from gcs.web.scene import CameraSpec, SceneConfig, topology_listeners
+    from sitl.vicon_stream import vicon_config
+
+    slots = {k + 2: (f.lane_m, f.slot_m) for k, f in enumerate(scenario.followers)}
+    listeners = topology_listeners(scenario.topology.build(len(scenario.followers)))
+    if lab_scale:
+        v = scenario.vicon
+        cams = tuple(
+            CameraSpec(c.name, tuple(c.position_m), tuple(c.look_at_m))
+            for c in vicon_config(v).cameras
+        )
+        return SceneConfig(v.hall_x_m, v.hall_y_m, v.camera_height_m, cams, slots, listeners,
+                           scenario.path.direction)  # fmt: skip
+    p = scenario.path
+    size = 2.6 * max(p.semi_major_m, p.semi_minor_m) + 2.0 * max(
+        abs(p.center_x_m), abs(p.center_y_m)
+    )
+    return SceneConfig(
+        hall_x_m=size,
+        hall_y_m=size,
+        hall_z_m=0.0,
+        cameras=(),
+        slots=slots,
+        listeners=listeners,
+        direction=p.direction,
+        vehicle_scale=size / 12.0,
+    )
+
+
+def print_metrics(metrics: dict, thresholds, after_s: float, out=sys.stdout) -> list[str]:
+    """The truth metrics table and the threshold check; returns the failures."""
+    from sitl.metrics import check_sitl_rows
+
+    rows = metrics.get("followers", [])
+    print(
+        f"\nSITL truth metrics ({metrics.get('scenario')}, {metrics.get('sim_time_s', 0):.1f} s "
+        f"simulated, from {after_s:g} s after each follower's formation start):",
+        file=out,
+    )
+    header = "  id " + " ".join(f"{title:>11}" for _, title, _ in METRIC_COLUMNS)
+    print(header, file=out)
+    for r in rows:
+        cells = []
+        for key, _, fmt in METRIC_COLUMNS:
+            value = r.get(key)
+            cells.append(f"{'-' if value is None else fmt.format(value):>11}")
+        print(f"  {r['id']:>2} " + " ".join(cells), file=out)
+    th = thresholds
+    print(
+        f"thresholds: path <= {th.path_error_m} m, arc <= {th.arc_error_m} m, "
+        f"neighbour error < {th.neighbour_error_m} m, mean interval >= "
+        f"{th.min_mean_interval_s} s",
+        file=out,
+    )
+    failures = check_sitl_rows(rows, th, after_s)
+    deadlines = metrics.get("deadlines", {})
+    print(
+        f"SITL deadlines: {deadlines.get('missed', '?')} missed of {deadlines.get('ticks', '?')}",
+        file=out,
+    )
+    if failures:
+        print("FAILED:\n  " + "\n  ".join(failures), file=out)
+    else:
+        print("all thresholds met", file=out)
+    return failures
+
+
+VISION_SENSOR = 128  # MAV_SYS_STATUS_SENSOR_VISION_POSITION
+AHRS = 2097152  # MAV_SYS_STATUS_AHRS: the estimator is healthy
+
+
+def _ready(state) -> bool:
+    """Booted, and its SYS_STATUS says the estimator (and the vision fix, if it has one)
+    is healthy."""
+    if state is None or state.mode_name == "BOOT":
+        return False
+    sys_status = state.last.get("SYS_STATUS")
+    if sys_status is None:
+        return False
+    health = sys_status.onboard_control_sensors_health
+    vision = sys_status.onboard_control_sensors_present & VISION_SENSOR
+    return bool(health & AHRS) and (not vision or bool(health & VISION_SENSOR))
+
+
+async def wait_until_ready(op, timeout_s: float) -> list[int]:
+    """Wait until every vehicle has booted and reports a healthy vision fix (what an
+    operator checks before arming); returns those not ready after ``timeout_s``."""
+    import asyncio
+
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
+    while True:
+        waiting = [k for k in op.select("all") if not _ready(op.vehicle_state(k))]
+        if not waiting or loop.time() >= deadline:
+            return waiting
+        await asyncio.sleep(0.1)
+
+
+def _report(action: str, results: dict) -> bool:
+    bad = {k: r for k, r in results.items() if not r.ok}
+    text = "ok" if not bad else "; ".join(f"{k}: {r.detail}" for k, r in sorted(bad.items()))
+    print(f"{action}: {len(results) - len(bad)}/{len(results)} {text}", flush=True)
+    return not bad
+
+
+# --------------------------------------------------------------------------- run
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+    )
+    if not args.verbose:  # the fitter's start-up notices are expected; keep the console clean
+        logging.getLogger("gcs.ellipse_fit").setLevel(logging.ERROR)
+    if args.replay is not None:
+        return run_replay(args)
+    return run_live(args)
+
+
+def _install_stop(stop: threading.Event) -> None:
+    def handler(signum: int, _frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def _start_view(args, slot, scene):
+    from gcs.web.view import ViewConfig, WebView
+
+    view = WebView(slot, ViewConfig(host=args.view_host, port=args.view_port, scene=scene))
+    if args.view_port and view.port != args.view_port:
+        print(f"view: port {args.view_port} is taken, serving on {view.port}", file=sys.stderr)
+    return view.start()
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    from gcs.web.replay import TlogReplay
+    from gcs.web.scene import SceneConfig
+    from gcs.web.state import SnapshotSlot
+
+    if not args.replay.is_file():
+        raise ValueError(f"--replay: no such file: {args.replay}")
+    slot = SnapshotSlot()
+    replay = TlogReplay(args.replay, slot, speed=args.replay_speed)
+    stop = threading.Event()
+    _install_stop(stop)
+    view = _start_view(args, slot, SceneConfig())
+    replay.start()
+    print(f"replaying {args.replay} ({replay.duration_s:.1f} s) at {view.url}", flush=True)
+    try:
+        limit = args.duration
+        stop.wait(limit)
+    finally:
+        replay.stop()
+        view.stop()
+    return 0
+
+
+def run_live(args: argparse.Namespace) -> int:
+    from gcs.app import GcsConfig, GroundStation, MissionEllipse
+    from gcs.operator import OperatorThread
+    from sitl.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario, list(args.overrides))
+    lab_scale = max(scenario.path.semi_major_m, scenario.path.semi_minor_m) < 5.0
+    links = args.links or ("esp32" if lab_scale else None)
+    n = 1 + len(scenario.followers)
+    ports = DemoPorts.free(n)
+    stop = threading.Event()
+    _install_stop(stop)
+    failures: list[str] = []
+    operator_ok = True
+    with ExitStack() as stack:
+        tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="formation-demo-")))
+        metrics_path = args.metrics_json or tmp / "metrics.json"
+        cmd = [
+            sys.executable, "-m", "formation_cli.main", "sitl",
+            "--scenario", args.scenario,
+            "--vehicles", str(n),
+            "--speed", str(args.speed),
+            "--seed", str(args.seed),
+            "--api-base", str(ports.api_base),
+            "--local-base", str(ports.local_base),
+            "--gcs-port", str(ports.gcs),
+            "--control-port", str(ports.control),
+            "--flash-dir", str(tmp / "flash"),
+            "--metrics-json", str(metrics_path),
+        ]  # fmt: skip
+        if lab_scale:
+            cmd += ["--vision", "mavlink", "--vicon-port", str(ports.vicon)]
+        else:
+            cmd += ["--vision", "internal", "--vicon-port", "0"]
+        if links:
+            cmd += ["--links", links]
+        if args.duration is not None:
+            cmd += ["--duration", str(args.duration)]
+        for override in args.overrides:
+            cmd += ["--set", override]
+        sitl = SitlProcess(cmd)
+        stack.callback(sitl.stop)
+        sitl.wait_ready()
+        print(sitl.lines[-1], flush=True)
+
+        p = scenario.path
+        mission = MissionEllipse(
+            p.center_x_m, p.center_y_m, 1.5, p.semi_major_m, p.semi_minor_m, p.rotation_rad
+        )
+        gcs_config = GcsConfig(
+            port=ports.gcs,
+            vicon_port=ports.vicon,
+            mission=mission,
+            targets=None if lab_scale else (),  # paper scale: no mocap, the FCs fly the mission
+        )
+        gcs = GroundStation(gcs_config)
+        stack.callback(gcs.close)
+        op = OperatorThread.start(
+            api_host="127.0.0.1", api_base=ports.api_base, count=n, tlog_path=args.tlog
+        )
+        stack.callback(op.close)
+        if not args.headless:
+            from gcs.web.session import GcsViewSession
+
+            session = GcsViewSession.start(
+                gcs,
+                host=args.view_host,
+                port=args.view_port,
+                scene=scene_config(scenario, lab_scale),
+                operator=op,
+                vehicles=tuple(range(1, n + 1)),
+                sitl_control_port=ports.control,
+                mission_defaults={
+                    "center_x_m": p.center_x_m,
+                    "center_y_m": p.center_y_m,
+                    "semi_major_m": p.semi_major_m,
+                    "semi_minor_m": p.semi_minor_m,
+                    "speed_mps": float(scenario.control.get("FORM_U0", 0.5)),
+                },
+            )
+            stack.callback(session.close)
+            view = session.view
+            if args.view_port and view.port != args.view_port:
+                print(f"view: port {args.view_port} is taken, using {view.port}", file=sys.stderr)
+            print(f"web view: {view.url}", flush=True)
+        gcs_stop = threading.Event()
+        gcs_thread = threading.Thread(target=gcs.run, args=(gcs_stop,), name="gcs", daemon=True)
+        gcs_thread.start()
+
+        def stop_gcs() -> None:
+            gcs_stop.set()
+            gcs_thread.join(10.0)
+
+        stack.callback(stop_gcs)
+        silent = op.call(lambda o: o.wait_heartbeats("all", 15.0), 30.0)
+        if silent:
+            raise RuntimeError(f"no heartbeat from vehicles {silent}")
+        waiting = op.call(lambda o: wait_until_ready(o, 30.0), 60.0)
+        if waiting:
+            print(f"no healthy vision fix after 30 s: vehicles {waiting}", file=sys.stderr)
+        operator_ok &= _report(
+            "upload mission", op.call(lambda o: o.upload_mission(formation_mission(scenario)), 60)
+        )
+        if not args.no_start and operator_ok:
+            operator_ok &= _report("arm", op.call(lambda o: o.arm("all"), 30))
+            operator_ok &= _report("start", op.call(lambda o: o.start_formation("all"), 30))
+        print("running; Ctrl-C stops" + ("" if args.duration is None else
+              f" (or after {args.duration:g} s simulated)"), flush=True)  # fmt: skip
+        while not stop.is_set() and sitl.process.poll() is None:
+            stop.wait(0.2)
+        # shut down in order: view, operator, GCS, then the SITL (which writes the metrics)
+        code = sitl.stop()
+        if code != 0:
+            print(f"the SITL exited with {code}:\n" + "\n".join(sitl.lines[-20:]), file=sys.stderr)
+            return EXIT_FAILED
+        metrics = json.loads(metrics_path.read_text())
+        failures = print_metrics(metrics, scenario.thresholds, scenario.metrics_after_s)
+    return EXIT_FAILED if failures or not operator_ok else 0

@@ -1,0 +1,93 @@
+"""A running GCS with its web view: snapshots, view, operator controls, SITL controls.
+
+``GcsViewSession.start(gcs, ...)`` hooks a :class:`gcs.web.state.GcsSnapshotPublisher` into
+the ground station's loop, serves the :class:`gcs.web.view.WebView` and attaches the
+operator controls (an ``OperatorThread`` on the vehicles' API ports, or the one given) and,
+with ``sitl_control_port``, the SITL-only controls. :meth:`close` undoes all of it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass, field
+
+from gcs.web.scene import SceneConfig
+from gcs.web.state import GcsSnapshotPublisher, SnapshotSlot
+from gcs.web.view import ViewConfig, WebView
+
+
+@dataclass
+class GcsViewSession:
+    """What :meth:`start` set up."""
+
+    gcs: object
+    slot: SnapshotSlot
+    view: WebView
+    operator: object | None = None
+    controls: object | None = None
+    sitl: object | None = None
+    _owned: list = field(default_factory=list)
+
+    @classmethod
+    def start(
+        cls,
+        gcs,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        rate_hz: float = 30.0,
+        scene: SceneConfig | None = None,
+        operator=None,
+        api_base: int = 14540,
+        vehicles: tuple[int, ...] = (1, 2, 3, 4, 5),
+        sitl_control_port: int | None = None,
+        mission_defaults: dict[str, float] | None = None,
+    ) -> GcsViewSession:
+        from gcs.web.controls import OperatorControls
+
+        slot = SnapshotSlot()
+        gcs.after_poll = GcsSnapshotPublisher(slot, rate_hz=max(60.0, 2 * rate_hz))
+        view = WebView(
+            slot, ViewConfig(host=host, port=port, rate_hz=rate_hz, scene=scene or SceneConfig())
+        )
+        session = cls(gcs, slot, view)
+        try:
+            if operator is None:
+                from gcs.operator import OperatorThread
+
+                operator = OperatorThread.start(
+                    api_host="127.0.0.1", api_base=api_base, count=len(vehicles)
+                )
+                session._owned.append(operator)
+            session.operator = operator
+            if sitl_control_port is not None:
+                from gcs.web.sitl_client import SitlControlClient
+
+                session.sitl = SitlControlClient(sitl_control_port)
+                session._owned.append(session.sitl)
+            cameras = tuple(c.name for c in view.config.scene.cameras)
+            session.controls = OperatorControls(
+                view.server,
+                operator,
+                vehicles,
+                sitl=session.sitl,
+                cameras=cameras,
+                on_camera=view.scene.set_camera_blocked,
+                mission_defaults=mission_defaults,
+            )
+            view.start()
+        except BaseException:
+            session.close()
+            raise
+        return session
+
+    def close(self) -> None:
+        """Stop the view and whatever the session opened; unhook the GCS."""
+        with contextlib.suppress(Exception):
+            self.view.stop()
+        for thing in reversed(self._owned):
+            with contextlib.suppress(Exception):
+                thing.close()
+        self._owned.clear()
+        if getattr(self.gcs, "after_poll", None) is not None:
+            self.gcs.after_poll = None
