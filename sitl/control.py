@@ -178,8 +178,8 @@ class SitlControl:
             raise ControlError(str(exc)) from None
         self._switches += 1
         rng = np.random.default_rng([SWITCH_SEED_TAG, self.sitl.config.seed, index, self._switches])
-        up, down = duplex_links(profile, rng)
-        group = Link(profile, Direction.NET_TO_FC, rng.spawn(1)[0])
+        up, down = duplex_links(profile, rng, medium.channel)
+        group = Link(profile, Direction.NET_TO_FC, rng.spawn(1)[0], channel=medium.channel)
         old = medium.profiles[index]
         # Datagrams still in the old links are dropped: the bridge restarts on the new profile.
         medium.uplinks[index], medium.downlinks[index], medium.grouplinks[index] = up, down, group

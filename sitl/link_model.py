@@ -44,6 +44,7 @@ __all__ = [
     "Link",
     "LinkProfile",
     "LinkStats",
+    "Channel",
     "duplex_links",
     "jitter_quantile_ms",
     "load_profile",
@@ -420,6 +421,22 @@ _HIST_INV_LN = 1.0 / math.log(_HIST_RATIO)
 _HIST_BINS = int(math.log(1e3 / _HIST_FLOOR_S) * _HIST_INV_LN) + 2
 
 
+@dataclass
+class Channel:
+    """The airtime of one Wi-Fi channel, shared by every radio on it (the stations' uplinks
+    and the access point's downlinks): a frame starts when its own radio *and* the channel
+    are free, so stations contend for airtime. A link without a shared channel gets its own.
+
+    Frames are scheduled in the order the links are called, not by carrier sense: a frame
+    handed to the radio a little later in simulated time but earlier in program order goes
+    first (the same as a lost backoff race)."""
+
+    free_s: float = -math.inf
+    """When the current frame on the air ends."""
+    busy_s: float = 0.0
+    """Airtime used so far."""
+
+
 class Link:
     """One station, one direction: see the module docstring for the stages.
 
@@ -435,9 +452,12 @@ class Link:
         rng: np.random.Generator,
         *,
         block_size: int = 1024,
+        channel: Channel | None = None,
     ) -> None:
-        """Create the link; ``rng`` should be this link's own Generator (see ``duplex_links``)."""
+        """Create the link; ``rng`` should be this link's own Generator (see ``duplex_links``);
+        ``channel``: the Wi-Fi channel whose airtime it shares (default: its own)."""
         self.profile = profile
+        self.channel = channel if channel is not None else Channel()
         self.direction = Direction(direction)
         self._rng = rng
         self._block = int(block_size)
@@ -699,8 +719,14 @@ class Link:
                     self._ps_wake = start
         if self._radio_free > start:
             start = self._radio_free
-        done = start + size * self._radio_spb + self._overhead_s
+        channel = self.channel
+        if channel.free_s > start:
+            start = channel.free_s
+        airtime = size * self._radio_spb + self._overhead_s
+        done = start + airtime
         self._radio_free = done
+        channel.free_s = done
+        channel.busy_s += airtime
         if self._track_queue:
             self._txq.append((done, size))
             self._txq_bytes += size
@@ -839,10 +865,13 @@ class Link:
         return out
 
 
-def duplex_links(profile: LinkProfile, rng: np.random.Generator) -> tuple[Link, Link]:
-    """Both directions of one station, each with its own child Generator of ``rng``."""
+def duplex_links(
+    profile: LinkProfile, rng: np.random.Generator, channel: Channel | None = None
+) -> tuple[Link, Link]:
+    """Both directions of one station, each with its own child Generator of ``rng``, on
+    ``channel`` (shared) or each on its own."""
     up_rng, down_rng = rng.spawn(2)
     return (
-        Link(profile, Direction.FC_TO_NET, up_rng),
-        Link(profile, Direction.NET_TO_FC, down_rng),
+        Link(profile, Direction.FC_TO_NET, up_rng, channel=channel),
+        Link(profile, Direction.NET_TO_FC, down_rng, channel=channel),
     )

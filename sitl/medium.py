@@ -36,8 +36,10 @@ datagram reaches its FC or socket at the first tick at or after its delivery tim
 the chain uplink -> group link keeps the exact sub-tick times. In bypass mode every link
 is a :class:`PassThrough` (no delay, no loss, no batching; partitions still apply).
 
-No shared airtime: each link has its own radio FIFO and serialisation; the stations do not
-contend for one channel (docs/links.md). See docs/links.md for the model and figures.
+Shared airtime: every link (the stations' uplinks, the access point's unicast and relay
+downlinks) transmits on one :class:`sitl.link_model.Channel`, so a frame waits for the
+channel as well as for its own radio and the stations contend for airtime. See
+docs/links.md for the model and figures.
 """
 
 from __future__ import annotations
@@ -51,7 +53,7 @@ from enum import IntEnum
 import numpy as np
 
 from firmware_model.mavlink import dialect, make_mav
-from sitl.link_model import Direction, Link, LinkProfile, LinkStats, duplex_links
+from sitl.link_model import Channel, Direction, Link, LinkProfile, LinkStats, duplex_links
 
 __all__ = [
     "BRIDGE_COMPONENT_ID",
@@ -214,6 +216,8 @@ class WifiMedium:
         n = len(listeners)
         self.n = n
         self.bypass = bool(bypass)
+        self.channel = Channel()
+        """The WLAN's airtime, shared by every link."""
         if self.bypass:
             self.profiles: list[LinkProfile | None] = [None] * n
             self.uplinks: list[AnyLink] = [PassThrough(Direction.FC_TO_NET) for _ in range(n)]
@@ -227,10 +231,11 @@ class WifiMedium:
             self.profiles = list(profiles)
             self.uplinks, self.downlinks, self.grouplinks = [], [], []
             for profile, child in zip(profiles, rng.spawn(n), strict=True):
-                up, down = duplex_links(profile, child)
+                up, down = duplex_links(profile, child, self.channel)
                 self.uplinks.append(up)
                 self.downlinks.append(down)
-                self.grouplinks.append(Link(profile, Direction.NET_TO_FC, child.spawn(1)[0]))
+                group = Link(profile, Direction.NET_TO_FC, child.spawn(1)[0], channel=self.channel)
+                self.grouplinks.append(group)
         for i, heard_by in enumerate(listeners):
             for j in heard_by:
                 if not 0 <= j < n or j == i:
@@ -367,14 +372,12 @@ class WifiMedium:
         return sum(self.broadcasts_delivered[source])
 
     def report(self, sim_time_s: float) -> dict:
-        """Per-vehicle link statistics and an airtime estimate, for the metrics JSON."""
+        """Per-vehicle link statistics and airtime, for the metrics JSON."""
         vehicles = []
-        total_air = 0.0
         for i in range(self.n):
             up, down, group = self.stats(i)
             profile = self.profiles[i]
             air = sum(airtime_s(profile, st) for st in (up, down, group))
-            total_air += air
             vehicles.append(
                 {
                     "sysid": i + 1,
@@ -392,7 +395,7 @@ class WifiMedium:
         return {
             "mode": "bypass" if self.bypass else "medium",
             "partitions": [[i + 1, s, e] for i, s, e in self.partitions],
-            "airtime_utilisation": total_air / sim_time_s if sim_time_s > 0 else 0.0,
+            "airtime_utilisation": self.channel.busy_s / sim_time_s if sim_time_s > 0 else 0.0,
             "vehicles": vehicles,
         }
 

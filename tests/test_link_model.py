@@ -18,6 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sitl.link_model import (
+    Channel,
     Link,
     LinkProfile,
     duplex_links,
@@ -612,3 +613,23 @@ def test_conservation_and_causality(
 
 def rng(seed: int) -> np.random.Generator:
     return np.random.default_rng(seed)
+
+
+def test_stations_on_one_channel_contend_for_airtime() -> None:
+    """1 Mbit/s, 100 us per frame, no latency: 1000 bytes take 8.1 ms of air. Two stations
+    sending at once on their own channels both deliver at 8.1 ms; on a shared channel the
+    second waits for the first, and the channel counts the airtime of both."""
+    radio = LinkProfile(radio_rate_mbps=1.0, airtime_overhead_us=100.0)
+    payload = bytes(1000)
+
+    def deliveries(channel_a: Channel | None, channel_b: Channel | None) -> list[float]:
+        a = Link(radio, "fc_to_net", np.random.default_rng(1), channel=channel_a)
+        b = Link(radio, "net_to_fc", np.random.default_rng(2), channel=channel_b)
+        a.send(0.0, payload)
+        b.send(0.0, payload)
+        return [t for link in (a, b) for t, _ in link.poll(1.0)]
+
+    assert deliveries(None, None) == pytest.approx([0.0081, 0.0081])
+    shared = Channel()
+    assert deliveries(shared, shared) == pytest.approx([0.0081, 0.0162])
+    assert shared.busy_s == pytest.approx(0.0162)

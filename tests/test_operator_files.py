@@ -315,3 +315,10 @@ def test_cli_sends_when_the_file_is_good(tmp_path: Path, recorder: Recorder) -> 
         proc.kill()
         proc.wait(10)
     assert got, "the CLI sent nothing for a good file"
+
+
+def test_the_shipped_example_mission_is_the_lab_formation() -> None:
+    mission = load_mission_file(Path(__file__).parents[1] / "examples" / "lab_mission.toml")
+    assert isinstance(mission, FormationMission)
+    for sysid in range(1, 6):
+        assert mission.to_items(sysid) == FormationMission(0, 0, 3, 2, 0, 1.5, 0.5).to_items(sysid)

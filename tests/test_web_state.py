@@ -4,6 +4,7 @@ table, the view's update loop and port, the .tlog replay, the demo's threshold c
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import socket
 import threading
@@ -134,6 +135,26 @@ def test_history_rates_trails_and_trigger_flashes() -> None:
     assert len(t_axis) == len(ys[0]) > 40 and np.isfinite(ys[1]).all()
     h.update(synthetic_snapshot(0.0, 5))  # the clock went back: a restart
     assert len(h.trail_points(3)) == 1
+
+
+def test_plot_arrays_are_finite_for_uplot() -> None:
+    """uPlot has no NaN: gaps hold the previous value, leading gaps the first, none -> 0."""
+    h = History(plot_period_s=0.25)
+    for k in range(8):
+        snap = synthetic_snapshot(k / 4.0, 3)
+        vehicles = []
+        for v in snap.vehicles:
+            if v.sysid == 2 and k in (0, 1, 5):
+                v = dataclasses.replace(v, path_error_m=None)
+            if v.sysid == 3:
+                v = dataclasses.replace(v, path_error_m=None)
+            vehicles.append(v)
+        h.update(dataclasses.replace(snap, vehicles=tuple(vehicles)))
+    _, (leader, f1, f2) = h.plot_arrays([1, 2, 3], 1)
+    assert all(np.isfinite(y).all() for y in (leader, f1, f2))
+    raw = [p[1] for p in h.series[2].plot]
+    assert f1[0] == f1[1] == raw[2] and f1[5] == raw[4]
+    assert (f2 == 0.0).all()
 
 
 def test_slots_sit_on_their_lanes_at_their_arc_offsets() -> None:

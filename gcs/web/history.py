@@ -140,8 +140,10 @@ class History:
     def plot_arrays(self, sysids: list[int], column: int) -> tuple[np.ndarray, list[np.ndarray]]:
         """A shared time axis and one array per vehicle of plot column ``column`` (1-4).
 
-        Vehicles are aligned on the time grid of the first one that has samples; missing
-        samples are NaN (uPlot draws gaps)."""
+        Vehicles are aligned on the time grid of the first one that has samples. Every value
+        is finite: uPlot has no NaN (a single NaN makes its auto-ranged y scale NaN and the
+        whole chart blank), so a missing sample holds the vehicle's previous value, leading
+        gaps take its first value, and a vehicle with no value yet is drawn at 0."""
         grid: list[float] = []
         for sysid in sysids:
             s = self.series.get(sysid)
@@ -159,8 +161,20 @@ class History:
                 idx = np.searchsorted(ts, t)
                 ok = (idx < len(ts)) & (np.abs(ts[np.minimum(idx, len(ts) - 1)] - t) < 1e-6)
                 values[ok] = ys[idx[ok]]
-            out.append(values)
+            out.append(_fill_gaps(values))
         return t, out
+
+
+def _fill_gaps(values: np.ndarray) -> np.ndarray:
+    """NaN -> the previous finite value (leading NaN: the first finite one; none: 0)."""
+    valid = np.isfinite(values)
+    if valid.all():
+        return values
+    if not valid.any():
+        return np.zeros_like(values)
+    last_valid = np.maximum.accumulate(np.where(valid, np.arange(len(values)), -1))
+    first = int(np.argmax(valid))
+    return values[np.where(last_valid < 0, first, last_valid)]
 
 
 def _nan(value: float | None) -> float:
