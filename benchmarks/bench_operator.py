@@ -144,7 +144,7 @@ async def mission_case(api_base: int, repeats: int, n_items: int, timeout_s: flo
                 upload = op.upload_mission(items, "all", progress)
                 results = await asyncio.wait_for(upload, timeout_s)
                 uploaded = all(x.ok and x.items == n_items for x in results.values())
-                detail = "; ".join(f"{k}: {x.detail}" for k, x in results.items() if not x.ok)
+                detail = "; ".join(f"{k}: {x.detail}" for k, x in results.items())
             except asyncio.TimeoutError:
                 uploaded, detail = False, f"not finished after {timeout_s:g} s"
             t_upload = time.perf_counter() - t0
@@ -165,7 +165,7 @@ async def mission_case(api_base: int, repeats: int, n_items: int, timeout_s: flo
             runs.append({"ok": ok, "upload_s": t_upload, "verify_s": t_verify, "detail": detail})
             print(
                 f"  run {r + 1}: upload {t_upload:.3f} s, verify {t_verify:.3f} s, "
-                f"{'complete + verified' if ok else 'FAILED: ' + detail}",
+                f"{'complete + verified' if ok else 'FAILED'} ({detail})",
                 file=sys.stderr,
                 flush=True,
             )
@@ -198,33 +198,31 @@ async def params_case(api_base: int, repeats: int, timeout_s: float) -> dict:
         failures: list[str] = []
         counts: set[int] = set()
 
-        async def fetch(k: int) -> float | None:
+        async def fetch(k: int, how: str) -> float | None:
             t0 = time.perf_counter()
             try:
                 values = await asyncio.wait_for(op.fetch_params(k), timeout_s)
             except (OperatorError, asyncio.TimeoutError) as exc:
-                failures.append(f"vehicle {k}: {exc or 'timeout'}")
+                failures.append(f"{how}: {exc or f'vehicle {k}: no result in {timeout_s:g} s'}")
                 return None
             elapsed = time.perf_counter() - t0
             if len(values) != op.params.known(k).count:
-                failures.append(f"vehicle {k}: {len(values)} of {op.params.known(k).count}")
+                failures.append(f"{how}: vehicle {k}: {len(values)} of {op.params.known(k).count}")
                 return None
             counts.add(len(values))
             return elapsed
 
         for r in range(repeats):
-            for k in ALL:
-                t = await fetch(k)
-                if t is not None:
-                    one_s.append(t)
+            singles = [await fetch(k, "one at a time") for k in ALL]
+            one_s.extend(t for t in singles if t is not None)
             t0 = time.perf_counter()
-            together = await asyncio.gather(*(fetch(k) for k in ALL))
+            together = await asyncio.gather(*(fetch(k, "five at once") for k in ALL))
             if all(t is not None for t in together):
                 five_s.append(time.perf_counter() - t0)
+            shown = sorted(round(t, 3) for t in singles if t is not None)
             print(
-                f"  run {r + 1}: one at a time {sorted(round(t, 3) for t in one_s[-5:])} s, "
-                f"five at once {time.perf_counter() - t0:.3f} s, failures so far "
-                f"{len(failures)}",
+                f"  run {r + 1}: one at a time {shown} s, five at once "
+                f"{time.perf_counter() - t0:.3f} s, failures so far {len(failures)}",
                 file=sys.stderr,
                 flush=True,
             )

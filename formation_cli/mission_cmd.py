@@ -20,7 +20,7 @@ from formation_cli.operator_common import (
 
 EPILOG = (
     "Files: .toml = formation mission (ellipse, altitude, speed, lanes, slots, failsafe; "
-    "each vehicle gets its own items), .waypoints/.txt/.mission = QGC WPL 110 (the same "
+    "each vehicle gets its own items), .waypoints/.txt/.mission/.wpl = QGC WPL 110 (the same "
     "items to every selected vehicle). Exit codes: 0 every vehicle ok, 1 some vehicle "
     "failed, 2 bad input (nothing sent). See docs/operator.md."
 )

@@ -39,8 +39,10 @@ class ParamTiming:
     idle_timeout_s: float = 0.15
     """A pause this long ends the stream phase of a download."""
     read_timeout_s: float = 0.3
-    read_retries: int = 10
-    """Re-requests of one missing index (QGC: 5; 10 keeps a 30 % loss link complete)."""
+    read_retries: int = 30
+    """Re-requests of one missing index (QGC: 5). A round trip over a link losing 30 % each
+    way fails half of the time, in bursts: 10 left 3 of 100 downloads incomplete
+    (benchmarks/bench_operator.py), 30 (9 s per index at worst) makes that ~1e-9."""
     batch: int = 8
     """Missing indices requested at once."""
     set_timeout_s: float = 1.0

@@ -78,9 +78,10 @@ class SceneConfig:
     """Trails are pushed every n-th frame."""
     max_trails: int = 20
     """Followers with a trail (the first ones by sysid); the leader's path is always drawn."""
-    labels_per_frame: int = 12
+    labels_per_frame: int = 6
     """Labels moved per frame, round robin: every frame for small fleets, at
-    ``rate * labels_per_frame / N`` for large ones (one message per label)."""
+    ``rate * labels_per_frame / N`` for large ones (one message per label, about 0.2 ms of
+    CPU each: 6 keeps 100 vehicles at 30 Hz near 15 % of a core)."""
     vehicle_scale: float = 1.0
 
 
