@@ -5,7 +5,7 @@ sink on the GCS port that receives every telemetry datagram, and reports for eac
 the child's CPU time per wall second (its share of one core), ticks, missed deadlines
 (a tick more than 10 ms of wall time late), the worst lateness and the telemetry rate.
 
-    python benchmarks/bench_sitl.py cpu            # five FCs at 1x
+    python benchmarks/bench_sitl.py cpu            # five FCs at 1x, without and with Vicon
     python benchmarks/bench_sitl.py speed          # highest speed factor with no misses
     python benchmarks/bench_sitl.py fleet          # FCs sustained at 1x, full telemetry
 """
@@ -55,8 +55,9 @@ def uplink(vehicles: int, speed: float, stop: threading.Event) -> None:
     sock.close()
 
 
-def run_case(vehicles: int, speed: float, sim_s: float, workers: int = 1) -> dict:
-    """One SITL run; returns CPU share, deadlines and telemetry counts."""
+def run_case(vehicles: int, speed: float, sim_s: float, vicon: bool = False) -> dict:
+    """One SITL run; returns CPU share, deadlines and telemetry counts. ``vicon``: the SITL
+    also streams its emulated Vicon (120 Hz) to a port nobody reads."""
     tmp = Path(tempfile.mkdtemp())
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))
@@ -83,6 +84,7 @@ def run_case(vehicles: int, speed: float, sim_s: float, workers: int = 1) -> dic
         "--start-at", "2", "--gcs-port", str(gcs_port), "--api-base", "30000",
         "--local-base", "40000", "--flash-dir", str(tmp / "flash"),
         "--metrics-json", str(metrics),
+        "--vicon-port", str(_free_udp_port()) if vicon else "0",
     ]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     proc.stdout.readline()  # "SITL ready": imports and compilation are done
@@ -110,6 +112,12 @@ def run_case(vehicles: int, speed: float, sim_s: float, workers: int = 1) -> dic
     }
 
 
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def _row(r: dict) -> str:
     return (
         f"| {r['vehicles']} | {r['speed']:g}x | {100 * r['cpu_share']:.1f} % | {r['ticks']} | "
@@ -133,6 +141,7 @@ def main() -> None:
     print(HEADER)
     if args.case == "cpu":
         print(_row(run_case(5, 1.0, args.seconds)))
+        print(_row({**run_case(5, 1.0, args.seconds, vicon=True), "vehicles": "5 + Vicon"}))
     elif args.case == "speed":
         for speed in (10, 20, 25, 30, 35, 40):
             r = run_case(5, speed, max(args.seconds, 10 * speed / 10))

@@ -89,10 +89,12 @@ def test_hundred_items_to_all_five_complete_and_verified(sitl) -> None:
     assert all(r.ok and r.items == 100 for r in results.values()), results
     for k in ALL:
         assert same_mission(stored[k], items), f"vehicle {k}"
-    for k in ALL:  # the links really lost ~30 %: the bridges' own counters
+    # The links really lost ~30 %: the bridges' own counters. A few hundred bursty
+    # datagrams (mean burst ~3) give a standard error of ~0.045, so +-0.12 is ~2.7 sigma.
+    for k in ALL:
         uplink, downlink = stats[k]
-        assert 0.22 < uplink.loss_rate < 0.38 and uplink.sent > 1000, (k, uplink)
-        assert 0.22 < downlink.loss_rate < 0.38 and downlink.sent > 200, (k, downlink)
+        assert 0.18 < uplink.loss_rate < 0.42 and uplink.sent > 1000, (k, uplink)
+        assert 0.18 < downlink.loss_rate < 0.42 and downlink.sent > 200, (k, downlink)
 
 
 def test_full_parameter_download_is_complete(sitl) -> None:

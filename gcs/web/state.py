@@ -13,6 +13,7 @@ swap is atomic in Python, so neither side waits for the other.
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import time
@@ -151,11 +152,12 @@ class Snapshot:
     """(N, 3) positions of the vehicles, NaN where unknown (same order as ``vehicles``)."""
     headings_rad: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
+    @functools.cached_property
+    def _by_sysid(self) -> dict[int, VehicleView]:
+        return {v.sysid: v for v in self.vehicles}
+
     def vehicle(self, sysid: int) -> VehicleView | None:
-        for v in self.vehicles:
-            if v.sysid == sysid:
-                return v
-        return None
+        return self._by_sysid.get(sysid)
 
 
 def pack_positions(vehicles: tuple[VehicleView, ...]) -> tuple[np.ndarray, np.ndarray]:
