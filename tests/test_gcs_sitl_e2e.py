@@ -30,6 +30,7 @@ READY_TIMEOUT_S = 60.0
 MISSION = (0.3, -0.2, 3.0, 2.0, 0.1, 1.5)  # cx, cy, a, b, rotation, altitude
 SPEED = 2.0
 DURATION_S = 80.0
+ESP32_ARC_M = 0.107  # worst follower's max e_h, lab over esp32 links, seed 0 (docs/links.md)
 
 
 @contextmanager
@@ -99,7 +100,10 @@ def batch_lab() -> list[dict]:
 def test_followers_fly_the_gcs_fitted_ellipse_within_the_batch_accuracy(gcs_run, batch_lab) -> None:
     metrics, status = gcs_run
     worst_path = max(m["max_path_error_after_30s_m"] for m in batch_lab)
-    worst_arc = max(m["max_arc_error_after_30s_m"] for m in batch_lab)
+    # The batch run has a perfect network; over esp32 links lost broadcasts add arc error:
+    # the in-process lab run over esp32 links (benchmarks/formation_links.py, seed 0, the
+    # scenario's own ellipse) reaches ESP32_ARC_M, so that is the arc accuracy to meet.
+    worst_arc = max(ESP32_ARC_M, *(m["max_arc_error_after_30s_m"] for m in batch_lab))
     rows = metrics["followers"]
     assert [r["id"] for r in rows] == [2, 3, 4, 5]
     sent = status["ellipse"]["last_sent"]
