@@ -193,7 +193,7 @@ def _arc_within_threshold(rows: list[dict]) -> None:
 # --------------------------------------------------------------------------- esp32
 def test_esp32_formation_holds_the_path_threshold_and_the_issue_arc_bound(esp32_run) -> None:
     """The shipped lab controller over esp32 links: path within the lab threshold, the
-    cooperative arc error within the issue's 0.5 m (seed 0: 0.05-0.27 m; docs/links.md)."""
+    cooperative arc error within the issue's 0.5 m (seed 0: 0.03-0.11 m; docs/links.md)."""
     metrics, _ = esp32_run
     rows = metrics["followers"]
     assert [r["id"] for r in rows] == [2, 3, 4, 5]
@@ -330,8 +330,8 @@ def test_degraded_partitioned_follower_recovers(degraded_run) -> None:
 
 def test_degraded_arc_error_recovers_after_the_partition(degraded_run) -> None:
     """From 10 s after the partition every follower is back within the issue's 0.5 m arc
-    bound, with its RMS within the lab threshold; the lab's 0.15 m max is not reached on
-    links that lose ~36 % of the broadcasts per listener (docs/links.md, "Measured")."""
+    bound, with its RMS within the lab threshold (seed 0 in process: max 0.12-0.23 m, on links
+    that lose 35-55 % of the broadcasts per listener; docs/links.md, "Measured")."""
     for r in degraded_run[0]["followers_from"]["followers"]:
         assert r["max_arc_error_m"] <= 0.5, r
         assert r["rms_arc_error_m"] <= THRESHOLDS.arc_error_m, r
