@@ -119,13 +119,20 @@ class LinkLoss:
         )
 
 
+async def connected_operator(api_base: int) -> Operator:
+    """An operator connection once every vehicle has sent a HEARTBEAT."""
+    op = await Operator.connect(api_base=api_base)
+    silent = await op.wait_heartbeats("all", 10.0)
+    if silent:
+        await op.close()
+        raise RuntimeError(f"vehicles {silent} sent no HEARTBEAT")
+    return op
+
+
 async def mission_case(api_base: int, repeats: int, n_items: int, timeout_s: float) -> dict:
     """Upload + verifying download to all five vehicles, ``repeats`` times."""
-    op = await Operator.connect(api_base=api_base)
+    op = await connected_operator(api_base)
     try:
-        silent = await op.wait_heartbeats("all", 10.0)
-        if silent:
-            raise RuntimeError(f"vehicles {silent} sent no HEARTBEAT")
         loss = LinkLoss(op)
         upload_s: list[float] = []
         verify_s: list[float] = []
@@ -187,11 +194,8 @@ async def mission_case(api_base: int, repeats: int, n_items: int, timeout_s: flo
 
 async def params_case(api_base: int, repeats: int, timeout_s: float) -> dict:
     """Full parameter downloads: one vehicle at a time, then all five at once."""
-    op = await Operator.connect(api_base=api_base)
+    op = await connected_operator(api_base)
     try:
-        silent = await op.wait_heartbeats("all", 10.0)
-        if silent:
-            raise RuntimeError(f"vehicles {silent} sent no HEARTBEAT")
         loss = LinkLoss(op)
         one_s: list[float] = []
         five_s: list[float] = []

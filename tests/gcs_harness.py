@@ -13,6 +13,8 @@ import contextlib
 import math
 import selectors
 import socket
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
@@ -237,3 +239,31 @@ def running_gcs(config: GcsConfig) -> Iterator[GroundStation]:
         thread.join(10.0)
         gcs.close()
         assert not thread.is_alive(), "the GCS loop did not stop"
+
+
+GCS_COMMAND = [sys.executable, "-m", "formation_cli.main", "gcs"]
+GCS_READY_TIMEOUT_S = 60.0
+
+
+def start_gcs_process(*args: str) -> tuple[subprocess.Popen, list[str]]:
+    """``formation gcs ARGS`` as a subprocess, returned once it printed its ready line; its
+    output lines keep arriving in the returned list."""
+    proc = subprocess.Popen(
+        [*GCS_COMMAND, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    lines: list[str] = []
+    ready = threading.Event()
+
+    def read() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.append(line.rstrip())
+            if line.startswith("GCS ready"):
+                ready.set()
+        ready.set()
+
+    threading.Thread(target=read, daemon=True).start()
+    if not ready.wait(GCS_READY_TIMEOUT_S) or proc.poll() is not None:
+        proc.kill()
+        raise AssertionError("GCS did not start:\n" + "\n".join(lines))
+    return proc, lines

@@ -6,43 +6,16 @@ import json
 import signal
 import socket
 import subprocess
-import sys
-import threading
 from pathlib import Path
 
 import pytest
-from gcs_harness import FakeFleet, feed_vicon, gcs_ports
-
-READY_TIMEOUT_S = 60.0
-COMMAND = [sys.executable, "-m", "formation_cli.main", "gcs"]
-
-
-def _start(*args: str) -> tuple[subprocess.Popen, list[str]]:
-    proc = subprocess.Popen(
-        [*COMMAND, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-    )
-    lines: list[str] = []
-    ready = threading.Event()
-
-    def read() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            lines.append(line.rstrip())
-            if line.startswith("GCS ready"):
-                ready.set()
-        ready.set()
-
-    threading.Thread(target=read, daemon=True).start()
-    if not ready.wait(READY_TIMEOUT_S) or proc.poll() is not None:
-        proc.kill()
-        raise AssertionError("GCS did not start:\n" + "\n".join(lines))
-    return proc, lines
+from gcs_harness import GCS_COMMAND, FakeFleet, feed_vicon, gcs_ports, start_gcs_process
 
 
 def test_serves_and_stops_cleanly_on_sigint(tmp_path: Path) -> None:
     mav_port, vicon_port = gcs_ports()
     status_path = tmp_path / "status.json"
-    proc, lines = _start(
+    proc, lines = start_gcs_process(
         "--port", str(mav_port), "--vicon-port", str(vicon_port),
         "--pose-rate", "30", "--status-json", str(status_path),
     )  # fmt: skip
@@ -75,13 +48,13 @@ def test_serves_and_stops_cleanly_on_sigint(tmp_path: Path) -> None:
 
 def test_duration_and_sigterm(tmp_path: Path) -> None:
     mav_port, vicon_port = gcs_ports()
-    proc, lines = _start(
+    proc, lines = start_gcs_process(
         "--port", str(mav_port), "--vicon-port", str(vicon_port), "--duration", "0.5"
     )
     assert proc.wait(30.0) == 0, "\n".join(lines)
     mav_port, vicon_port = gcs_ports()
     status_path = tmp_path / "s.json"
-    proc, lines = _start(
+    proc, lines = start_gcs_process(
         "--port", str(mav_port), "--vicon-port", str(vicon_port), "--status-json", str(status_path)
     )
     proc.send_signal(signal.SIGTERM)
@@ -100,7 +73,7 @@ def test_duration_and_sigterm(tmp_path: Path) -> None:
 def test_bad_input_exits_2_naming_the_problem(args: list[str], message: str) -> None:
     mav_port, vicon_port = gcs_ports()
     result = subprocess.run(
-        [*COMMAND, "--port", str(mav_port), "--vicon-port", str(vicon_port), *args],
+        [*GCS_COMMAND, "--port", str(mav_port), "--vicon-port", str(vicon_port), *args],
         capture_output=True,
         text=True,
         timeout=60,

@@ -12,21 +12,18 @@ from __future__ import annotations
 
 import json
 import signal
-import subprocess
-import sys
-import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+from gcs_harness import start_gcs_process
 from sitl_harness import free_port_block, running_sitl
 
 from sitl.batch import run_batch
 from sitl.metrics import follower_metrics
 from sitl.scenario import load_scenario
 
-READY_TIMEOUT_S = 60.0
 MISSION = (0.3, -0.2, 3.0, 2.0, 0.1, 1.5)  # cx, cy, a, b, rotation, altitude
 SPEED = 2.0
 DURATION_S = 80.0
@@ -38,27 +35,10 @@ def running_gcs(tmp: Path, mav_port: int, vicon_port: int, *args: str) -> Iterat
     """``formation gcs`` for the duration of the block; yields its status JSON path, which
     is written when it stops (it must stop cleanly)."""
     status = tmp / f"gcs-status-{mav_port}.json"
-    cmd = [
-        sys.executable, "-m", "formation_cli.main", "gcs",
+    proc, lines = start_gcs_process(
         "--port", str(mav_port), "--vicon-port", str(vicon_port),
         "--status-json", str(status), *args,
-    ]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines: list[str] = []
-    ready = threading.Event()
-
-    def read() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            lines.append(line.rstrip())
-            if line.startswith("GCS ready"):
-                ready.set()
-        ready.set()
-
-    threading.Thread(target=read, daemon=True).start()
-    if not ready.wait(READY_TIMEOUT_S) or proc.poll() is not None:
-        proc.kill()
-        raise AssertionError("GCS did not start:\n" + "\n".join(lines))
+    )  # fmt: skip
     try:
         yield status
     finally:
