@@ -65,6 +65,14 @@ F_YBB = 31
 F_T = 32  # time of the state [s]
 F_RATE = 33  # bias-corrected yaw rate of the last step [rad/s]
 F_SIZE = 34
+ESTIMATE_POSITION_SLOTS = np.array([F_AX + A_P, F_AY + A_P, F_AZ + A_P])  # x, y, z in ``f``
+_ESTIMATE_SLOTS = np.array(
+    [F_AX + A_P, F_AY + A_P, F_AZ + A_P, F_AX + A_V, F_AY + A_V, F_AZ + A_V, F_PSI, F_RATE]
+)  # what estimate() returns, in its order
+_STD_SLOTS = np.array(
+    [F_AX + A_PP, F_AY + A_PP, F_AZ + A_PP, F_AX + A_VV, F_AY + A_VV, F_AZ + A_VV, F_YPP]
+)  # the variances std() takes the roots of
+_HORIZONTAL_VARIANCE_SLOTS = np.array([F_AX + A_PP, F_AY + A_PP, F_AX + A_VV, F_AY + A_VV])
 
 # ring row: the snapshot ``f`` after the step, then that step's inputs
 R_DT = F_SIZE  # IMU interval ending at the row's time [s]
@@ -674,31 +682,11 @@ class OnboardEstimator:
 
     def estimate(self) -> tuple[float, float, float, float, float, float, float, float]:
         """(x_m, y_m, z_m, vx_mps, vy_mps, vz_mps, yaw_rad, yaw_rate_rps), world frame."""
-        f = self._f
-        return (
-            float(f[F_AX + A_P]),
-            float(f[F_AY + A_P]),
-            float(f[F_AZ + A_P]),
-            float(f[F_AX + A_V]),
-            float(f[F_AY + A_V]),
-            float(f[F_AZ + A_V]),
-            float(f[F_PSI]),
-            float(f[F_RATE]),
-        )
+        return tuple(self._f[_ESTIMATE_SLOTS].tolist())  # type: ignore[return-value]
 
     def std(self) -> tuple[float, float, float, float, float, float, float]:
         """1-sigma of (x, y, z, vx, vy, vz, yaw) from the covariance."""
-        f = self._f
-        vals = (
-            f[F_AX + A_PP],
-            f[F_AY + A_PP],
-            f[F_AZ + A_PP],
-            f[F_AX + A_VV],
-            f[F_AY + A_VV],
-            f[F_AZ + A_VV],
-            f[F_YPP],
-        )
-        return tuple(math.sqrt(max(float(v), 0.0)) for v in vals)  # type: ignore[return-value]
+        return tuple([math.sqrt(max(v, 0.0)) for v in self._f[_STD_SLOTS].tolist()])  # type: ignore[return-value]
 
     def accel_bias_world_mps2(self) -> tuple[float, float, float]:
         """Accelerometer bias estimate, world frame."""
@@ -938,11 +926,7 @@ class OnboardEstimator:
         sx, sy, _, svx, svy, _, syaw = self.std()
         pos_std = max(sx, sy)
         vel_std = max(svx, svy)
-        finite = bool(np.all(np.isfinite(self._f)))
-        rejecting = self._reject_streak > 0 and (now - self._reject_since >= cfg.reject_diverged_s)
-        diverged = init and (
-            not finite or pos_std > cfg.max_pos_std_m or vel_std > cfg.max_vel_std_mps or rejecting
-        )
+        diverged = init and self._diverged(now)
         return EstimatorHealth(
             now_s=now,
             initialised=init,
@@ -967,3 +951,28 @@ class OnboardEstimator:
                 self._nis_sum / self.vision_accepted if self.vision_accepted else math.nan
             ),
         )
+
+    def health_bits(self, now_s: float | None = None) -> int:
+        """``health(now_s).bits`` without the report: for the telemetry path."""
+        cfg = self.config
+        now = self._t_imu if now_s is None else now_s
+        bits = HEALTH_IMU_OK if now - self._t_imu <= cfg.imu_timeout_s else 0
+        if not self.initialised:
+            return bits | HEALTH_DIVERGED
+        if now - self._t_vision <= cfg.vision_timeout_s:
+            bits |= HEALTH_VISION_OK
+        if now - self._t_flow <= cfg.flow_timeout_s:
+            bits |= HEALTH_FLOW_OK
+        if self._diverged(now):
+            bits |= HEALTH_DIVERGED
+        return bits
+
+    def _diverged(self, now_s: float) -> bool:
+        """Untrustworthy once initialised: non-finite, std too large, or rejecting too long."""
+        cfg = self.config
+        if not math.isfinite(float(self._f.sum())):  # a NaN or inf anywhere propagates
+            return True
+        var_x, var_y, var_vx, var_vy = self._f[_HORIZONTAL_VARIANCE_SLOTS].tolist()
+        if max(var_x, var_y) > cfg.max_pos_std_m**2 or max(var_vx, var_vy) > cfg.max_vel_std_mps**2:
+            return True
+        return self._reject_streak > 0 and now_s - self._reject_since >= cfg.reject_diverged_s

@@ -28,7 +28,15 @@ from firmware_model.geometry import (
     path_function,
     wrap_arc,
 )
-from firmware_model.slots import B_VALID, P_ETM_HORIZON, P_UMAX, P_WMAX, param_vector
+from firmware_model.slots import (
+    B_VALID,
+    P_ETM_HORIZON,
+    P_LANE,
+    P_SLOT,
+    P_UMAX,
+    P_WMAX,
+    param_vector,
+)
 from firmware_model.trigger import predict_arc
 from sitl.fc.endpoint import FlightControllerEndpoint
 from sitl.fleet_physics import FleetPhysics
@@ -119,28 +127,33 @@ class Fleet:
         true position and the true positions of its leader and neighbours.
         """
         for group_start in range(0, len(self.units), GROUP):
-            group = self.units[group_start : group_start + GROUP]
-            if any(u.vehicle.phase.name != "formation" for u in group):
+            group = [u.vehicle for u in self.units[group_start : group_start + GROUP]]
+            if any(v.phase.name != "formation" for v in group):
                 continue
-            for k, unit in enumerate(group[1:], start=1):
-                v = unit.vehicle
-                path = v.guidance.path if v.guidance.path is not None else self.truth_path
-                perimeter = path[PATH_PERIMETER]
-                arcs = [
-                    arc_coordinate(path, u.vehicle.body[V_X], u.vehicle.body[V_Y])[0] for u in group
-                ]
+            first_sysid = group[0].sysid
+            arcs_on: dict[bytes, list[float]] = {}  # path -> every member's true arc on it
+            for k, v in enumerate(group[1:], start=1):
                 start = self._formation_start.setdefault(v.sysid, now_s)
                 if now_s - start < self.metrics_after_s:
                     continue
                 g = v.guidance
-                gamma, _, _, gnorm = path_function(path, v.body[V_X], v.body[V_Y])
-                d = (gamma - g.param_values()["FORM_LANE"]) / gnorm
-                slot = g.param_values()["FORM_SLOT"]
+                path = g.path if g.path is not None else self.truth_path
+                key = path.tobytes()
+                arcs = arcs_on.get(key)
+                if arcs is None:
+                    arcs = [arc_coordinate(path, u.body[V_X], u.body[V_Y])[0] for u in group]
+                    arcs_on[key] = arcs
+                perimeter = path[PATH_PERIMETER]
+                x, y = v.body[V_X], v.body[V_Y]
+                gamma, _, _, gnorm = path_function(path, x, y)
+                d = (gamma - g.params[P_LANE]) / gnorm
+                slot = g.params[P_SLOT]
                 e_h = g.leader_weight * (wrap_arc(arcs[k] - arcs[0], perimeter) - slot)
                 for j, track in g.neighbours.items():
-                    other = j - group[0].vehicle.sysid
-                    j_slot = group[other].vehicle.guidance.param_values()["FORM_SLOT"]
-                    gap = wrap_arc(arcs[k] - arcs[other], perimeter) - (slot - j_slot)
+                    other = j - first_sysid
+                    gap = wrap_arc(arcs[k] - arcs[other], perimeter) - (
+                        slot - group[other].guidance.params[P_SLOT]
+                    )
                     e_h += track.weight * gap
                 acc = self.truth.setdefault(v.sysid, TruthAccumulator())
                 if acc.triggers_at_start < 0:
@@ -148,18 +161,14 @@ class Fleet:
                 acc.arc_sq += e_h * e_h
                 acc.max_path_m = max(acc.max_path_m, abs(d))
                 acc.max_arc_m = max(acc.max_arc_m, abs(e_h))
-                acc.max_nb_err_m = max(
-                    acc.max_nb_err_m,
-                    g.own_prediction_error(now_s, v.body[V_X], v.body[V_Y]),
-                )
+                acc.max_nb_err_m = max(acc.max_nb_err_m, g.own_prediction_error(now_s, x, y))
                 horizon_s = g.params[P_ETM_HORIZON]
                 for j, track in g.neighbours.items():
                     if track.broadcast[B_VALID]:
                         held_arc = predict_arc(
                             path, track.broadcast, now_s, track.predictor, horizon_s
                         )[0]
-                        true_arc = arcs[j - group[0].vehicle.sysid]
-                        held = abs(wrap_arc(held_arc - true_arc, perimeter))
+                        held = abs(wrap_arc(held_arc - arcs[j - first_sysid], perimeter))
                         acc.max_nb_held_err_m = max(acc.max_nb_held_err_m, held)
                 acc.commanded_path = path
                 acc.samples += 1
@@ -167,15 +176,15 @@ class Fleet:
 
     def sample_estimates(self, now_s: float) -> None:
         """Add one sample of each in-formation FC's position-estimate error (3D, truth)."""
+        del now_s  # the estimates are at the last IMU sample, the truth at this tick
+        errors = self.physics.estimate_errors_m()
         for unit in self.units:
             v = unit.vehicle
-            if v.phase.name != "formation":
-                continue
-            est = v.nav.estimate(now_s)
-            err = math.sqrt(
-                (est.x_m - v.body[V_X]) ** 2 + (est.y_m - v.body[V_Y]) ** 2 + (est.z_m - v.z_m) ** 2
-            )
-            self.estimates.setdefault(v.sysid, EstimateAccumulator()).add(err)
+            if v.phase.name == "formation":
+                acc = self.estimates.get(v.sysid)
+                if acc is None:
+                    acc = self.estimates[v.sysid] = EstimateAccumulator()
+                acc.add(errors[v.index])
 
     def estimate_metrics(self) -> list[dict]:
         """Per FC: RMS and max of its position-estimate error while in formation."""

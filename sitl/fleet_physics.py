@@ -11,10 +11,17 @@ one vehicle at a time in the unit tests of sensors and estimator.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
-from firmware_model.estimator import OnboardEstimator, flow_step_kernel, imu_step_kernel
+from firmware_model.estimator import (
+    ESTIMATE_POSITION_SLOTS,
+    OnboardEstimator,
+    flow_step_kernel,
+    imu_step_kernel,
+)
 from sitl.sensors import (
     NOISE_WIDTH,
     SO_AX,
@@ -37,6 +44,8 @@ from sitl.world import (
     V_SIZE,
     V_THETA,
     V_U,
+    V_X,
+    V_Y,
     ground_velocity,
     step_vehicle_to,
 )
@@ -143,6 +152,20 @@ def advance_fleet(
                 flow_out[i, 0] = FLOW_INADMISSIBLE
 
 
+@njit(cache=True)
+def estimate_errors(
+    est_f: np.ndarray, bodies: np.ndarray, z_m: np.ndarray, slots: np.ndarray
+) -> np.ndarray:
+    """|estimated - true position| of each vehicle (``slots``: x, y, z in a filter state)."""
+    out = np.empty(len(z_m))
+    for i in range(len(z_m)):
+        dx = est_f[i, slots[0]] - bodies[i, V_X]
+        dy = est_f[i, slots[1]] - bodies[i, V_Y]
+        dz = est_f[i, slots[2]] - z_m[i]
+        out[i] = math.sqrt(dx * dx + dy * dy + dz * dz)
+    return out
+
+
 class FleetPhysics:
     """Stacked state of every vehicle's body, altitude, sensors and estimator."""
 
@@ -204,6 +227,10 @@ class FleetPhysics:
                 est.flow_admissible(0, False, flows[i, 1], flows[i, 2])
             else:
                 est.record_flow(t_s, flows[i, 1], flows[i, 2], int(code))
+
+    def estimate_errors_m(self) -> list[float]:
+        """Every vehicle's 3D distance between its estimator's position and its true one."""
+        return estimate_errors(self.est_f, self.bodies, self.z_m, ESTIMATE_POSITION_SLOTS).tolist()
 
     def _refill(self) -> None:
         """The next block of draws, each vehicle's from its own generator (reproducible)."""

@@ -539,7 +539,7 @@ class Link:
         self._n_dup = 0
         self._n_reord = 0
         self._max_seq = -1
-        self._hist = [0] * _HIST_BINS
+        self._hist = np.zeros(_HIST_BINS, dtype=np.int64)
         self._lat_max = 0.0
 
     # ----------------------------------------------------------------- public API
@@ -848,20 +848,15 @@ class Link:
 
     def _percentiles_ms(self, qs: tuple[float, ...]) -> list[float]:
         """Latency percentiles from the histogram (bin geometric centres), ascending ``qs``."""
-        total = sum(self._hist)
-        out = [0.0] * len(qs)
+        cumulative = np.cumsum(self._hist)
+        total = int(cumulative[-1])
         if total == 0:
-            return out
-        j, acc = 0, 0
-        for k, c in enumerate(self._hist):
-            if not c:
-                continue
-            acc += c
-            while j < len(qs) and acc >= qs[j] * total:
-                out[j] = 0.0 if k == 0 else _HIST_FLOOR_S * _HIST_RATIO ** (k - 0.5) * 1e3
-                j += 1
-            if j == len(qs):
-                break
+            return [0.0] * len(qs)
+        first = int(np.flatnonzero(self._hist)[0])
+        out = []
+        for q in qs:  # the first bin whose cumulative count reaches q of the total
+            k = max(first, int(np.searchsorted(cumulative, q * total)))
+            out.append(0.0 if k == 0 else _HIST_FLOOR_S * _HIST_RATIO ** (k - 0.5) * 1e3)
         return out
 
 

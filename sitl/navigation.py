@@ -111,3 +111,7 @@ class Navigation:
 
     def health(self, now_s: float) -> EstimatorHealth:
         return self.estimator.health(now_s)
+
+    def health_bits(self, now_s: float) -> int:
+        """FORMATION_ESTIMATOR_HEALTH bits (``health(now_s).bits``, cheaper)."""
+        return self.estimator.health_bits(now_s)

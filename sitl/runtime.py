@@ -251,9 +251,12 @@ class Sitl:
             self._autostart(now)
         self._resolve(now)  # what the medium delivers in this tick
         phase = self.clock.ticks % ENDPOINT_EVERY
-        for index in range(phase, len(self.fleet.units), ENDPOINT_EVERY):  # spread the FCs
-            self._emit(index, self.fleet.units[index].endpoint.tick(now))
-            self._resolve(now)
+        units = self.fleet.units
+        for index in range(phase, len(units), ENDPOINT_EVERY):  # spread the FCs
+            packets = units[index].endpoint.tick(now)
+            if packets:  # (a zero-latency link delivers them within this tick)
+                self._emit(index, packets)
+                self._resolve(now)
         for reporter in self._reporters:
             if reporter.due(now):
                 stats = self.medium.stats(reporter.index)

@@ -15,6 +15,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from firmware_model.estimator import (
+    HEALTH_DIVERGED,
+    HEALTH_FLOW_OK,
+    HEALTH_IMU_OK,
+    HEALTH_VISION_OK,
+)
 from firmware_model.formation import Broadcast, FormationGuidance, GuidanceOutput
 from firmware_model.geometry import make_path
 from firmware_model.mavlink import dialect, mission_local_to_world
@@ -164,19 +170,22 @@ class SimulatedVehicle:
         )
 
     def sensor_health(self, now_s: float) -> SensorHealth:
-        h = self.nav.health(now_s)
+        bits = self.nav.health_bits(now_s)
+        imu_ok = bool(bits & HEALTH_IMU_OK)
+        vision_ok = bool(bits & HEALTH_VISION_OK)
+        position_ok = imu_ok and not bits & HEALTH_DIVERGED  # DIVERGED until initialised
         return SensorHealth(
-            imu=h.imu_ok,
-            flow=h.flow_ok or not self.airborne,
-            vision=h.vision_ok,
-            estimator_ok=h.position_ok and h.vision_ok,
+            imu=imu_ok,
+            flow=bool(bits & HEALTH_FLOW_OK) or not self.airborne,
+            vision=vision_ok,
+            estimator_ok=position_ok and vision_ok,
         )
 
     def formation_status(self, now_s: float) -> FormationStatusData | None:
         out = self.last_output
         if out is None:
             return None
-        bits = self.nav.health(now_s).bits
+        bits = self.nav.health_bits(now_s)
         est = self.nav.estimate(now_s)
         in_formation = self.phase.name == "formation"
         age_ms = (now_s - self.ellipse_time_s) * 1000.0

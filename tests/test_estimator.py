@@ -68,6 +68,7 @@ class Flight:
     t_init_s: float
     outcomes: list[tuple[float, VisionOutcome]] = field(default_factory=list)
     health: list[EstimatorHealth] = field(default_factory=list)
+    health_bits: list[int] = field(default_factory=list)  # health_bits() at the same times
     states: list[tuple[float, ...]] = field(default_factory=list)
 
     def window(self, t0_s: float, t1_s: float = math.inf) -> np.ndarray:
@@ -173,6 +174,7 @@ def fly(
                 flight.t_init_s = t
         if log_health:
             flight.health.append(est.health(t))
+            flight.health_bits.append(est.health_bits(t))
         if est.initialised and t <= imu_until_s:
             x, y, ze, vx, vy, _, yaw, _ = est.estimate()
             tvx, tvy = world.ground_velocity(vehicle, wx, wy)
@@ -359,6 +361,7 @@ def test_health_flags_follow_timeouts() -> None:
     def at(t: float) -> EstimatorHealth:
         return f.health[int(np.argmin(np.abs(times - t)))]
 
+    assert f.health_bits == [h.bits for h in f.health]  # the cheap path agrees throughout
     assert at(2.9).vision_ok and at(2.9).flow_ok and at(2.9).imu_ok
     assert at(2.9).bits == HEALTH_VISION_OK | HEALTH_FLOW_OK | HEALTH_IMU_OK
     last_fix = max(t for t, o in f.outcomes if o == VisionOutcome.ACCEPTED)
@@ -371,6 +374,8 @@ def test_health_flags_follow_timeouts() -> None:
     assert f.est.health(f.est.time_s + 0.01).imu_ok
     assert not f.est.health(f.est.time_s + cfg.imu_timeout_s + 0.01).imu_ok
     assert not f.est.health(f.est.time_s + 1.0).flow_ok
+    late = f.est.time_s + cfg.imu_timeout_s + 0.01
+    assert f.est.health_bits(late) == f.est.health(late).bits
 
 
 def test_flow_invalid_below_min_height() -> None:
@@ -392,6 +397,7 @@ def test_diverged_without_any_aiding() -> None:
         log_health=True,
     )
     # (while converging from the first fix without flow the velocity std is large: diverged)
+    assert f.health_bits == [h.bits for h in f.health]  # the cheap path agrees, diverged too
     assert not any(h.diverged for h in f.health if 1.0 < h.now_s < 2.5)
     first = next(h.now_s for h in f.health if h.diverged and h.now_s > 1.0)
     assert 2.5 < first < 8.0

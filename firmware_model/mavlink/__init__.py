@@ -12,6 +12,8 @@ the same functions apply to both) and headings. They accept floats or numpy arra
 
 from __future__ import annotations
 
+import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +25,7 @@ __all__ = [
     "DatagramFaults",
     "parse_datagram",
     "reset_parser",
+    "whole_v2_frames",
     "dialect",
     "heading_world_to_yaw_ned",
     "make_mav",
@@ -60,14 +63,25 @@ def make_mav(srcSystem: int, srcComponent: int, *, robust_parsing: bool = True) 
     return mav
 
 
+_SCALARS = (float, int, np.floating, np.integer)  # the telemetry path's fast case
+
+
 def _wrap(angle):
     """Wrap to (-pi, pi]: ``atan2(sin a, cos a)``."""
+    if isinstance(angle, _SCALARS):
+        return math.atan2(math.sin(angle), math.cos(angle))
     result = np.arctan2(np.sin(angle), np.cos(angle))
     return float(result) if np.ndim(result) == 0 else result
 
 
 def _out(value):
+    if isinstance(value, _SCALARS):
+        return float(value)
     return float(value) if np.ndim(value) == 0 else np.asarray(value)
+
+
+def _negated(value):
+    return -float(value) if isinstance(value, _SCALARS) else _out(-np.asarray(value))
 
 
 def world_to_ned(x_east, y_north, z_up):
@@ -75,12 +89,12 @@ def world_to_ned(x_east, y_north, z_up):
 
     Positions and velocities alike (e.g. LOCAL_POSITION_NED x, y, z and vx, vy, vz).
     """
-    return _out(y_north), _out(x_east), _out(-np.asarray(z_up))
+    return _out(y_north), _out(x_east), _negated(z_up)
 
 
 def ned_to_world(north, east, down):
     """MAVLink local NED ``(north, east, down)`` -> world ``(x_east, y_north, z_up)``."""
-    return _out(east), _out(north), _out(-np.asarray(down))
+    return _out(east), _out(north), _negated(down)
 
 
 def heading_world_to_yaw_ned(theta):
@@ -88,11 +102,15 @@ def heading_world_to_yaw_ned(theta):
 
     Rates convert with a sign flip only: ``yawspeed_ned = -theta_dot``.
     """
+    if isinstance(theta, _SCALARS):
+        return _wrap(math.pi / 2 - float(theta))
     return _wrap(np.pi / 2 - np.asarray(theta, dtype=float))
 
 
 def yaw_ned_to_heading_world(yaw):
     """NED yaw (clockwise from north) -> world heading (CCW from east): ``wrap(pi/2 - yaw)``."""
+    if isinstance(yaw, _SCALARS):
+        return _wrap(math.pi / 2 - float(yaw))
     return _wrap(np.pi / 2 - np.asarray(yaw, dtype=float))
 
 
@@ -137,7 +155,12 @@ def parse_datagram(
     """Decode one datagram with a peer's parser; bad and unknown packets are counted, not kept.
 
     Never raises: a datagram pymavlink refuses counts as malformed and resets the parser.
+    A datagram of whole unsigned MAVLink 2 packets (what every MAVLink tool sends over UDP)
+    takes a fast path with the same result; anything else goes through pymavlink's parser.
     """
+    frames = whole_v2_frames(data)
+    if frames is not None:
+        return _decode_v2_frames(mav, frames)
     faults = DatagramFaults()
     try:
         parsed = mav.parse_buffer(bytes(data)) or []
@@ -160,4 +183,75 @@ def parse_datagram(
             faults.unknown_ids += 1
         else:
             good.append(msg)
+    return good, faults
+
+
+_V2_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, id
+_V2_OVERHEAD = 12  # 10 header bytes + 2 CRC bytes (unsigned)
+_crc16 = dialect.mcrf4xx  # fastcrc's CRC-16/MCRF4XX (pymavlink's x25crc), or None
+
+
+def whole_v2_frames(data: bytes) -> list[bytes] | None:
+    """The packets of a datagram made only of whole unsigned MAVLink 2 packets, else None."""
+    if _crc16 is None:
+        return None
+    frames = []
+    pos, end = 0, len(data)
+    while pos < end:
+        if data[pos] != 0xFD or pos + _V2_OVERHEAD > end or data[pos + 2] != 0:
+            return None  # MAVLink 1, garbage, signed or unknown flags, a truncated header
+        stop = pos + _V2_OVERHEAD + data[pos + 1]
+        if stop > end:
+            return None  # truncated
+        frames.append(data[pos:stop])
+        pos = stop
+    return frames
+
+
+def _plain_layout(msgtype: type) -> bool:
+    """No arrays and no char fields: the payload unpacks straight into the fields."""
+    return all(n == 1 for n in msgtype.lengths) and not set(msgtype.native_format) & set(b"cs")
+
+
+_PLAIN = {msg_id: _plain_layout(t) for msg_id, t in dialect.mavlink_map.items()}
+
+
+def _decode_v2_frames(
+    mav: dialect.MAVLink, frames: list[bytes]
+) -> tuple[list[dialect.MAVLink_message], DatagramFaults]:
+    """pymavlink's decode of whole unsigned MAVLink 2 packets, without its byte-wise parser."""
+    faults = DatagramFaults()
+    good = []
+    for frame in frames:
+        _, length, _, compat, seq, system, component, id_low, id_high = _V2_HEADER.unpack_from(
+            frame
+        )
+        msg_id = id_low | id_high << 16
+        mav.total_packets_received += 1
+        msgtype = dialect.mavlink_map.get(msg_id)
+        if msgtype is None:
+            faults.unknown_ids += 1
+            continue
+        crc = frame[-2] | frame[-1] << 8
+        if _crc16(bytes(frame[1:-2]) + bytes((msgtype.crc_extra,)), 0xFFFF) != crc:
+            faults.crc_errors += 1
+            mav.total_receive_errors += 1
+            continue
+        if not _PLAIN[msg_id]:
+            try:
+                good.append(mav.decode(bytearray(frame)))
+            except dialect.MAVError:
+                faults.malformed += 1
+            continue
+        payload = frame[10:-2]
+        size = msgtype.unpacker.size
+        if length < size:
+            payload = payload + bytes(size - length)  # MAVLink 2 trims trailing zeros
+        values = msgtype.unpacker.unpack(payload[:size])
+        msg = msgtype(*[values[i] for i in msgtype.orders])
+        msg._msgbuf = bytearray(frame)
+        msg._payload = frame[6:-2]
+        msg._crc = crc
+        msg._header = dialect.MAVLink_header(msg_id, 0, compat, length, seq, system, component)
+        good.append(msg)
     return good, faults
