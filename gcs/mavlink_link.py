@@ -15,7 +15,7 @@ import socket
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from firmware_model.mavlink import dialect, make_mav
+from firmware_model.mavlink import dialect, encode, make_mav
 
 Address = tuple[str, int]
 Msg = dialect.MAVLink_message
@@ -94,7 +94,7 @@ class MavlinkLink:
 
     def encode(self, msg: Msg) -> bytes:
         """Pack one message as the GCS (advances the link's sequence number)."""
-        packet = msg.pack(self.mav)
+        packet = encode(msg, self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         return packet
 

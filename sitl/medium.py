@@ -52,7 +52,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from firmware_model.mavlink import dialect, make_mav
+from firmware_model.mavlink import dialect, encode, make_mav
 from sitl.link_model import Channel, Direction, Link, LinkProfile, LinkStats, duplex_links
 
 __all__ = [
@@ -476,6 +476,6 @@ class BridgeReporter:
                 _nan_if_empty(st.latency_p99_ms, delivered),
                 st.loss_rate,
             )
-            out.append(msg.pack(self._mav))
+            out.append(encode(msg, self._mav))
             self._mav.seq = (self._mav.seq + 1) % 256
         return out

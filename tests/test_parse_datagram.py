@@ -1,8 +1,9 @@
-"""parse_datagram's fast path (whole unsigned MAVLink 2 packets) against pymavlink's parser.
+"""The fast MAVLink paths against pymavlink's own: parse_datagram and encode.
 
 Every message type of the dialect is packed with random field values, alone and batched
-several to a datagram; the fast path must give exactly what pymavlink's byte-wise parser
-gives: the same types, field values, headers, payload and CRC, and the same fault counts.
+several to a datagram; the fast parse must give exactly what pymavlink's byte-wise parser
+gives (the same types, field values, headers, payload and CRC, and the same fault counts),
+and ``encode`` exactly the bytes of ``msg.pack``.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import random
 
 import pytest
 
-from firmware_model.mavlink import dialect, make_mav, parse_datagram, whole_v2_frames
+from firmware_model.mavlink import dialect, encode, make_mav, parse_datagram, whole_v2_frames
 
 _FORMAT_RANGES = {
     "b": (-128, 127), "B": (0, 255), "h": (-32768, 32767), "H": (0, 65535),
@@ -76,6 +77,26 @@ def test_fast_path_decodes_every_message_like_pymavlink(msg_id: int, msgtype: ty
         slow, _ = _slow(data)
         assert faults.bad == 0 and faults.unknown_ids == 0
         _same(fast, slow)
+
+
+@pytest.mark.parametrize("msg_id,msgtype", MESSAGE_TYPES, ids=[t.msgname for _, t in MESSAGE_TYPES])
+def test_encode_gives_the_bytes_of_pack(msg_id: int, msgtype: type) -> None:
+    rng = random.Random(msg_id + 1)
+    for seq in (0, 77, 255):
+        sender = make_mav(rng.randint(1, 255), rng.randint(0, 255))
+        sender.seq = seq
+        msg = _random_message(msgtype, rng)
+        assert encode(msg, sender) == msg.pack(sender)
+        assert sender.seq == seq  # like pack, encode leaves the sequence to the caller
+
+
+def test_encode_falls_back_to_pack_when_signing() -> None:
+    sender = make_mav(1, 1)
+    sender.signing.secret_key = bytes(32)
+    sender.signing.sign_outgoing = True
+    msg = dialect.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)
+    packet = encode(msg, sender)
+    assert packet[2] & dialect.MAVLINK_IFLAG_SIGNED and len(packet) == 12 + packet[1] + 13
 
 
 def test_batched_datagram_and_faults_match_the_general_parser() -> None:

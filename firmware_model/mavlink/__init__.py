@@ -27,6 +27,7 @@ __all__ = [
     "reset_parser",
     "whole_v2_frames",
     "dialect",
+    "encode",
     "heading_world_to_yaw_ned",
     "make_mav",
     "mission_local_to_world",
@@ -255,3 +256,25 @@ def _decode_v2_frames(
         msg._header = dialect.MAVLink_header(msg_id, 0, compat, length, seq, system, component)
         good.append(msg)
     return good, faults
+
+
+def encode(msg: dialect.MAVLink_message, mav: dialect.MAVLink) -> bytes:
+    """``msg.pack(mav)`` (MAVLink 2, as ``mav``'s sender and sequence), the same bytes faster.
+
+    Messages without arrays or char fields are packed here; any other message, or a ``mav``
+    that signs, goes through pymavlink's own ``pack``. Like ``pack``, this does not advance
+    ``mav.seq``; unlike it, it leaves the message's cached header and buffer as they were
+    (``get_msgbuf`` of a message is for messages that were parsed or ``pack``-ed).
+    """
+    msg_id = msg.get_msgId()  # (not msg.id: some messages have a field of that name)
+    if _crc16 is None or not _PLAIN.get(msg_id, False) or mav.signing.sign_outgoing:
+        return msg.pack(mav)
+    full = msg.unpacker.pack(*[getattr(msg, name) for name in msg.ordered_fieldnames])
+    payload = full.rstrip(b"\0") or full[:1]  # MAVLink 2 trims trailing zeros (keeps one)
+    header = _V2_HEADER.pack(
+        0xFD, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+        msg_id & 0xFFFF, msg_id >> 16,
+    )  # fmt: skip
+    body = header + payload
+    crc = _crc16(body[1:] + bytes((msg.crc_extra,)), 0xFFFF)
+    return body + crc.to_bytes(2, "little")

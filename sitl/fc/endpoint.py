@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Protocol
 
 from firmware_model import modes
-from firmware_model.mavlink import dialect, make_mav, parse_datagram
+from firmware_model.mavlink import dialect, encode, make_mav, parse_datagram
 from firmware_model.mission import MissionItem
 from firmware_model.modes import Behaviour, FailsafeAction, FormationMode
 from sitl.fc import telemetry as tm
@@ -391,7 +391,7 @@ class FlightControllerEndpoint:
     def _encode(self, messages: Sequence[Msg]) -> list[bytes]:
         packets = []
         for msg in messages:
-            packets.append(msg.pack(self._mav))
+            packets.append(encode(msg, self._mav))
             self._mav.seq = (self._mav.seq + 1) % 256
         self.stats.messages_out += len(packets)
         return packets
