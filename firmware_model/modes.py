@@ -257,6 +257,40 @@ def _failsafe_causes(state: ModeState, config: ModeConfig, now_s: float) -> list
     return causes
 
 
+_QUIET_MARGIN_S = 1e-6  # quiet_until_s stays this far clear of a timeout's rounding
+
+
+def quiet_until_s(state: ModeState, config: ModeConfig, now_s: float) -> float:
+    """A time before which a Tick leaves ``state`` unchanged, whatever it observes.
+
+    Lets a caller skip Ticks (valid while the state and the config stay the same objects).
+    Only the time-driven transitions can be foreseen: the end of BOOT and the failsafe
+    timeouts; the altitude- and touchdown-driven ones (TAKEOFF, LAND, a landing FAILSAFE)
+    need every Tick, so those give -inf. inf: no Tick can change the state.
+    """
+    mode = state.mode
+    if mode is FormationMode.BOOT:
+        return state.boot_s + config.boot_time_s - _QUIET_MARGIN_S
+    landing = mode is FormationMode.LAND or (
+        mode is FormationMode.FAILSAFE and state.failsafe_action is FailsafeAction.LAND
+    )
+    if mode is FormationMode.TAKEOFF or landing:
+        return -math.inf
+    if mode is FormationMode.FAILSAFE:
+        if state.failsafe_action is not FailsafeAction.CONTINUE:
+            return math.inf
+        # CONTINUE resumes once no cause holds; a cause that holds keeps holding until an
+        # event (a new state) refreshes its time stamp.
+        return math.inf if _failsafe_causes(state, config, now_s) else -math.inf
+    until = math.inf
+    if mode is FormationMode.FORMATION and config.ellipse_timeout_s > 0:
+        until = max(state.last_ellipse_s, state.entered_s) + config.ellipse_timeout_s
+    if mode in AIRBORNE_MODES and config.gcs_timeout_s > 0:
+        gcs = max(state.last_gcs_s, state.entered_s) + config.gcs_timeout_s
+        until = min(until, gcs)
+    return until - _QUIET_MARGIN_S
+
+
 def _ready_for(state: ModeState, target: FormationMode, config: ModeConfig, now_s: float) -> str:
     """Empty when leaving FAILSAFE for ``target`` is allowed, else the reason."""
     if state.mode is not FormationMode.FAILSAFE or target is FormationMode.LAND:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -31,9 +31,8 @@ INTERNAL_VISION_RATE_HZ = 40.0
 INTERNAL_VISION_LATENCY_S = 0.010
 
 
-@dataclass(frozen=True)
-class NavEstimate:
-    """The FC's own state estimate, world frame."""
+class NavEstimate(NamedTuple):
+    """The FC's own state estimate, world frame (a tuple: cheap to make at 100 Hz per FC)."""
 
     x_m: float
     y_m: float
@@ -106,8 +105,7 @@ class Navigation:
 
     def estimate(self, now_s: float) -> NavEstimate:
         del now_s  # the estimate is at the last IMU sample (<= one tick old)
-        x, y, z, vx, vy, vz, yaw, rate = self.estimator.estimate()
-        return NavEstimate(x, y, z, vx, vy, vz, yaw, rate)
+        return NavEstimate._make(self.estimator.estimate())
 
     def health(self, now_s: float) -> EstimatorHealth:
         return self.estimator.health(now_s)

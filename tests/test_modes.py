@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 from hypothesis import given, settings
@@ -288,3 +289,65 @@ def test_invariants_under_random_event_sequences(steps) -> None:
         if not state.airborne:
             assert modes.landed_state(state) is LandedState.ON_GROUND
         assert math.isfinite(state.entered_s)
+
+
+# ---------------------------------------------------------------- quiet_until_s
+
+stamps = st.one_of(st.just(-math.inf), st.floats(min_value=0.0, max_value=100.0))
+
+
+@st.composite
+def any_state(draw) -> modes.ModeState:
+    return modes.ModeState(
+        mode=draw(st.sampled_from(list(FormationMode))),
+        entered_s=draw(st.floats(min_value=0.0, max_value=100.0)),
+        boot_s=draw(st.floats(min_value=0.0, max_value=10.0)),
+        takeoff_alt_m=draw(st.floats(min_value=0.5, max_value=3.0)),
+        failsafe_action=draw(st.sampled_from(list(FailsafeAction))),
+        resume_mode=draw(st.sampled_from([FormationMode.FORMATION, FormationMode.HOLD])),
+        last_ellipse_s=draw(stamps),
+        last_gcs_s=draw(stamps),
+        landed_since_s=draw(st.one_of(st.none(), st.floats(min_value=0.0, max_value=100.0))),
+    )
+
+
+@given(
+    state=any_state(),
+    ellipse_timeout=st.sampled_from([0.0, 0.3, 1.0, 2.5]),
+    gcs_timeout=st.sampled_from([0.0, 1.0, 5.0]),
+    now=st.floats(min_value=0.0, max_value=120.0),
+    later=st.floats(min_value=0.0, max_value=30.0),
+    altitude=st.floats(min_value=-0.1, max_value=4.0),
+    landed=st.booleans(),
+)
+@settings(max_examples=600, deadline=None)
+def test_no_tick_before_quiet_until_changes_the_state(
+    state, ellipse_timeout, gcs_timeout, now, later, altitude, landed
+) -> None:
+    """The FC skips mode Ticks before quiet_until_s: any Tick then must be a no-op."""
+    config = ModeConfig(ellipse_timeout_s=ellipse_timeout, gcs_timeout_s=gcs_timeout)
+    quiet = modes.quiet_until_s(state, config, now)
+    tick = Tick(altitude_m=altitude, landed=landed)
+    near_the_end = quiet - later / 10.0  # just before the promised end, where errors show
+    for t in (now + later, near_the_end) if math.isfinite(quiet) else (now + later,):
+        if now <= t < quiet:
+            assert transition(state, tick, config, t).state == state
+
+
+def test_quiet_until_is_the_failsafe_timeout_in_formation() -> None:
+    config = ModeConfig(ellipse_timeout_s=1.0, gcs_timeout_s=5.0)
+    state = modes.ModeState(
+        mode=FormationMode.FORMATION, entered_s=10.0, last_ellipse_s=20.0, last_gcs_s=19.0
+    )
+    quiet = modes.quiet_until_s(state, config, 20.0)
+    assert quiet == pytest.approx(21.0, abs=1e-5)  # the ellipse timeout comes first
+    tick = Tick(altitude_m=1.5, landed=False)
+    assert transition(state, tick, config, 21.01).state.mode is FormationMode.FAILSAFE
+    assert modes.quiet_until_s(state, replace(config, ellipse_timeout_s=0.0), 20.0) == (
+        pytest.approx(24.0, abs=1e-5)  # only the GCS heartbeat timeout is left
+    )
+    for mode in (FormationMode.TAKEOFF, FormationMode.LAND):  # altitude decides: every Tick
+        assert modes.quiet_until_s(replace(state, mode=mode), config, 20.0) == -math.inf
+    assert modes.quiet_until_s(replace(state, mode=FormationMode.STANDBY), config, 20.0) == (
+        math.inf
+    )

@@ -295,6 +295,8 @@ class FlightControllerEndpoint:
         self._fc_commands = FcCommands(self)
         self.commands = CommandService(self._fc_commands.table())
         self._mode = modes.initial_state(now_s)
+        self._quiet_for: tuple[modes.ModeState | None, modes.ModeConfig | None] = (None, None)
+        self._quiet_until_s = 0.0  # ticks before this cannot change _quiet_for's state
         self._next_mode_check_s = now_s
         self._now_s = now_s
         self._home = self.vehicle.state(now_s).position_m
@@ -547,6 +549,13 @@ class FlightControllerEndpoint:
         if now_s < self._next_mode_check_s:
             return []
         self._next_mode_check_s = now_s + MODE_CHECK_PERIOD_S
+        state, config = self._mode, self._mode_config
+        judged_state, judged_config = self._quiet_for
+        if state is not judged_state or config is not judged_config:  # changed: ask again
+            self._quiet_for = (state, config)
+            self._quiet_until_s = modes.quiet_until_s(state, config, now_s)
+        if now_s < self._quiet_until_s:
+            return []  # no Tick can change the mode yet (time-driven transitions only)
         vehicle = self.vehicle.state(now_s)
         event = modes.Tick(altitude_m=vehicle.position_m[2], landed=vehicle.landed)
         old = self._mode
