@@ -23,7 +23,9 @@ import threading
 import time
 from pathlib import Path
 
-from firmware_model.mavlink import dialect, make_mav
+from firmware_model.mavlink import dialect, encode, make_mav
+from sitl.medium import split_frames
+from sitl.runtime import message_id
 
 
 def _cpu_s(pid: int) -> float:
@@ -35,8 +37,38 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def uplink(vehicles: int, speed: float, stop: threading.Event) -> None:
-    """The ground station's share: heartbeat and the lab ellipse to every FC at 20 Hz (sim)."""
+ATTITUDE_ID = dialect.MAVLINK_MSG_ID_ATTITUDE
+CYCLE_S = 0.05  # the ground station's cycle: 20 Hz of simulated time
+
+
+class SimTimeWatch:
+    """The SITL's simulated time as the ground station sees it: the newest ATTITUDE
+    time_boot_ms of any FC (FCs boot at t = 0). Lets the benchmark's GCS pace itself on
+    simulated time, as the real one does (on the mocap frames), so a SITL that runs slower
+    than asked is not sent more ellipses per simulated second."""
+
+    def __init__(self) -> None:
+        self.sim_s = 0.0
+        self.changed = threading.Condition()
+
+    def saw_datagram(self, data: bytes) -> None:
+        for frame in split_frames(data):
+            if len(frame) >= 14 and frame[0] == 0xFD and message_id(frame) == ATTITUDE_ID:
+                t = int.from_bytes(frame[10:14], "little") / 1000.0
+                if t > self.sim_s:
+                    with self.changed:
+                        self.sim_s = t
+                        self.changed.notify_all()
+
+    def wait_past(self, t_s: float, stop: threading.Event) -> None:
+        with self.changed:
+            while self.sim_s < t_s and not stop.is_set():
+                self.changed.wait(timeout=0.05)
+
+
+def uplink(vehicles: int, clock: SimTimeWatch, stop: threading.Event) -> None:
+    """The ground station's share: the lab ellipse to every FC at 20 Hz and a heartbeat at
+    1 Hz, both of simulated time."""
     mav = make_mav(255, 190)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     seq = 0
@@ -47,11 +79,11 @@ def uplink(vehicles: int, speed: float, stop: threading.Event) -> None:
             ellipse = dialect.MAVLink_formation_ellipse_message(
                 0, seq, sysid, 1, 0.0, 0.0, 1.0, 3.0, 2.0, 0.0, 0.0, 6.28, 0, 1
             )
-            sock.sendto(ellipse.pack(mav), ("127.0.0.1", port))
-            if seq % 20 == 0:
+            sock.sendto(encode(ellipse, mav), ("127.0.0.1", port))
+            if seq % 20 == 1:
                 hb = dialect.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)
-                sock.sendto(hb.pack(mav), ("127.0.0.1", port))
-        time.sleep(0.05 / speed)
+                sock.sendto(encode(hb, mav), ("127.0.0.1", port))
+        clock.wait_past(seq * CYCLE_S, stop)
     sock.close()
 
 
@@ -66,17 +98,18 @@ def run_case(vehicles: int, speed: float, sim_s: float, vicon: bool = False) -> 
     gcs_port = sink.getsockname()[1]
     received = [0]
     stop = threading.Event()
+    clock = SimTimeWatch()
 
     def drain() -> None:
         while not stop.is_set():
             try:
-                sink.recv(65535)
+                clock.saw_datagram(sink.recv(65535))
                 received[0] += 1
             except TimeoutError:
                 pass
 
     threading.Thread(target=drain, daemon=True).start()
-    threading.Thread(target=uplink, args=(vehicles, speed, stop), daemon=True).start()
+    threading.Thread(target=uplink, args=(vehicles, clock, stop), daemon=True).start()
     metrics = tmp / "m.json"
     cmd = [
         sys.executable, "-m", "formation_cli.main", "sitl", "--scenario", "lab",
@@ -107,6 +140,7 @@ def run_case(vehicles: int, speed: float, sim_s: float, vicon: bool = False) -> 
         "ticks": report["deadlines"]["ticks"],
         "missed": report["deadlines"]["missed"],
         "max_late_ms": 1000 * report["deadlines"]["max_late_s"],
+        "achieved": report["deadlines"]["achieved_speed"],
         "telemetry_per_vehicle_hz": received[0] / wall / vehicles,
         "flying": sum(r["samples"] > 0 for r in report["followers"]),
     }
@@ -121,21 +155,22 @@ def _free_udp_port() -> int:
 def _row(r: dict) -> str:
     return (
         f"| {r['vehicles']} | {r['speed']:g}x | {100 * r['cpu_share']:.1f} % | {r['ticks']} | "
-        f"{r['missed']} | {r['max_late_ms']:.1f} ms | {r['telemetry_per_vehicle_hz']:.0f} | "
-        f"{r['flying']} |"
+        f"{r['missed']} | {r['max_late_ms']:.1f} ms | {r['achieved']:.2f}x | "
+        f"{r['telemetry_per_vehicle_hz']:.0f} | {r['flying']} |"
     )
 
 
 HEADER = (
-    "| FCs | speed | CPU (one core) | ticks | missed | worst late | datagrams/s per FC "
-    "| followers in formation |\n|---:|---:|---:|---:|---:|---:|---:|---:|"
+    "| FCs | speed | CPU (one core) | ticks | missed | worst late | achieved "
+    "| datagrams/s per FC | followers in formation |\n"
+    "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
 )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("case", choices=("cpu", "speed", "fleet"))
-    parser.add_argument("--seconds", type=float, default=30.0, help="simulated seconds per run")
+    parser.add_argument("--seconds", type=float, default=40.0, help="simulated seconds per run")
     args = parser.parse_args()
     print(f"machine: {os.cpu_count()} cores; scenario lab; formation flying from t = 2 s")
     print(HEADER)
@@ -143,8 +178,8 @@ def main() -> None:
         print(_row(run_case(5, 1.0, args.seconds)))
         print(_row({**run_case(5, 1.0, args.seconds, vicon=True), "vehicles": "5 + Vicon"}))
     elif args.case == "speed":
-        for speed in (10, 20, 25, 30, 35, 40):
-            r = run_case(5, speed, max(args.seconds, 10 * speed / 10))
+        for speed in (10, 12, 14, 16, 20, 30, 40):
+            r = run_case(5, speed, args.seconds)
             print(_row(r), flush=True)
     else:
         for vehicles in (25, 50, 100, 125, 150):

@@ -29,6 +29,7 @@ from firmware_model.geometry import (
     wrap_arc,
 )
 from firmware_model.slots import (
+    B_SIZE,
     B_VALID,
     P_ETM_HORIZON,
     P_LANE,
@@ -37,7 +38,7 @@ from firmware_model.slots import (
     P_WMAX,
     param_vector,
 )
-from firmware_model.trigger import predict_arc
+from firmware_model.trigger import predict, predict_arc
 from sitl.fc.endpoint import FlightControllerEndpoint
 from sitl.fleet_physics import FleetPhysics
 from sitl.navigation import Navigation
@@ -340,5 +341,15 @@ def warm_up_compiled_code(scenario: Scenario) -> None:
             est = vehicle.nav.estimate(0.0)
             vehicle.guidance.start(0.0, est.x_m, est.y_m)
             vehicle.phase.name = "formation"
+        fleet.metrics_after_s = 0.0  # the truth metrics' kernels too
         for k in range(1, 9):
             fleet.advance(k * 0.005, 0.005)
+    # What only later ticks reach: a neighbour's and one's own broadcast predicted, the
+    # metrics' arc and path functions (a first use would stall a tick by 5-10 ms).
+    broadcast = np.zeros(B_SIZE)
+    broadcast[B_VALID] = 1.0
+    for predictor in (0, 1):
+        predict(broadcast, 0.01, predictor)
+        predict_arc(fleet.truth_path, broadcast, 0.01, predictor, 1.0)
+    path_function(fleet.truth_path, 0.0, 0.0)
+    wrap_arc(0.1, 10.0)
