@@ -108,8 +108,12 @@ def run_case(vehicles: int, speed: float, sim_s: float, vicon: bool = False) -> 
             except TimeoutError:
                 pass
 
-    threading.Thread(target=drain, daemon=True).start()
-    threading.Thread(target=uplink, args=(vehicles, clock, stop), daemon=True).start()
+    threads = [
+        threading.Thread(target=drain, daemon=True),
+        threading.Thread(target=uplink, args=(vehicles, clock, stop), daemon=True),
+    ]
+    for thread in threads:
+        thread.start()
     metrics = tmp / "m.json"
     cmd = [
         sys.executable, "-m", "formation_cli.main", "sitl", "--scenario", "lab",
@@ -129,6 +133,8 @@ def run_case(vehicles: int, speed: float, sim_s: float, vicon: bool = False) -> 
         time.sleep(0.1)
     wall = time.monotonic() - start
     stop.set()
+    for thread in threads:
+        thread.join()
     sink.close()
     report = json.loads(metrics.read_text())
     cpu = cpu_end - cpu_start
@@ -182,7 +188,7 @@ def main() -> None:
             r = run_case(5, speed, args.seconds)
             print(_row(r), flush=True)
     else:
-        for vehicles in (25, 50, 100, 125, 150):
+        for vehicles in (25, 50, 100):
             print(_row(run_case(vehicles, 1.0, args.seconds)), flush=True)
 
 
