@@ -292,13 +292,20 @@ class Sitl:
                     log.warning("autostart FC %d: %s", fc.sysid, outcome.reason)
 
     def run(self) -> None:
-        """Run until ``stop_event`` is set or the configured duration has elapsed."""
+        """Run until ``stop_event`` is set or the configured duration has elapsed.
+
+        With the ticks that are due the loop also runs the next one, up to one tick period
+        early: at 1x this halves the wake-ups (in a VM a wake-up costs about 0.1 ms of CPU
+        and leaves the caches cold), and no tick runs later than it would have.
+        """
         duration = self.config.duration_s
+        clock = self.clock
         while not self.stop_event.is_set():
-            self._receive(min(self.clock.seconds_until_next(), 0.02))
-            for _ in range(min(self.clock.due_ticks(), MAX_TICKS_PER_RECEIVE)):
+            self._receive(min(clock.seconds_until_next(), 0.02))
+            due = min(clock.due_ticks(), MAX_TICKS_PER_RECEIVE)
+            for _ in range(due + 1 if due else 0):
                 self.step()
-                if duration is not None and self.clock.now_s >= duration:
+                if duration is not None and clock.now_s >= duration:
                     self.stop_event.set()
                     break
 
