@@ -31,6 +31,8 @@ class DeadlineStats:
     max_late_s: float = 0.0
     slipped_s: float = 0.0
     """Wall seconds the clock gave up because the loop was more than max_lag_s behind."""
+    max_early_s: float = 0.0
+    """The most wall time a tick ran before its deadline (the loop runs one tick ahead)."""
 
 
 class SimClock:
@@ -92,6 +94,8 @@ class SimClock:
         stats.ticks += 1
         if late > stats.max_late_s:
             stats.max_late_s = late
+        elif -late > stats.max_early_s:
+            stats.max_early_s = -late
         if late > self.miss_budget_s:
             stats.missed += 1
         return self.now_s

@@ -340,6 +340,7 @@ class Sitl:
                 "missed": stats.missed,
                 "max_late_s": stats.max_late_s,
                 "slipped_s": stats.slipped_s,
+                "max_early_s": stats.max_early_s,
                 "achieved_speed": self.clock.achieved_speed,
             },
             "followers": self._follower_rows(0),

@@ -32,6 +32,15 @@ def test_ticks_are_due_at_the_speed_factor() -> None:
     assert clock.achieved_speed == pytest.approx(0.105 / 0.0106)
 
 
+def test_an_early_tick_is_recorded() -> None:
+    wall = FakeWall()
+    clock = SimClock(0.005, wall=wall)
+    wall.t += 0.002  # tick 1 is due at +5 ms: it runs 3 ms early
+    clock.advance()
+    assert clock.deadlines.max_early_s == pytest.approx(0.003)
+    assert clock.deadlines.max_late_s == 0.0 and clock.deadlines.missed == 0
+
+
 def test_a_late_tick_is_a_missed_deadline() -> None:
     wall = FakeWall()
     clock = SimClock(0.005, wall=wall, miss_budget_s=0.010)
