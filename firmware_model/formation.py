@@ -210,6 +210,16 @@ class FormationGuidance:
         self.started = False
 
     @property
+    def neighbour_broadcasts(self) -> np.ndarray:
+        """The last broadcast held of each neighbour (rows: ``NeighbourTrack.index``)."""
+        return self._nb_bc
+
+    @property
+    def neighbour_predictors(self) -> np.ndarray:
+        """The predictor each neighbour's last broadcast asked for (same rows)."""
+        return self._nb_pred
+
+    @property
     def is_leader(self) -> bool:
         return self.sysid == self.leader_sysid
 

@@ -21,29 +21,26 @@ from firmware_model.geometry import (
     PATH_B,
     PATH_CX,
     PATH_CY,
-    PATH_PERIMETER,
     PATH_PHI,
     arc_coordinate,
     make_path,
-    path_function,
     wrap_arc,
 )
 from firmware_model.slots import (
     B_SIZE,
     B_VALID,
-    P_ETM_HORIZON,
-    P_LANE,
     P_SLOT,
     P_UMAX,
     P_WMAX,
     param_vector,
 )
-from firmware_model.trigger import predict, predict_arc
+from firmware_model.trigger import predict
 from sitl.fc.endpoint import FlightControllerEndpoint
 from sitl.fleet_physics import FleetPhysics
 from sitl.navigation import Navigation
 from sitl.scenario import Scenario
 from sitl.sensors import SensorConfig, sensor_config_vector
+from sitl.truth_kernel import follower_truth_sample
 from sitl.vehicle import SimulatedVehicle
 from sitl.world import V_X, V_Y, limit_vector, wind_vector
 
@@ -110,6 +107,7 @@ class Fleet:
     estimates: dict[int, EstimateAccumulator] = field(default_factory=dict)
     _formation_start: dict[int, float] = field(default_factory=dict)
     _next_metrics_s: float = 0.0
+    _layouts: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
 
     def advance(self, now_s: float, dt_s: float) -> None:
         self.physics.step(now_s, dt_s)
@@ -132,7 +130,8 @@ class Fleet:
             if any(v.phase.name != "formation" for v in group):
                 continue
             first_sysid = group[0].sysid
-            arcs_on: dict[bytes, list[float]] = {}  # path -> every member's true arc on it
+            slots = np.array([v.guidance.params[P_SLOT] for v in group])
+            arcs_on: dict[bytes, np.ndarray] = {}  # path -> every member's true arc on it
             for k, v in enumerate(group[1:], start=1):
                 start = self._formation_start.setdefault(v.sysid, now_s)
                 if now_s - start < self.metrics_after_s:
@@ -142,38 +141,42 @@ class Fleet:
                 key = path.tobytes()
                 arcs = arcs_on.get(key)
                 if arcs is None:
-                    arcs = [arc_coordinate(path, u.body[V_X], u.body[V_Y])[0] for u in group]
-                    arcs_on[key] = arcs
-                perimeter = path[PATH_PERIMETER]
-                x, y = v.body[V_X], v.body[V_Y]
-                gamma, _, _, gnorm = path_function(path, x, y)
-                d = (gamma - g.params[P_LANE]) / gnorm
-                slot = g.params[P_SLOT]
-                e_h = g.leader_weight * (wrap_arc(arcs[k] - arcs[0], perimeter) - slot)
-                for j, track in g.neighbours.items():
-                    other = j - first_sysid
-                    gap = wrap_arc(arcs[k] - arcs[other], perimeter) - (
-                        slot - group[other].guidance.params[P_SLOT]
+                    arcs = np.array(
+                        [arc_coordinate(path, u.body[V_X], u.body[V_Y])[0] for u in group]
                     )
-                    e_h += track.weight * gap
+                    arcs_on[key] = arcs
+                rows, members, weights = self._neighbour_layout(g, first_sysid)
+                d, e_h, own_error, held = follower_truth_sample(
+                    path, arcs, k, v.body[V_X], v.body[V_Y], now_s, g.params, g.leader_weight,
+                    g.own, g.neighbour_broadcasts, g.neighbour_predictors, rows, members,
+                    weights, slots,
+                )  # fmt: skip
                 acc = self.truth.setdefault(v.sysid, TruthAccumulator())
                 if acc.triggers_at_start < 0:
                     acc.triggers_at_start = g.triggers
                 acc.arc_sq += e_h * e_h
                 acc.max_path_m = max(acc.max_path_m, abs(d))
                 acc.max_arc_m = max(acc.max_arc_m, abs(e_h))
-                acc.max_nb_err_m = max(acc.max_nb_err_m, g.own_prediction_error(now_s, x, y))
-                horizon_s = g.params[P_ETM_HORIZON]
-                for j, track in g.neighbours.items():
-                    if track.broadcast[B_VALID]:
-                        held_arc = predict_arc(
-                            path, track.broadcast, now_s, track.predictor, horizon_s
-                        )[0]
-                        held = abs(wrap_arc(held_arc - arcs[j - first_sysid], perimeter))
-                        acc.max_nb_held_err_m = max(acc.max_nb_held_err_m, held)
+                acc.max_nb_err_m = max(acc.max_nb_err_m, own_error)
+                acc.max_nb_held_err_m = max(acc.max_nb_held_err_m, held)
                 acc.commanded_path = path
                 acc.samples += 1
                 acc.path_sq += d * d
+
+    def _neighbour_layout(
+        self, guidance: FormationGuidance, first_sysid: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """A follower's neighbours (in its own order): stack rows, group members, weights."""
+        layout = self._layouts.get(guidance.sysid)
+        if layout is None:
+            tracks = list(guidance.neighbours.items())
+            layout = (
+                np.array([t.index for _, t in tracks], dtype=np.int64),
+                np.array([j - first_sysid for j, _ in tracks], dtype=np.int64),
+                np.array([t.weight for _, t in tracks]),
+            )
+            self._layouts[guidance.sysid] = layout
+        return layout
 
     def sample_estimates(self, now_s: float) -> None:
         """Add one sample of each in-formation FC's position-estimate error (3D, truth)."""
@@ -344,12 +347,10 @@ def warm_up_compiled_code(scenario: Scenario) -> None:
         fleet.metrics_after_s = 0.0  # the truth metrics' kernels too
         for k in range(1, 9):
             fleet.advance(k * 0.005, 0.005)
-    # What only later ticks reach: a neighbour's and one's own broadcast predicted, the
-    # metrics' arc and path functions (a first use would stall a tick by 5-10 ms).
+    # What only later ticks reach: one's own broadcast predicted for FORMATION_STATUS, an
+    # arc difference wrapped when a path changes (a first use stalls a tick by 5-10 ms).
     broadcast = np.zeros(B_SIZE)
     broadcast[B_VALID] = 1.0
     for predictor in (0, 1):
         predict(broadcast, 0.01, predictor)
-        predict_arc(fleet.truth_path, broadcast, 0.01, predictor, 1.0)
-    path_function(fleet.truth_path, 0.0, 0.0)
     wrap_arc(0.1, 10.0)
