@@ -848,16 +848,14 @@ class Link:
 
     def _percentiles_ms(self, qs: tuple[float, ...]) -> list[float]:
         """Latency percentiles from the histogram (bin geometric centres), ascending ``qs``."""
-        cumulative = np.cumsum(self._hist)
+        cumulative = self._hist.cumsum()
         total = int(cumulative[-1])
         if total == 0:
             return [0.0] * len(qs)
-        first = int(np.flatnonzero(self._hist)[0])
-        out = []
-        for q in qs:  # the first bin whose cumulative count reaches q of the total
-            k = max(first, int(np.searchsorted(cumulative, q * total)))
-            out.append(0.0 if k == 0 else _HIST_FLOOR_S * _HIST_RATIO ** (k - 0.5) * 1e3)
-        return out
+        # the first bin whose cumulative count reaches q of the total (at least the first
+        # non-empty bin, which a target of half a count finds)
+        bins = np.searchsorted(cumulative, np.maximum(np.asarray(qs) * total, 0.5)).tolist()
+        return [0.0 if k == 0 else _HIST_FLOOR_S * _HIST_RATIO ** (k - 0.5) * 1e3 for k in bins]
 
 
 def duplex_links(
