@@ -99,6 +99,14 @@ def test_encode_falls_back_to_pack_when_signing() -> None:
     assert packet[2] & dialect.MAVLINK_IFLAG_SIGNED and len(packet) == 12 + packet[1] + 13
 
 
+def test_a_parser_with_a_signing_key_keeps_pymavlinks_judgement() -> None:
+    packet = dialect.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(make_mav(255, 190))
+    receiver = make_mav(1, 1)
+    receiver.signing.secret_key = bytes(32)  # unsigned packets are refused without a callback
+    good, faults = parse_datagram(receiver, packet)
+    assert good == [] and faults.malformed == 1
+
+
 def test_batched_datagram_and_faults_match_the_general_parser() -> None:
     rng = random.Random(5)
     sender = make_mav(3, 1)

@@ -159,8 +159,8 @@ def parse_datagram(
     A datagram of whole unsigned MAVLink 2 packets (what every MAVLink tool sends over UDP)
     takes a fast path with the same result; anything else goes through pymavlink's parser.
     """
-    frames = whole_v2_frames(data)
-    if frames is not None:
+    frames = whole_v2_frames(data) if mav.signing.secret_key is None else None
+    if frames is not None:  # (a parser with a signing key judges unsigned packets itself)
         return _decode_v2_frames(mav, frames)
     faults = DatagramFaults()
     try:
