@@ -358,8 +358,15 @@ def test_frame_numbering_restart_is_followed() -> None:
             assert status["vicon"]["resyncs"] == 1
             assert status["clock"]["gcs_time_s"] == pytest.approx(359 / 120)
             assert status["clock"]["backward_jumps"] == 1
-            poses = fleet.messages(1, "VISION_POSITION_ESTIMATE")
-            assert poses[-1].usec == pytest.approx(359 / 120 * 1e6, abs=30_000)
+            # the pose of the last frames is sent after they are received: wait for it
+            last_usec = 359 / 120 * 1e6
+
+            def latest_pose_usec() -> float:
+                poses = fleet.messages(1, "VISION_POSITION_ESTIMATE")
+                return poses[-1].usec if poses else -1.0
+
+            assert fleet.wait_for(lambda: abs(latest_pose_usec() - last_usec) <= 30_000)
+            assert latest_pose_usec() == pytest.approx(last_usec, abs=30_000)
     finally:
         fleet.close()
 
