@@ -19,6 +19,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from formation_links import free_port_base
+
 from firmware_model.mavlink import dialect, encode, make_mav
 from sitl.runtime import PortConfig, Sitl, SitlConfig
 from sitl.scenario import load_scenario
@@ -26,14 +28,6 @@ from sitl.scenario import load_scenario
 GCS_PERIOD_S = 0.05
 DRAIN_EVERY_TICKS = 50
 CASES = ((5, "ideal"), (5, "esp32"), (25, "esp32"), (100, "esp32"))
-
-
-def _free_base(count: int) -> int:
-    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    probe.bind(("127.0.0.1", 0))
-    base = probe.getsockname()[1]
-    probe.close()
-    return base if base + count < 65535 else 20000
 
 
 def _drain(sock: socket.socket) -> None:
@@ -46,7 +40,7 @@ def _drain(sock: socket.socket) -> None:
 
 def run(vehicles: int, profile: str, sim_s: float) -> dict:
     """One unpaced run; CPU per simulated second and the followers that flew."""
-    base = _free_base(2 * vehicles + 1)
+    base = free_port_base(2 * vehicles + 1)
     ports = PortConfig(api_base=base, local_base=base + vehicles, gcs_port=base + 2 * vehicles)
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)

@@ -29,7 +29,8 @@ GCS_PERIOD_S = 0.05
 PARTITION = (3, 45.0, 50.0)
 
 
-def _free_base(count: int) -> int:
+def free_port_base(count: int) -> int:
+    """A base port with ``count`` ports above it that are probably free (loopback)."""
     probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     probe.bind(("127.0.0.1", 0))
     base = probe.getsockname()[1]
@@ -44,7 +45,7 @@ def fly(profile: str, seed_offset: int, partition: bool, overrides: list[str]) -
     if partition:
         sets.append(f"links.partitions=[[{PARTITION[0]}, {PARTITION[1]}, {PARTITION[2]}]]")
     scenario = load_scenario("lab", sets)
-    base = _free_base(11)
+    base = free_port_base(11)
     with tempfile.TemporaryDirectory() as tmp:
         flash = Path(tmp)
         for sysid in range(1, 6):  # fly on through the partition (failsafe CONTINUE)
