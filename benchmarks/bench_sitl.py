@@ -2,12 +2,14 @@
 
 Runs ``formation sitl`` as a real subprocess, flying the formation (``--start-at``) with a
 sink on the GCS port that receives every telemetry datagram, and reports for each case:
-the child's CPU time per wall second (its share of one core), ticks, missed deadlines
-(a tick more than 10 ms of wall time late), the worst lateness and the telemetry rate.
+the child's CPU time per wall second (its share of one core; with ``--workers`` the sum
+over its worker processes), ticks (summed over workers), missed deadlines (a tick more
+than 10 ms of wall time late), the worst lateness and the telemetry rate.
 
     python benchmarks/bench_sitl.py cpu            # five FCs at 1x, without and with Vicon
     python benchmarks/bench_sitl.py speed          # highest speed factor with no misses
     python benchmarks/bench_sitl.py fleet          # FCs sustained at 1x, full telemetry
+                                                   # (one process, then two workers)
 """
 
 from __future__ import annotations
@@ -29,12 +31,15 @@ from sitl.runtime import message_id
 
 
 def _cpu_s(pid: int) -> float:
-    """User + system CPU seconds of a live process (Linux /proc), 0 once it is gone."""
+    """User + system CPU seconds of a live process and its live descendants (the SITL's
+    workers; Linux /proc), 0 once it is gone."""
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
     except (OSError, IndexError):
         return 0.0
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    own = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return own + sum(_cpu_s(int(child)) for child in children)
 
 
 ATTITUDE_ID = dialect.MAVLINK_MSG_ID_ATTITUDE
@@ -87,9 +92,12 @@ def uplink(vehicles: int, clock: SimTimeWatch, stop: threading.Event) -> None:
     sock.close()
 
 
-def run_case(vehicles: int, speed: float, sim_s: float, vicon: bool = False) -> dict:
+def run_case(
+    vehicles: int, speed: float, sim_s: float, vicon: bool = False, workers: int = 1
+) -> dict:
     """One SITL run; returns CPU share, deadlines and telemetry counts. ``vicon``: the SITL
-    also streams its emulated Vicon (120 Hz) to a port nobody reads."""
+    also streams its emulated Vicon (120 Hz) to a port nobody reads; ``workers``: the
+    SITL's worker processes (CPU is the sum over them)."""
     tmp = Path(tempfile.mkdtemp())
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))
@@ -121,7 +129,7 @@ def run_case(vehicles: int, speed: float, sim_s: float, vicon: bool = False) -> 
         "--start-at", "2", "--gcs-port", str(gcs_port), "--api-base", "30000",
         "--local-base", "40000", "--flash-dir", str(tmp / "flash"),
         "--metrics-json", str(metrics),
-        "--vicon-port", str(_free_udp_port()) if vicon else "0",
+        "--vicon-port", str(_free_udp_port()) if vicon else "0", "--workers", str(workers),
     ]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     proc.stdout.readline()  # "SITL ready": imports and compilation are done
@@ -129,7 +137,7 @@ def run_case(vehicles: int, speed: float, sim_s: float, vicon: bool = False) -> 
     cpu_start = _cpu_s(proc.pid)
     cpu_end = cpu_start
     while proc.poll() is None:
-        cpu_end = _cpu_s(proc.pid) or cpu_end  # the last reading before it exits
+        cpu_end = max(cpu_end, _cpu_s(proc.pid))  # the last reading before it (or a worker) exits
         time.sleep(0.1)
     wall = time.monotonic() - start
     stop.set()
@@ -139,7 +147,7 @@ def run_case(vehicles: int, speed: float, sim_s: float, vicon: bool = False) -> 
     report = json.loads(metrics.read_text())
     cpu = cpu_end - cpu_start
     return {
-        "vehicles": vehicles,
+        "vehicles": vehicles if workers == 1 else f"{vehicles} ({workers} workers)",
         "speed": speed,
         "wall_s": wall,
         "cpu_share": cpu / wall,
@@ -167,7 +175,7 @@ def _row(r: dict) -> str:
 
 
 HEADER = (
-    "| FCs | speed | CPU (one core) | ticks | missed | worst late | achieved "
+    "| FCs | speed | CPU (% of one core) | ticks | missed | worst late | achieved "
     "| datagrams/s per FC | followers in formation |\n"
     "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
 )
@@ -188,8 +196,8 @@ def main() -> None:
             r = run_case(5, speed, args.seconds)
             print(_row(r), flush=True)
     else:
-        for vehicles in (25, 50, 100):
-            print(_row(run_case(vehicles, 1.0, args.seconds)), flush=True)
+        for vehicles, workers in ((25, 1), (50, 1), (100, 1), (100, 2), (125, 2), (150, 2)):
+            print(_row(run_case(vehicles, 1.0, args.seconds, workers=workers)), flush=True)
 
 
 if __name__ == "__main__":

@@ -21,6 +21,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", default="lab", help="scenario name or TOML path (lab)")
     p.add_argument("--speed", type=float, default=1.0, help="simulated/wall time factor (1)")
     p.add_argument("--vehicles", type=int, default=5, help="number of FCs, groups of 5 (5)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="processes sharing the groups, one Wi-Fi cell each (docs/sitl.md); "
+        "more than 1 needs --vicon-port 0 (1)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--host", default="127.0.0.1", help="address the FC sockets bind to")
@@ -84,6 +91,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from sitl.runtime import PortConfig, Sitl, SitlConfig, install_signal_handlers
     from sitl.scenario import load_scenario
+    from sitl.workers import SitlWorkers
 
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
@@ -112,11 +120,12 @@ def run(args: argparse.Namespace) -> int:
         vicon_port=args.vicon_port or None,
         control_port=args.control_port,
     )
-    sitl = Sitl(config)
+    sitl = Sitl(config) if args.workers == 1 else SitlWorkers(config, args.workers)
     install_signal_handlers(sitl)
     last = args.api_base + args.vehicles - 1
+    workers = f", {args.workers} worker processes" if args.workers > 1 else ""
     print(
-        f"SITL ready: {args.vehicles} vehicles, scenario {config.scenario.name}, "
+        f"SITL ready: {args.vehicles} vehicles{workers}, scenario {config.scenario.name}, "
         f"speed {args.speed:g}x, API {args.host}:{args.api_base}-{last}, "
         f"telemetry to {args.gcs_host}:{args.gcs_port}, links {_links_text(config)}, "
         f"Vicon {_vicon_text(config)}",
@@ -126,11 +135,12 @@ def run(args: argparse.Namespace) -> int:
         sitl.run()
     finally:
         sitl.close()
-    stats = sitl.clock.deadlines
+    report = sitl.report()
+    stats = report["deadlines"]
     print(
-        f"SITL stopped at t={sitl.clock.now_s:.2f} s: {stats.ticks} ticks, "
-        f"{stats.missed} missed deadlines, achieved {sitl.clock.achieved_speed:.2f}x "
-        f"(slipped {stats.slipped_s:.2f} s)",
+        f"SITL stopped at t={report['sim_time_s']:.2f} s: {stats['ticks']} ticks, "
+        f"{stats['missed']} missed deadlines, achieved {stats['achieved_speed']:.2f}x "
+        f"(slipped {stats['slipped_s']:.2f} s)",
         file=sys.stderr,
         flush=True,
     )

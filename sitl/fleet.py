@@ -273,10 +273,18 @@ def build_fleet(
     flash_dir: Path,
     rng: np.random.Generator,
     internal_vision: bool = True,
+    first_index: int = 0,
 ) -> Fleet:
-    """Vehicles 1..N with their FCs; the scenario's control values seed each FC's flash."""
+    """Vehicles 1..N with their FCs; the scenario's control values seed each FC's flash.
+
+    ``first_index`` builds the part of a larger fleet that starts at that vehicle (a whole
+    group): sysids, formation roles and each vehicle's random stream are those it has in
+    the whole fleet built from the same ``rng``.
+    """
     if vehicles < 1:
         raise ValueError(f"--vehicles must be >= 1, got {vehicles}")
+    if first_index < 0 or first_index % GROUP:
+        raise ValueError(f"a fleet part starts at a group of {GROUP}, not vehicle {first_index}")
     n_followers = len(scenario.followers)
     if n_followers != GROUP - 1:
         raise ValueError(f"the SITL flies groups of one leader and {GROUP - 1} followers")
@@ -299,9 +307,11 @@ def build_fleet(
         OnboardEstimator(EstimatorConfig()),
     )
     units = []
+    for _ in range(first_index):  # the streams of the vehicles before this part
+        rng.integers(2**63)
     for index in range(vehicles):
-        group, role = divmod(index, GROUP)
-        sysid = index + 1
+        group, role = divmod(first_index + index, GROUP)
+        sysid = first_index + index + 1
         leader_sysid = group * GROUP + 1
         if role == 0:
             pose = scenario.leader

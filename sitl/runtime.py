@@ -33,6 +33,7 @@ import signal
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -104,6 +105,16 @@ class SitlConfig:
     vicon_host: str = "127.0.0.1"
     vicon_port: int | None = None  # the Vicon Object Stream goes here at 120 Hz; None: off
     control_port: int | None = None  # the SITL control channel (sitl/control.py); None: off
+    first_vehicle: int = 0  # a worker of a larger fleet (sitl/workers.py): its first index
+    fleet_vehicles: int | None = None  # that fleet's size (None: this SITL is the fleet)
+
+    @property
+    def first_sysid(self) -> int:
+        return self.first_vehicle + 1
+
+    @property
+    def total_vehicles(self) -> int:
+        return self.fleet_vehicles if self.fleet_vehicles is not None else self.vehicles
 
 
 def message_id(packet: bytes) -> int:
@@ -117,7 +128,12 @@ class Sitl:
     """The running SITL: fleet, clock and sockets."""
 
     def __init__(self, config: SitlConfig) -> None:
-        config.ports.check(config.vehicles)
+        config.ports.check(config.total_vehicles)
+        if config.first_vehicle + config.vehicles > config.total_vehicles:
+            raise ValueError(
+                f"vehicles {config.first_sysid}-{config.first_vehicle + config.vehicles} "
+                f"lie outside the fleet of {config.total_vehicles}"
+            )
         if config.vicon_port is not None and not 1 <= config.vicon_port <= 65535:
             raise ValueError(f"vicon_port must be a UDP port 1-65535, got {config.vicon_port}")
         self.config = config
@@ -128,18 +144,26 @@ class Sitl:
             config.flash_dir,
             np.random.default_rng(config.seed),
             internal_vision=config.vision == "internal",
+            first_index=config.first_vehicle,
         )
         self._listeners = self.fleet.listeners()
         self.medium = build_medium(
-            config.scenario.links, self._listeners, config.seed, bypass=config.links_bypass
+            config.scenario.links,
+            self._listeners,
+            config.seed,
+            bypass=config.links_bypass,
+            first_sysid=config.first_sysid,
+            fleet_vehicles=config.total_vehicles,
         )
-        n = config.vehicles
-        self._reporters = (  # the bridges' reports, spread over the second
+        first, total = config.first_vehicle, config.total_vehicles
+        self._reporters = (  # the bridges' reports, spread over the second (fleet-wide)
             []
             if config.links_bypass
             else [
-                BridgeReporter(i, i + 1, LINK_STATS_PERIOD_S, LINK_STATS_PERIOD_S * i / n)
-                for i in range(n)
+                BridgeReporter(
+                    i, first + i + 1, LINK_STATS_PERIOD_S, LINK_STATS_PERIOD_S * (first + i) / total
+                )
+                for i in range(config.vehicles)
             ]
         )
         # Metric windows: the fleet's own (formation start + metrics_after_s) and, with
@@ -168,11 +192,12 @@ class Sitl:
                     vicon_config(config.scenario.vicon),
                 )
             for index in range(config.vehicles):
-                api = UdpLink.bind(f"vehicle {index + 1} API", ports.host, ports.api_base + index)
+                slot = config.first_vehicle + index  # the port scheme is the whole fleet's
+                api = UdpLink.bind(f"vehicle {slot + 1} API", ports.host, ports.api_base + slot)
                 gcs = UdpLink.bind(
-                    f"vehicle {index + 1} GCS link",
+                    f"vehicle {slot + 1} GCS link",
                     ports.host,
-                    ports.local_base + index,
+                    ports.local_base + slot,
                     fixed_peer=(ports.gcs_host, ports.gcs_port),
                 )
                 self.links.append((api, gcs))
@@ -184,9 +209,13 @@ class Sitl:
         except OSError:
             self.close()
             raise
-        self.clock = SimClock(TICK_S, config.speed)  # after the set-up: t = 0 is now
+        self.restart_clock()  # after the set-up: t = 0 is now
         self.stop_event = threading.Event()
         self._autostart_pending = config.start_at_s is not None
+
+    def restart_clock(self) -> None:
+        """Simulated time 0 is now (before the first tick: workers start together)."""
+        self.clock = SimClock(TICK_S, self.config.speed)
 
     # ------------------------------------------------------------------ routing
 
@@ -250,9 +279,9 @@ class Sitl:
             self._autostart_pending = False
             self._autostart(now)
         self._resolve(now)  # what the medium delivers in this tick
-        phase = self.clock.ticks % ENDPOINT_EVERY
+        phase = (self.clock.ticks - self.config.first_vehicle) % ENDPOINT_EVERY
         units = self.fleet.units
-        for index in range(phase, len(units), ENDPOINT_EVERY):  # spread the FCs
+        for index in range(phase, len(units), ENDPOINT_EVERY):  # spread the FCs (fleet-wide)
             packets = units[index].endpoint.tick(now)
             if packets:  # (a zero-latency link delivers them within this tick)
                 self._emit(index, packets)
@@ -277,7 +306,9 @@ class Sitl:
             if len(marks) < self._followers:
                 for sysid in fleet.truth:
                     if sysid not in marks:
-                        marks[sysid] = self.medium.broadcast_deliveries(sysid - 1)
+                        marks[sysid] = self.medium.broadcast_deliveries(
+                            sysid - self.config.first_sysid
+                        )
 
     def _autostart(self, now_s: float) -> None:
         """Arm and start every FC, exactly as ARM_DISARM and MISSION_START would."""
@@ -357,7 +388,7 @@ class Sitl:
                 for unit in self.fleet.units
             ],
             "links": dict(
-                self.medium.report(self.clock.now_s),
+                _with_fleet_sysids(self.medium.report(self.clock.now_s), self.config.first_vehicle),
                 api_bypass=self.config.api_bypass,
                 seed_offset=self.config.scenario.links.seed_offset,
             ),
@@ -377,7 +408,7 @@ class Sitl:
         fleet, marks = self._windows[window]
         rows = fleet.truth_metrics()
         for row in rows:
-            index = row["id"] - 1
+            index = row["id"] - self.config.first_sysid
             listeners = len(self._listeners[index])
             seconds = row["samples"] * METRICS_PERIOD_S
             delivered = self.medium.broadcast_deliveries(index) - marks.get(row["id"], 0)
@@ -394,28 +425,56 @@ class Sitl:
 
 
 def build_medium(
-    links: LinksSpec, listeners: list[list[int]], seed: int, bypass: bool = False
+    links: LinksSpec,
+    listeners: list[list[int]],
+    seed: int,
+    bypass: bool = False,
+    first_sysid: int = 1,
+    fleet_vehicles: int | None = None,
 ) -> WifiMedium:
-    """The Wi-Fi medium of a fleet: each vehicle's profile, the partitions, a seeded stream."""
+    """The Wi-Fi medium of a fleet: each vehicle's profile, the partitions, a seeded stream.
+
+    The vehicles are ``first_sysid`` on, of a fleet of ``fleet_vehicles`` (default: these):
+    a worker's part of a larger fleet is one Wi-Fi cell of its own, with its own stream.
+    """
     vehicles = len(listeners)
+    total = fleet_vehicles if fleet_vehicles is not None else vehicles
     for sysid in links.vehicles:
-        if sysid > vehicles:
-            raise ValueError(f"links.vehicles.{sysid}: no such vehicle (1..{vehicles})")
+        if sysid > total:
+            raise ValueError(f"links.vehicles.{sysid}: no such vehicle (1..{total})")
     if bypass:
         medium = WifiMedium(None, listeners, bypass=True)
     else:
-        profiles = [links.profile_for(i + 1) for i in range(vehicles)]
-        rng = np.random.default_rng([LINKS_SEED_TAG, seed, links.seed_offset])
-        medium = WifiMedium(profiles, listeners, rng)
+        profiles = [links.profile_for(first_sysid + i) for i in range(vehicles)]
+        stream = [LINKS_SEED_TAG, seed, links.seed_offset]
+        if first_sysid > 1:
+            stream.append(first_sysid)
+        medium = WifiMedium(profiles, listeners, np.random.default_rng(stream))
     for k, (sysid, start, end) in enumerate(links.partitions, start=1):
-        if sysid > vehicles:
-            raise ValueError(f"links.partitions.{k}: no vehicle {sysid} (1..{vehicles})")
-        medium.partition(sysid - 1, start, end)
+        if sysid > total:
+            raise ValueError(f"links.partitions.{k}: no vehicle {sysid} (1..{total})")
+        if first_sysid <= sysid < first_sysid + vehicles:
+            medium.partition(sysid - first_sysid, start, end)
     return medium
 
 
-def install_signal_handlers(sitl: Sitl) -> None:
-    """SIGINT and SIGTERM stop the loop cleanly."""
+def _with_fleet_sysids(links: dict, first_vehicle: int) -> dict:
+    """A medium's report (local vehicle numbers) in the whole fleet's sysids."""
+    if first_vehicle == 0:
+        return links
+    for row in links["vehicles"]:
+        row["sysid"] += first_vehicle
+        row["listeners"] = [j + first_vehicle for j in row["listeners"]]
+    links["partitions"] = [[i + first_vehicle, s, e] for i, s, e in links["partitions"]]
+    return links
+
+
+class Stoppable(Protocol):
+    stop_event: threading.Event
+
+
+def install_signal_handlers(sitl: Stoppable) -> None:
+    """SIGINT and SIGTERM stop the loop (a ``Sitl`` or its workers) cleanly."""
 
     def handler(signum: int, _frame: object) -> None:
         log.info("signal %d: stopping", signum)
