@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import enum
 import math
+import operator
 from collections import deque
 from dataclasses import dataclass
 
@@ -66,13 +67,14 @@ F_T = 32  # time of the state [s]
 F_RATE = 33  # bias-corrected yaw rate of the last step [rad/s]
 F_SIZE = 34
 ESTIMATE_POSITION_SLOTS = np.array([F_AX + A_P, F_AY + A_P, F_AZ + A_P])  # x, y, z in ``f``
-_ESTIMATE_SLOTS = np.array(
-    [F_AX + A_P, F_AY + A_P, F_AZ + A_P, F_AX + A_V, F_AY + A_V, F_AZ + A_V, F_PSI, F_RATE]
-)  # what estimate() returns, in its order
+_estimate_values = operator.itemgetter(
+    F_AX + A_P, F_AY + A_P, F_AZ + A_P, F_AX + A_V, F_AY + A_V, F_AZ + A_V, F_PSI, F_RATE
+)  # what estimate() returns, in its order (from the state as a list)
 _STD_SLOTS = np.array(
     [F_AX + A_PP, F_AY + A_PP, F_AZ + A_PP, F_AX + A_VV, F_AY + A_VV, F_AZ + A_VV, F_YPP]
 )  # the variances std() takes the roots of
-_HORIZONTAL_VARIANCE_SLOTS = np.array([F_AX + A_PP, F_AY + A_PP, F_AX + A_VV, F_AY + A_VV])
+_horizontal_variances = operator.itemgetter(F_AX + A_PP, F_AY + A_PP, F_AX + A_VV, F_AY + A_VV)
+_NO_OVERFLOW = 1e308  # values whose magnitudes sum to this sum to a finite float in any order
 
 # ring row: the snapshot ``f`` after the step, then that step's inputs
 R_DT = F_SIZE  # IMU interval ending at the row's time [s]
@@ -673,7 +675,7 @@ class OnboardEstimator:
 
     @property
     def initialised(self) -> bool:
-        return bool(self._meta[M_INIT])
+        return bool(self._meta.item(M_INIT))  # (.item: cheaper than a numpy scalar)
 
     @property
     def time_s(self) -> float:
@@ -682,7 +684,7 @@ class OnboardEstimator:
 
     def estimate(self) -> tuple[float, float, float, float, float, float, float, float]:
         """(x_m, y_m, z_m, vx_mps, vy_mps, vz_mps, yaw_rad, yaw_rate_rps), world frame."""
-        return tuple(self._f[_ESTIMATE_SLOTS].tolist())  # type: ignore[return-value]
+        return _estimate_values(self._f.tolist())  # (cheaper than numpy's fancy indexing)
 
     def std(self) -> tuple[float, float, float, float, float, float, float]:
         """1-sigma of (x, y, z, vx, vy, vz, yaw) from the covariance."""
@@ -721,7 +723,7 @@ class OnboardEstimator:
     @property
     def _t_imu(self) -> float:
         """Time of the last IMU sample (-inf before the first): the time of the ring head."""
-        return float(self._f[F_T]) if self._meta[M_COUNT] > 0 else -math.inf
+        return self._f.item(F_T) if self._meta.item(M_COUNT) > 0 else -math.inf
 
     def flow_admissible(self, quality: int, valid: bool, vx: float, vy: float) -> bool:
         """The sample may go to ``flow_step_kernel``; counts it as invalid otherwise."""
@@ -802,8 +804,10 @@ class OnboardEstimator:
         The first fix initialises the filter (at ``t_meas_s``, then re-propagated to now).
         """
         cfg = self.config
-        values = (t_meas_s, x_m, y_m, z_m, yaw_rad)
-        if self._meta[M_COUNT] == 0 or not all(math.isfinite(v) for v in values):
+        finite = math.isfinite
+        if self._meta.item(M_COUNT) == 0 or not (
+            finite(t_meas_s) and finite(x_m) and finite(y_m) and finite(z_m) and finite(yaw_rad)
+        ):
             return VisionOutcome.INVALID
         var_p = (cfg.vision_pos_std_m if pos_std_m is None else pos_std_m) ** 2
         var_w = (cfg.vision_yaw_std_rad if yaw_std_rad is None else yaw_std_rad) ** 2
@@ -825,8 +829,8 @@ class OnboardEstimator:
         m[8] = cfg.yaw_gate_chi2
         out = self._out
         vision_step_kernel(self._f, self._cfg, self._ring, self._meta, t_eff, m, 0, out)
-        pos_code = int(out[0])
-        yaw_code = int(out[1])
+        pos_code = int(out.item(0))
+        yaw_code = int(out.item(1))
         if pos_code == K_STALE:
             self.vision_stale += 1
             return VisionOutcome.STALE
@@ -837,7 +841,7 @@ class OnboardEstimator:
             self.yaw_rejected += 1
         if pos_code == K_ACCEPTED:
             self.vision_accepted += 1
-            self._nis_sum += float(out[2])
+            self._nis_sum += out.item(2)
             self._t_vision = t_meas_s
             self._reject_streak = 0
             self._reject_since = math.nan
@@ -970,9 +974,13 @@ class OnboardEstimator:
     def _diverged(self, now_s: float) -> bool:
         """Untrustworthy once initialised: non-finite, std too large, or rejecting too long."""
         cfg = self.config
-        if not math.isfinite(float(self._f.sum())):  # a NaN or inf anywhere propagates
+        f = self._f.tolist()  # (Python floats: several times cheaper than numpy calls here)
+        # Non-finite: numpy's sum of the state is (a NaN or inf anywhere propagates). Values
+        # whose magnitudes sum to a finite float this small sum to one in any order, numpy's
+        # too; otherwise (NaN, inf or huge values) ask numpy's sum itself.
+        if not sum(map(abs, f)) <= _NO_OVERFLOW and not math.isfinite(float(self._f.sum())):
             return True
-        var_x, var_y, var_vx, var_vy = self._f[_HORIZONTAL_VARIANCE_SLOTS].tolist()
+        var_x, var_y, var_vx, var_vy = _horizontal_variances(f)
         if max(var_x, var_y) > cfg.max_pos_std_m**2 or max(var_vx, var_vy) > cfg.max_vel_std_mps**2:
             return True
         return self._reject_streak > 0 and now_s - self._reject_since >= cfg.reject_diverged_s

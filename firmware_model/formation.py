@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -80,9 +81,8 @@ def _empty() -> np.ndarray:
     return record
 
 
-@dataclass(frozen=True)
-class Broadcast:
-    """A state broadcast to send (FORMATION_NEIGHBOUR_STATE)."""
+class Broadcast(NamedTuple):
+    """A state broadcast to send (FORMATION_NEIGHBOUR_STATE; a tuple: cheap to make)."""
 
     x: float
     y: float
@@ -99,14 +99,24 @@ class Broadcast:
     reference_arc_m: float  # the leader's virtual reference at t_s; NaN from followers
 
 
-@dataclass(frozen=True)
-class GuidanceOutput:
-    """Commands and diagnostics of one guidance step."""
+class GuidanceOutput(NamedTuple):
+    """Commands and diagnostics of one guidance step (a tuple: cheap to make at 100 Hz)."""
 
     airspeed_mps: float
     turn_rate_radps: float
     outputs: np.ndarray  # the O_* diagnostics
     broadcast: Broadcast | None
+
+
+# Rows of ``FormationGuidance._nb``: one value per neighbour (columns: stack rows).
+NB_FRESH = 0  # its last broadcast replaced an earlier one since the last step
+NB_PRED = 1  # the predictor its last broadcast asked for
+NB_WEIGHT = 2  # its weight a_ij
+NB_SLOT = 3  # its slot
+NB_ARC = 4  # its predicted arc at this step (written by the kernel)
+NB_RATE = 5  # its predicted arc rate
+NB_W = 6  # its weight at this step (0 until heard from)
+NB_ROWS = 7
 
 
 @njit(cache=True)
@@ -116,15 +126,8 @@ def guidance_kernel(
     state: np.ndarray,
     out: np.ndarray,
     own: np.ndarray,
-    nb_bc: np.ndarray,
-    nb_prev: np.ndarray,
-    nb_fresh: np.ndarray,
-    nb_pred: np.ndarray,
-    nb_weight: np.ndarray,
-    nb_slot: np.ndarray,
-    nb_arc: np.ndarray,
-    nb_rate: np.ndarray,
-    nb_w: np.ndarray,
+    records: np.ndarray,
+    nb: np.ndarray,
     x: float,
     y: float,
     heading: float,
@@ -138,17 +141,19 @@ def guidance_kernel(
 ) -> bool:
     """One FC's whole guidance step: neighbour predictions, control, event trigger.
 
-    Writes the commands into ``out`` and, when it fires (always on the first step), the new
-    broadcast into ``own``; returns whether it fired.
+    ``records`` holds the neighbours' last and previous broadcasts (``records[0]``,
+    ``records[1]``), ``nb`` their ``NB_*`` rows: few arguments, as a call costs about
+    0.1 us per argument. Writes the commands into ``out`` and, when it fires (always on
+    the first step), the new broadcast into ``own``; returns whether it fired.
     """
     jump = extra_jump_m + predict_neighbours(
-        path, t_s, nb_bc, nb_prev, nb_fresh, nb_pred, nb_weight, nb_arc, nb_rate, nb_w,
-        params[P_ETM_HORIZON],
+        path, t_s, records[0], records[1], nb[NB_FRESH], nb[NB_PRED], nb[NB_WEIGHT],
+        nb[NB_ARC], nb[NB_RATE], nb[NB_W], params[P_ETM_HORIZON],
     )  # fmt: skip
     u_prev = state[S_U]
     follower_control(
         params, path, state, out, x, y, heading, vgx, vgy, dt_s, leader_arc_m, leader_weight,
-        nb_arc, nb_rate, nb_w, nb_slot, jump,
+        nb[NB_ARC], nb[NB_RATE], nb[NB_W], nb[NB_SLOT], jump,
     )  # fmt: skip
     u = out[O_U]
     vgx_new = vgx + (u - u_prev) * math.cos(heading)
@@ -192,16 +197,15 @@ class FormationGuidance:
         self._last_fix = (0.0, 0.0, 0.0)  # position and time of the last step
         self._order = sorted(self.neighbours)
         k = len(self._order)
-        self._nb_bc = np.zeros((k, B_SIZE))
-        self._nb_bc[:, B_SEQ] = -1.0
-        self._nb_prev = self._nb_bc.copy()
-        self._nb_fresh = np.zeros(k)
-        self._nb_pred = np.zeros(k)
-        self._nb_weight = np.array([self.neighbours[j].weight for j in self._order])
-        self._nb_slot = np.zeros(k)
-        self._nb_arc = np.zeros(k)
-        self._nb_rate = np.zeros(k)
-        self._nb_w = np.zeros(k)
+        self._records = np.zeros((2, k, B_SIZE))  # last and previous broadcast of each
+        self._records[:, :, B_SEQ] = -1.0
+        self._nb_bc, self._nb_prev = self._records
+        self._nb = np.zeros((NB_ROWS, k))
+        self._nb[NB_WEIGHT] = [self.neighbours[j].weight for j in self._order]
+        self._nb_fresh = self._nb[NB_FRESH]  # (views: the kernel's rows by name)
+        self._nb_pred = self._nb[NB_PRED]
+        self._nb_weight = self._nb[NB_WEIGHT]
+        self._nb_slot = self._nb[NB_SLOT]
         for row, j in enumerate(self._order):
             track = self.neighbours[j]
             track.index = row
@@ -225,7 +229,7 @@ class FormationGuidance:
 
     @property
     def triggers(self) -> int:
-        return int(self.state[S_TRIGGERS])
+        return int(self.state.item(S_TRIGGERS))
 
     def set_param(self, name: str, value: float) -> None:
         """Apply a validated parameter value (raises ValueError, keeping the old value)."""
@@ -322,11 +326,12 @@ class FormationGuidance:
 
     def _leader_arc(self, path: np.ndarray, t_s: float) -> tuple[float, float]:
         """(leader arc, weight) at t; weight 0 when nothing is known of the leader yet."""
-        perimeter = path[PATH_PERIMETER]
         if self.virtual_leader is not None:
             arc0, t0 = self.virtual_leader
             weight = 1.0 if self.is_leader else self.leader_weight
-            return (arc0 + self.params[P_U0] * (t_s - t0)) % perimeter, weight
+            # (.item: Python floats, the same arithmetic as numpy scalars' and cheaper)
+            arc = (arc0 + self.params.item(P_U0) * (t_s - t0)) % path.item(PATH_PERIMETER)
+            return arc, weight
         if self.leader is not None and self.leader.broadcast[B_VALID]:
             xh, yh, _, _ = predict(self.leader.broadcast, t_s, self.leader.predictor)
             return arc_coordinate(path, xh, yh)[0], self.leader_weight
@@ -359,14 +364,12 @@ class FormationGuidance:
         if self.is_leader:
             self.params[P_SLOT] = 0.0
         fire = guidance_kernel(
-            self.params, path, self.state, self.out, self.own, self._nb_bc, self._nb_prev,
-            self._nb_fresh, self._nb_pred, self._nb_weight, self._nb_slot, self._nb_arc,
-            self._nb_rate, self._nb_w, x, y, heading, vgx, vgy, t_s, dt_s, leader_arc,
-            leader_w, self._path_jump_m,
+            self.params, path, self.state, self.out, self.own, self._records, self._nb, x, y,
+            heading, vgx, vgy, t_s, dt_s, leader_arc, leader_w, self._path_jump_m,
         )  # fmt: skip
         self._path_jump_m = 0.0
-        u = float(self.out[O_U])
-        omega = float(self.out[O_OMEGA])
+        u = self.out.item(O_U)
+        omega = self.out.item(O_OMEGA)
         broadcast = None
         if fire:
             own = self.own
@@ -390,7 +393,7 @@ class FormationGuidance:
 
     def own_prediction_error(self, t_s: float, x: float, y: float) -> float:
         """|x_hat - x| of the prediction the neighbours make of this FC."""
-        if not self.own[B_VALID]:
+        if not self.own.item(B_VALID):
             return 0.0
-        xh, yh, _, _ = predict(self.own, t_s, int(self.params[P_ETM_PRED]))
+        xh, yh, _, _ = predict(self.own, t_s, int(self.params.item(P_ETM_PRED)))
         return math.hypot(xh - x, yh - y)

@@ -27,8 +27,9 @@ cleared). A FAILSAFE that lands ends in STANDBY like LAND.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from enum import Enum, IntEnum
+from typing import NamedTuple
 
 # MAVLink constants (common.xml); tests check them against the dialect.
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
@@ -211,9 +212,9 @@ ModeEvent = (
 )
 
 
-@dataclass(frozen=True)
-class Outcome:
-    """Result of one transition: the next state, acceptance and a reason when rejected."""
+class Outcome(NamedTuple):
+    """Result of one transition: the next state, acceptance and a reason when rejected (a
+    tuple: cheap to make; the FC makes one per ellipse)."""
 
     state: ModeState
     accepted: bool = True
@@ -227,9 +228,17 @@ def initial_state(now_s: float) -> ModeState:
     return ModeState(mode=FormationMode.BOOT, entered_s=now_s, boot_s=now_s)
 
 
+def _replace(state: ModeState, **changes: object) -> ModeState:
+    """``dataclasses.replace`` for a ModeState, without its field-by-field ``__init__``
+    (several times cheaper; the mode machine replaces a state on every ellipse)."""
+    new = object.__new__(ModeState)
+    vars(new).update(vars(state), **changes)
+    return new
+
+
 def _enter(state: ModeState, mode: FormationMode, now_s: float, **changes: object) -> ModeState:
     landed_since = changes.pop("landed_since_s", None)
-    return replace(state, mode=mode, entered_s=now_s, landed_since_s=landed_since, **changes)
+    return _replace(state, mode=mode, entered_s=now_s, landed_since_s=landed_since, **changes)
 
 
 def _reject(state: ModeState, reason: str, temporary: bool = False) -> Outcome:
@@ -295,7 +304,7 @@ def _ready_for(state: ModeState, target: FormationMode, config: ModeConfig, now_
     """Empty when leaving FAILSAFE for ``target`` is allowed, else the reason."""
     if state.mode is not FormationMode.FAILSAFE or target is FormationMode.LAND:
         return ""
-    probe = replace(state, resume_mode=target)
+    probe = _replace(state, resume_mode=target)
     causes = _failsafe_causes(probe, config, now_s)
     return f"failsafe cause still active: {', '.join(causes)}" if causes else ""
 
@@ -315,9 +324,9 @@ def _on_tick(state: ModeState, tick: Tick, config: ModeConfig, now_s: float) -> 
     )
     if landing:
         if not tick.landed:
-            return Outcome(replace(state, landed_since_s=None))
+            return Outcome(_replace(state, landed_since_s=None))
         if state.landed_since_s is None:
-            return Outcome(replace(state, landed_since_s=now_s))
+            return Outcome(_replace(state, landed_since_s=now_s))
         if now_s - state.landed_since_s >= config.disarm_delay_s:
             return Outcome(_enter(state, FormationMode.STANDBY, now_s, flight_failsafe_action=None))
         return Outcome(state)
@@ -361,7 +370,7 @@ def _on_start(
     if mode is FormationMode.FORMATION:
         return Outcome(state)
     if action is not None:
-        state = replace(state, flight_failsafe_action=action)
+        state = _replace(state, flight_failsafe_action=action)
     if mode is FormationMode.ARMED:
         if not takeoff_alt_m > 0:
             return _reject(state, "takeoff altitude must be positive")
@@ -375,7 +384,7 @@ def _on_start(
             )
         )
     if mode is FormationMode.TAKEOFF:
-        return Outcome(replace(state, formation_after_takeoff=True))
+        return Outcome(_replace(state, formation_after_takeoff=True))
     reason = _ready_for(state, FormationMode.FORMATION, config, now_s)
     if reason:
         return _reject(state, reason, temporary=True)
@@ -451,9 +460,9 @@ def transition(state: ModeState, event: ModeEvent, config: ModeConfig, now_s: fl
     if isinstance(event, Tick):
         return _on_tick(state, event, config, now_s)
     if isinstance(event, EllipseReceived):
-        return Outcome(replace(state, last_ellipse_s=now_s))
+        return Outcome(_replace(state, last_ellipse_s=now_s))
     if isinstance(event, GcsHeartbeat):
-        return Outcome(replace(state, last_gcs_s=now_s))
+        return Outcome(_replace(state, last_gcs_s=now_s))
     if isinstance(event, Arm):
         if state.mode is FormationMode.BOOT:
             return _reject(state, "still booting", temporary=True)
@@ -487,15 +496,18 @@ def behaviour(state: ModeState) -> Behaviour:
         if state.failsafe_action is FailsafeAction.HOLD:
             return Behaviour.HOLD
         mode = state.resume_mode
-    return {
-        FormationMode.BOOT: Behaviour.IDLE,
-        FormationMode.STANDBY: Behaviour.IDLE,
-        FormationMode.ARMED: Behaviour.GROUND,
-        FormationMode.TAKEOFF: Behaviour.CLIMB,
-        FormationMode.FORMATION: Behaviour.FORMATION,
-        FormationMode.LAND: Behaviour.LAND,
-        FormationMode.HOLD: Behaviour.HOLD,
-    }[mode]
+    return _BEHAVIOUR[mode]
+
+
+_BEHAVIOUR = {
+    FormationMode.BOOT: Behaviour.IDLE,
+    FormationMode.STANDBY: Behaviour.IDLE,
+    FormationMode.ARMED: Behaviour.GROUND,
+    FormationMode.TAKEOFF: Behaviour.CLIMB,
+    FormationMode.FORMATION: Behaviour.FORMATION,
+    FormationMode.LAND: Behaviour.LAND,
+    FormationMode.HOLD: Behaviour.HOLD,
+}
 
 
 def base_mode(state: ModeState) -> int:

@@ -78,7 +78,8 @@ def advance_fleet(
     vertical: np.ndarray,
     sensor_state: np.ndarray,
     sensor_cfg: np.ndarray,
-    draws: np.ndarray,
+    block: np.ndarray,
+    row: int,
     est_f: np.ndarray,
     est_cfg: np.ndarray,
     est_ring: np.ndarray,
@@ -86,16 +87,18 @@ def advance_fleet(
     flow_min_quality: float,
     flow_out: np.ndarray,
     wind_out: np.ndarray,
-) -> None:
-    """One tick for every vehicle.
+) -> int:
+    """One tick for every vehicle; returns how many vehicles took a flow sample.
 
-    ``vertical`` rows are (mode, target altitude, rate); ``draws`` one row of standard
-    normals per vehicle (sensor noise, then gust); ``flow_out`` rows (code, vx, vy) where
-    code is FLOW_NONE, FLOW_INADMISSIBLE or the estimator's flow kernel result.
+    ``vertical`` rows are (mode, target altitude, rate); ``block[i, row]`` vehicle i's
+    standard normals of this tick (sensor noise, then gust); ``flow_out`` rows (code, vx, vy)
+    where code is FLOW_NONE, FLOW_INADMISSIBLE or the estimator's flow kernel result.
     """
     out = np.empty(SO_SIZE)
+    flows = 0
     for i in range(bodies.shape[0]):
         b = bodies[i]
+        draws = block[i, row]
         if formation[i] != 0.0:
             wx, wy = step_vehicle_to(
                 b,
@@ -106,8 +109,8 @@ def advance_fleet(
                 dt_s,
                 commands[i, 0],
                 commands[i, 1],
-                draws[i, NOISE_WIDTH],
-                draws[i, NOISE_WIDTH + 1],
+                draws[NOISE_WIDTH],
+                draws[NOISE_WIDTH + 1],
             )
         else:  # position hold: the attitude loop cancels wind and gusts
             b[V_U] = 0.0
@@ -131,7 +134,7 @@ def advance_fleet(
         vz_mps[i] = (z_m[i] - z_before) / dt_s
         vgx, vgy = ground_velocity(b, wx, wy)
         sensor_step(
-            sensor_state[i], sensor_cfg, draws[i], t_s, b[V_THETA], vgx, vgy, vz_mps[i],
+            sensor_state[i], sensor_cfg, draws, t_s, b[V_THETA], vgx, vgy, vz_mps[i],
             z_m[i], out,
         )  # fmt: skip
         if out[SO_IMU] != 0.0:
@@ -141,6 +144,7 @@ def advance_fleet(
             )  # fmt: skip
         flow_out[i, 0] = FLOW_NONE
         if out[SO_FLOW] != 0.0:
+            flows += 1
             flow_out[i, 1] = out[SO_FVX]
             flow_out[i, 2] = out[SO_FVY]
             quality = out[SO_FQ]
@@ -150,6 +154,7 @@ def advance_fleet(
                 )
             else:
                 flow_out[i, 0] = FLOW_INADMISSIBLE
+    return flows
 
 
 @njit(cache=True)
@@ -211,22 +216,24 @@ class FleetPhysics:
     def step(self, t_s: float, dt_s: float) -> None:
         if self._row >= self._block.shape[1]:
             self._refill()
-        draws = self._block[:, self._row]
+        row = self._row
         self._row += 1
-        advance_fleet(
+        flows = advance_fleet(
             t_s, dt_s, self.bodies, self.limits, self.wind, self.wind_index, self.formation,
             self.commands, self.z_m, self.vz_mps, self.vertical, self.sensor_state,
-            self.sensor_cfg, draws, self.est_f, self.est_cfg, self.est_ring, self.est_meta,
-            self.flow_min_quality, self.flow_out, self.wind_now,
+            self.sensor_cfg, self._block, row, self.est_f, self.est_cfg, self.est_ring,
+            self.est_meta, self.flow_min_quality, self.flow_out, self.wind_now,
         )  # fmt: skip
-        flows = self.flow_out
-        for i in np.flatnonzero(flows[:, 0] != FLOW_NONE):
+        if not flows:  # (flow comes at 50 Hz: most ticks have none)
+            return
+        for i, (code, vx, vy) in enumerate(self.flow_out.tolist()):
+            if code == FLOW_NONE:
+                continue
             est = self.estimators[i]
-            code = flows[i, 0]
             if code == FLOW_INADMISSIBLE:
-                est.flow_admissible(0, False, flows[i, 1], flows[i, 2])
+                est.flow_admissible(0, False, vx, vy)
             else:
-                est.record_flow(t_s, flows[i, 1], flows[i, 2], int(code))
+                est.record_flow(t_s, vx, vy, int(code))
 
     def estimate_errors_m(self) -> list[float]:
         """Every vehicle's 3D distance between its estimator's position and its true one."""
@@ -235,5 +242,5 @@ class FleetPhysics:
     def _refill(self) -> None:
         """The next block of draws, each vehicle's from its own generator (reproducible)."""
         for i, rng in enumerate(self.generators):
-            self._block[i] = rng.standard_normal((self._block.shape[1], DRAW_WIDTH))
+            rng.standard_normal(out=self._block[i])  # (the same draws as a new array's)
         self._row = 0

@@ -540,6 +540,8 @@ class Link:
         self._n_reord = 0
         self._max_seq = -1
         self._hist = np.zeros(_HIST_BINS, dtype=np.int64)
+        self._hist_lo = _HIST_BINS  # the non-empty bins of ``_hist`` lie in [lo, hi]
+        self._hist_hi = -1
         self._lat_max = 0.0
 
     # ----------------------------------------------------------------- public API
@@ -796,10 +798,16 @@ class Link:
             if lat > self._lat_max:
                 self._lat_max = lat
             if lat < _HIST_FLOOR_S:
-                hist[0] += 1
+                k = 0
             else:
                 k = int(math.log(lat / _HIST_FLOOR_S) * _HIST_INV_LN) + 1
-                hist[k if k < top else top] += 1
+                if k > top:
+                    k = top
+            hist[k] += 1
+            if k < self._hist_lo:
+                self._hist_lo = k
+            if k > self._hist_hi:
+                self._hist_hi = k
 
     # ------------------------------------------------------------------ helpers
     def _partitioned(self, t: float) -> bool:
@@ -848,13 +856,15 @@ class Link:
 
     def _percentiles_ms(self, qs: tuple[float, ...]) -> list[float]:
         """Latency percentiles from the histogram (bin geometric centres), ascending ``qs``."""
-        cumulative = self._hist.cumsum()
-        total = int(cumulative[-1])
-        if total == 0:
+        lo, hi = self._hist_lo, self._hist_hi
+        if hi < 0:
             return [0.0] * len(qs)
+        cumulative = self._hist[lo : hi + 1].cumsum()  # (the bins outside are empty)
+        total = int(cumulative[-1])
         # the first bin whose cumulative count reaches q of the total (at least the first
         # non-empty bin, which a target of half a count finds)
-        bins = np.searchsorted(cumulative, np.maximum(np.asarray(qs) * total, 0.5)).tolist()
+        targets = np.maximum(np.asarray(qs) * total, 0.5)
+        bins = (np.searchsorted(cumulative, targets) + lo).tolist()
         return [0.0 if k == 0 else _HIST_FLOOR_S * _HIST_RATIO ** (k - 0.5) * 1e3 for k in bins]
 
 

@@ -45,10 +45,12 @@ docs/links.md for the model and figures.
 from __future__ import annotations
 
 import math
+import operator
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from enum import IntEnum
+from typing import NamedTuple
 
 import numpy as np
 
@@ -81,9 +83,8 @@ class DeliveryKind(IntEnum):
     """A broadcast of FC ``source``, relayed to the listening FC ``index``."""
 
 
-@dataclass(frozen=True, slots=True)
-class Delivery:
-    """One datagram leaving the medium."""
+class Delivery(NamedTuple):
+    """One datagram leaving the medium (a tuple: cheap to make)."""
 
     t_s: float
     """Exact simulated delivery time (<= the ``now`` of the poll that returned it)."""
@@ -247,7 +248,9 @@ class WifiMedium:
         self._up_tags: list[dict[bytes, float]] = [{} for _ in range(n)]
         self._group_tags: list[dict[bytes, list]] = [{} for _ in range(n)]
         self._group_last = [-math.inf] * n
-        self._active: list[set[int]] = [set(), set(), set()]  # uplinks, downlinks, grouplinks
+        # The links with something in flight (uplinks, downlinks, group links): index -> the
+        # earliest time its poll can deliver or advance anything (-inf: sent to since).
+        self._active: list[dict[int, float]] = [{}, {}, {}]
         self.broadcasts_sent = [0] * n
         """Broadcast packets each FC handed to the medium."""
         self.broadcasts_relayed = [0] * n
@@ -261,7 +264,7 @@ class WifiMedium:
     def to_fc(self, index: int, now_s: float, datagram: bytes) -> None:
         """A datagram from the network (GCS, API peer) to FC ``index``, sent at ``now_s``."""
         self.downlinks[index].send(now_s, datagram)
-        self._active[1].add(index)
+        self._active[1][index] = -math.inf
 
     def from_fc(self, index: int, now_s: float, packet: bytes, broadcast: bool = False) -> None:
         """One MAVLink packet written by FC ``index`` at ``now_s``.
@@ -272,7 +275,7 @@ class WifiMedium:
             self._up_tags[index][packet] = now_s
             self.broadcasts_sent[index] += 1
         self.uplinks[index].send(now_s, packet)
-        self._active[0].add(index)
+        self._active[0][index] = -math.inf
 
     def partition(self, index: int, start_s: float, end_s: float) -> None:
         """Vehicle ``index`` off the air in ``[start_s, end_s)``: all its links drop."""
@@ -283,23 +286,28 @@ class WifiMedium:
     # ------------------------------------------------------------------ output
 
     def poll(self, now_s: float) -> list[Delivery]:
-        """Every delivery due by ``now_s``, ordered by delivery time."""
+        """Every delivery due by ``now_s``, ordered by delivery time.
+
+        A link is polled only when something in it is due (its poll would return nothing
+        and change nothing else): most ticks have no delivery at all.
+        """
         out: list[Delivery] = []
         horizon = now_s - TAG_HORIZON_S
         active_up, active_down, active_group = self._active
         relays: list[tuple[float, int, bytes, int]] = []
         for i in sorted(active_up):
-            link = self.uplinks[i]
             tags = self._up_tags[i]
-            for t, data in link.poll(now_s):
-                out.append(Delivery(t, DeliveryKind.TO_EDGE, i, data))
-                if tags:
-                    frames = [f for f in split_frames(data) if tags.pop(f, None) is not None]
-                    if frames:
-                        relays.append((t, i, b"".join(frames), len(frames)))
-            _forget_before(tags, horizon)
-            if link.next_event_s() is None:
-                active_up.discard(i)
+            if active_up[i] <= now_s:
+                link = self.uplinks[i]
+                for t, data in link.poll(now_s):
+                    out.append(Delivery(t, DeliveryKind.TO_EDGE, i, data))
+                    if tags:
+                        frames = [f for f in split_frames(data) if tags.pop(f, None) is not None]
+                        if frames:
+                            relays.append((t, i, b"".join(frames), len(frames)))
+                _due(active_up, i, link)
+            if tags:
+                _forget_before(tags, horizon)
         if relays:
             relays.sort(key=lambda r: r[0])
             for t, src, data, count in relays:
@@ -309,34 +317,35 @@ class WifiMedium:
                     self.grouplinks[j].send(t_send, data)
                     self._group_last[j] = t_send
                     self._group_tags[j][data] = [src, count, t_send, False]
-                    active_group.add(j)
+                    active_group[j] = -math.inf
         for j in sorted(active_down):
-            link = self.downlinks[j]
-            for t, data in link.poll(now_s):
-                out.append(Delivery(t, DeliveryKind.TO_FC, j, data))
-            if link.next_event_s() is None:
-                active_down.discard(j)
+            if active_down[j] <= now_s:
+                link = self.downlinks[j]
+                for t, data in link.poll(now_s):
+                    out.append(Delivery(t, DeliveryKind.TO_FC, j, data))
+                _due(active_down, j, link)
         for j in sorted(active_group):
-            link = self.grouplinks[j]
             tags = self._group_tags[j]
-            for t, data in link.poll(now_s):
-                hit = tags.get(data)
-                src = -1
-                if hit is not None:
-                    src = hit[0]
-                    if not hit[3]:  # the original, not a duplicate
-                        hit[3] = True
-                        self.broadcasts_delivered[src][j] += hit[1]
-                out.append(Delivery(t, DeliveryKind.TO_LISTENER, j, data, src))
+            if active_group[j] <= now_s:
+                link = self.grouplinks[j]
+                for t, data in link.poll(now_s):
+                    hit = tags.get(data)
+                    src = -1
+                    if hit is not None:
+                        src = hit[0]
+                        if not hit[3]:  # the original, not a duplicate
+                            hit[3] = True
+                            self.broadcasts_delivered[src][j] += hit[1]
+                    out.append(Delivery(t, DeliveryKind.TO_LISTENER, j, data, src))
+                _due(active_group, j, link)
             self._group_last[j] = now_s
             while tags:  # forget relays old enough to be surely delivered or lost
                 first = next(iter(tags))
                 if tags[first][2] >= horizon:
                     break
                 del tags[first]
-            if link.next_event_s() is None:
-                active_group.discard(j)
-        out.sort(key=lambda d: d.t_s)
+        if len(out) > 1:
+            out.sort(key=_delivery_time)
         return out
 
     def _links(self, kind: int) -> list[AnyLink]:
@@ -398,6 +407,18 @@ class WifiMedium:
             "airtime_utilisation": self.channel.busy_s / sim_time_s if sim_time_s > 0 else 0.0,
             "vehicles": vehicles,
         }
+
+
+def _due(active: dict[int, float], index: int, link: AnyLink) -> None:
+    """After a poll: when ``link`` can next do something (inactive once it is empty)."""
+    t = link.next_event_s()
+    if t is None:
+        del active[index]
+    else:
+        active[index] = t
+
+
+_delivery_time = operator.itemgetter(0)
 
 
 def _forget_before(tags: dict[bytes, float], horizon_s: float) -> None:

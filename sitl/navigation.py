@@ -54,6 +54,8 @@ class Navigation:
         self.estimator = OnboardEstimator(EstimatorConfig())
         self._pending: deque[VisionPose] = deque()
         self._next_vision_s = 0.0
+        self.next_event_s = 0.0 if internal_vision else math.inf
+        """Before this (less 1e-9 s), ``after_physics`` has nothing to do."""
         self.vision_messages = 0
 
     def attach(self, physics: FleetPhysics, index: int) -> None:
@@ -65,6 +67,8 @@ class Navigation:
         self.estimator.reset()
         self._pending.clear()
         self._next_vision_s = now_s
+        if self.internal_vision:
+            self.next_event_s = now_s
 
     def after_physics(self, t_s: float, body: np.ndarray, z_m: float) -> None:
         """The emulated mocap path, when enabled: a fix every 25 ms, 10 ms late."""
@@ -77,9 +81,13 @@ class Navigation:
                     t_s, body, z_m, self.rng, latency_s=INTERNAL_VISION_LATENCY_S
                 )
             )
-        while self._pending and self._pending[0].t_arrival_s <= t_s + 1e-9:
-            pose = self._pending.popleft()
+        pending = self._pending
+        while pending and pending[0].t_arrival_s <= t_s + 1e-9:
+            pose = pending.popleft()
             self.estimator.update_vision(pose.t_meas_s, pose.x_m, pose.y_m, pose.z_m, pose.yaw_rad)
+        self.next_event_s = (
+            min(self._next_vision_s, pending[0].t_arrival_s) if pending else self._next_vision_s
+        )
 
     def on_vision_message(self, msg: dialect.MAVLink_message, now_s: float) -> None:
         """A mocap fix from the ground station (timestamps on the shared sim/mocap clock)."""

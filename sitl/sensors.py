@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -98,9 +99,9 @@ class FlowSample:
     valid: bool
 
 
-@dataclass(frozen=True, slots=True)
-class VisionPose:
-    """A motion-capture pose (world frame) captured at ``t_meas_s``, delivered later."""
+class VisionPose(NamedTuple):
+    """A motion-capture pose (world frame) captured at ``t_meas_s``, delivered later (a
+    tuple: several times cheaper to make than a frozen dataclass, 200 per simulated s)."""
 
     t_meas_s: float
     t_arrival_s: float
@@ -129,14 +130,14 @@ def vision_pose_from_truth(
     latency_s: float = 0.010,
 ) -> VisionPose:
     """A noisy vision pose of the true state at ``t_meas_s``, arriving ``latency_s`` later."""
-    n = rng.standard_normal(4)
+    nx, ny, nz, nyaw = rng.standard_normal(4).tolist()  # (floats: cheaper than numpy scalars)
     return VisionPose(
-        t_meas_s=t_meas_s,
-        t_arrival_s=t_meas_s + latency_s,
-        x_m=float(vehicle[V_X] + pos_noise_m * n[0]),
-        y_m=float(vehicle[V_Y] + pos_noise_m * n[1]),
-        z_m=float(z_m + pos_noise_m * n[2]),
-        yaw_rad=_wrap(float(vehicle[V_THETA] + yaw_noise_rad * n[3])),
+        t_meas_s,
+        t_meas_s + latency_s,
+        vehicle.item(V_X) + pos_noise_m * nx,
+        vehicle.item(V_Y) + pos_noise_m * ny,
+        float(z_m) + pos_noise_m * nz,
+        _wrap(vehicle.item(V_THETA) + yaw_noise_rad * nyaw),
     )
 
 

@@ -72,6 +72,7 @@ class SimulatedVehicle:
         self.nav = navigation
         self._start = (start_xy_m, heading_rad)
         self.body = physics.bodies[index]  # a view: the fleet kernel moves it
+        self._command = physics.commands[index]  # a view: (airspeed, turn rate) for the kernel
         self.phase = Phase()
         self.params: dict[str, float] = {}
         self.mission_path: np.ndarray | None = None
@@ -108,7 +109,7 @@ class SimulatedVehicle:
 
     @property
     def z_m(self) -> float:
-        return float(self.physics.z_m[self.index])
+        return self.physics.z_m.item(self.index)
 
     @property
     def airborne(self) -> bool:
@@ -132,7 +133,8 @@ class SimulatedVehicle:
 
     def after_physics(self, t_s: float) -> None:
         """After the fleet kernel moved the body: vision fixes, and guidance when due."""
-        self.nav.after_physics(t_s, self.body, self.z_m)
+        if t_s + 1e-9 >= self.nav.next_event_s:  # (most ticks have no vision fix to make)
+            self.nav.after_physics(t_s, self.body, self.z_m)
         if self.phase.name == "formation" and t_s + 1e-9 >= self._next_guidance_s:
             self._next_guidance_s = t_s + GUIDANCE_PERIOD_S
             self._guide(t_s)
@@ -142,7 +144,9 @@ class SimulatedVehicle:
         out = self.guidance.step(
             t_s, GUIDANCE_PERIOD_S, est.x_m, est.y_m, est.heading_rad, est.vx_mps, est.vy_mps
         )
-        self.physics.commands[self.index] = (out.airspeed_mps, out.turn_rate_radps)
+        command = self._command
+        command[0] = out.airspeed_mps
+        command[1] = out.turn_rate_radps
         self.last_output = out
         if out.broadcast is not None:
             self._outbound.append(_neighbour_message(out.broadcast))
@@ -189,12 +193,13 @@ class SimulatedVehicle:
         est = self.nav.estimate(now_s)
         in_formation = self.phase.name == "formation"
         age_ms = (now_s - self.ellipse_time_s) * 1000.0
+        outputs = out.outputs.tolist()
         return FormationStatusData(
-            path_error=float(out.outputs[O_PATH_M]),
-            heading_error=float(out.outputs[O_ETH]),
-            arc_error=float(out.outputs[O_EH_BAR]),
-            usde_heading=float(out.outputs[O_FW_HAT]),
-            usde_speed=float(out.outputs[O_DHAT]),
+            path_error=outputs[O_PATH_M],
+            heading_error=outputs[O_ETH],
+            arc_error=outputs[O_EH_BAR],
+            usde_heading=outputs[O_FW_HAT],
+            usde_speed=outputs[O_DHAT],
             speed_cmd=out.airspeed_mps,
             turn_rate_cmd=out.turn_rate_radps,
             trigger_count=self.guidance.triggers,
@@ -280,7 +285,7 @@ class SimulatedVehicle:
             return  # duplicate or reordered
         self.ellipse_seq = int(msg.seq)
         self.ellipse_time_s = now_s
-        direction = int(self.guidance.params[P_DIR])
+        direction = int(self.guidance.params.item(P_DIR))
         if values == self._ellipse_values and direction == self._ellipse_direction:
             return  # the same ellipse again: nothing to recompute
         self._ellipse_values = values

@@ -13,7 +13,9 @@ the same functions apply to both) and headings. They accept floats or numpy arra
 from __future__ import annotations
 
 import math
+import operator
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -215,6 +217,29 @@ def _plain_layout(msgtype: type) -> bool:
 
 
 _PLAIN = {msg_id: _plain_layout(t) for msg_id, t in dialect.mavlink_map.items()}
+_CRC_EXTRA = {msg_id: bytes((t.crc_extra,)) for msg_id, t in dialect.mavlink_map.items()}
+
+
+def _getter(get: Callable[..., Callable], keys: list) -> Callable[[object], tuple]:
+    """``get(*keys)`` (``operator.itemgetter`` or ``attrgetter``), a tuple even for one key."""
+    if len(keys) == 1:
+        one = get(keys[0])
+        return lambda obj: (one(obj),)
+    return get(*keys)
+
+
+# For the plain layouts: the constructor's arguments from the unpacked wire-order values,
+# and the wire-order values of a message's fields (cheaper than a comprehension per call).
+_IN_ORDER = {
+    msg_id: _getter(operator.itemgetter, t.orders)
+    for msg_id, t in dialect.mavlink_map.items()
+    if _PLAIN[msg_id]
+}
+_WIRE_VALUES = {
+    msg_id: _getter(operator.attrgetter, t.ordered_fieldnames)
+    for msg_id, t in dialect.mavlink_map.items()
+    if _PLAIN[msg_id]
+}
 
 
 def _decode_v2_frames(
@@ -234,7 +259,7 @@ def _decode_v2_frames(
             faults.unknown_ids += 1
             continue
         crc = frame[-2] | frame[-1] << 8
-        if _crc16(bytes(frame[1:-2]) + bytes((msgtype.crc_extra,)), 0xFFFF) != crc:
+        if _crc16(bytes(frame[1:-2]) + _CRC_EXTRA[msg_id], 0xFFFF) != crc:
             faults.crc_errors += 1
             mav.total_receive_errors += 1
             continue
@@ -248,8 +273,7 @@ def _decode_v2_frames(
         size = msgtype.unpacker.size
         if length < size:
             payload = payload + bytes(size - length)  # MAVLink 2 trims trailing zeros
-        values = msgtype.unpacker.unpack(payload[:size])
-        msg = msgtype(*[values[i] for i in msgtype.orders])
+        msg = msgtype(*_IN_ORDER[msg_id](msgtype.unpacker.unpack(payload[:size])))
         msg._msgbuf = bytearray(frame)
         msg._payload = frame[6:-2]
         msg._crc = crc
@@ -269,12 +293,12 @@ def encode(msg: dialect.MAVLink_message, mav: dialect.MAVLink) -> bytes:
     msg_id = msg.get_msgId()  # (not msg.id: some messages have a field of that name)
     if _crc16 is None or not _PLAIN.get(msg_id, False) or mav.signing.sign_outgoing:
         return msg.pack(mav)
-    full = msg.unpacker.pack(*[getattr(msg, name) for name in msg.ordered_fieldnames])
+    full = msg.unpacker.pack(*_WIRE_VALUES[msg_id](msg))
     payload = full.rstrip(b"\0") or full[:1]  # MAVLink 2 trims trailing zeros (keeps one)
     header = _V2_HEADER.pack(
         0xFD, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
         msg_id & 0xFFFF, msg_id >> 16,
     )  # fmt: skip
     body = header + payload
-    crc = _crc16(body[1:] + bytes((msg.crc_extra,)), 0xFFFF)
+    crc = _crc16(body[1:] + _CRC_EXTRA[msg_id], 0xFFFF)
     return body + crc.to_bytes(2, "little")

@@ -165,6 +165,8 @@ class CommandService:
     def tick(self, now_s: float) -> list[Msg]:
         """Progress reports and final ACKs of long-running commands."""
         out: list[Msg] = []
+        if not self._ops:
+            return out
         for command, op in list(self._ops.items()):
             progress = op.monitor(now_s)
             if progress.finished:

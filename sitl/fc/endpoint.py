@@ -126,7 +126,8 @@ class TimeSync:
         self._next_s: float | None = None
         self._pending: list[int] = []
 
-    def tick(self, now_s: float, own_ns: int) -> list[Msg]:
+    def tick(self, now_s: float, clock_ns: Callable[[float], int]) -> list[Msg]:
+        """A request when one is due; ``clock_ns(now_s)`` is the FC's clock (read only then)."""
         if self.period_s <= 0:
             return []
         if self._next_s is None:
@@ -134,6 +135,7 @@ class TimeSync:
         if now_s + 1e-9 < self._next_s:
             return []
         self._next_s = max(self._next_s + self.period_s, now_s)
+        own_ns = clock_ns(now_s)
         self._pending = [*self._pending[-4:], own_ns]
         return [dialect.MAVLink_timesync_message(0, own_ns)]
 
@@ -323,7 +325,7 @@ class FlightControllerEndpoint:
         out: list[Msg] = []
         for msg in self._parse(data):
             out.extend(self._handle(msg, now_s))
-        packets = self._encode(out)
+        packets = self._encode(out) if out else []
         if self._reboot_pending:
             self.reboot(now_s)
         return packets
@@ -331,19 +333,19 @@ class FlightControllerEndpoint:
     def tick(self, now_s: float) -> list[bytes]:
         """Advance to ``now_s``: mode machine, retries, streams, vehicle outbound."""
         self._now_s = now_s
-        out: list[Msg] = list(self._update_mode(now_s))
-        out.extend(self.timesync.tick(now_s, self._own_ns(now_s)))
+        out: list[Msg] = self._update_mode(now_s)  # (a new list)
+        out += self.timesync.tick(now_s, self._own_ns)
         for seq in self.vehicle.take_reached_items():
-            out.extend(self.missions.item_reached(int(seq)))
-        out.extend(self.params.tick(now_s))
-        out.extend(self.missions.tick(now_s))
-        out.extend(self.commands.tick(now_s))
+            out += self.missions.item_reached(int(seq))
+        out += self.params.tick(now_s)
+        out += self.missions.tick(now_s)
+        out += self.commands.tick(now_s)
         for msg_id in self.telemetry.due(now_s):
             msg = self.build_message(msg_id, now_s)
             if msg is not None:
                 out.append(msg)
-        out.extend(self.vehicle.take_outbound(now_s))
-        return self._encode(out)
+        out += self.vehicle.take_outbound(now_s)
+        return self._encode(out) if out else out
 
     @property
     def mode_state(self) -> modes.ModeState:

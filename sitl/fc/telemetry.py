@@ -18,6 +18,7 @@ import math
 import struct
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from firmware_model import modes
 from firmware_model.mavlink import dialect, heading_world_to_yaw_ned, world_to_ned
@@ -61,10 +62,11 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
 """Legacy REQUEST_DATA_STREAM groups; MAV_DATA_STREAM_ALL is their union."""
 
 # ---------------------------------------------------------------- vehicle snapshots
+# (immutable tuples: several times cheaper to make than frozen dataclasses, and the FC
+# makes one or more for nearly every message it sends)
 
 
-@dataclass(frozen=True)
-class VehicleState:
+class VehicleState(NamedTuple):
     """Estimated state, world frame (x east, y north, z up)."""
 
     position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -82,16 +84,16 @@ class VehicleState:
     landed: bool = True
 
 
-@dataclass(frozen=True)
-class BatteryState:
+class BatteryState(NamedTuple):
+    """Battery readings."""
+
     voltage_v: float = math.nan
     current_a: float = math.nan
     remaining_pct: int = -1
     """0-100, -1 unknown."""
 
 
-@dataclass(frozen=True)
-class SensorHealth:
+class SensorHealth(NamedTuple):
     """Health (and presence) of what the estimator uses."""
 
     imu: bool = True
@@ -103,8 +105,7 @@ class SensorHealth:
     vision_present: bool = True
 
 
-@dataclass(frozen=True)
-class FormationStatusData:
+class FormationStatusData(NamedTuple):
     """The formation controller's numbers (FORMATION_STATUS fields except time_boot_ms)."""
 
     path_error: float = math.nan
@@ -340,6 +341,7 @@ class TelemetryScheduler:
         self._order = sorted(self._available)
         self.phase = 0.0  # start offset of this FC's streams, as a fraction of 0.1 s
         self._earliest = -math.inf  # no stream is due before this (cache; -inf = recompute)
+        self._intervals: list[tuple[int, float]] | None = None  # (id, interval_s) (cache)
 
     def reset(self) -> None:
         """Back to the default rates (reboot)."""
@@ -347,6 +349,7 @@ class TelemetryScheduler:
         self._next.clear()
         self._once.clear()
         self._earliest = -math.inf
+        self._intervals = None
 
     def available(self, msg_id: int) -> bool:
         return msg_id in self._available
@@ -356,6 +359,7 @@ class TelemetryScheduler:
         self._defaults[msg_id] = max(0.0, float(rate_hz))
         self._next.pop(msg_id, None)
         self._earliest = -math.inf
+        self._intervals = None
 
     def interval_s(self, msg_id: int) -> float:
         """Current interval (inf when not streamed)."""
@@ -379,6 +383,7 @@ class TelemetryScheduler:
             return False
         self._next[msg_id] = now_s
         self._earliest = -math.inf
+        self._intervals = None
         return True
 
     def message_interval_us(self, msg_id: int) -> int:
@@ -421,8 +426,9 @@ class TelemetryScheduler:
             return []
         out = list(dict.fromkeys(self._once))
         self._once.clear()
-        for msg_id in self._order:
-            interval = self.interval_s(msg_id)
+        if self._intervals is None:
+            self._intervals = [(msg_id, self.interval_s(msg_id)) for msg_id in self._order]
+        for msg_id, interval in self._intervals:
             if math.isinf(interval):
                 self._next.pop(msg_id, None)
                 continue
