@@ -4,7 +4,10 @@ Runs ``formation sitl`` as a real subprocess, flying the formation (``--start-at
 sink on the GCS port that receives every telemetry datagram, and reports for each case:
 the child's CPU time per wall second (its share of one core; with ``--workers`` the sum
 over its worker processes), ticks (summed over workers), missed deadlines (a tick more
-than 10 ms of wall time late), the worst lateness and the telemetry rate.
+than 10 ms of wall time late), the worst lateness and the telemetry rate. The SITL runs
+with ``--no-truth-metrics`` (what it measures of itself for a metrics report; rows marked
+"+ truth metrics" have them on) and the followers in formation are counted from their
+FORMATION_STATUS telemetry.
 
     python benchmarks/bench_sitl.py cpu            # five FCs at 1x, without and with Vicon
     python benchmarks/bench_sitl.py speed          # highest speed factor with no misses
@@ -43,6 +46,7 @@ def _cpu_s(pid: int) -> float:
 
 
 ATTITUDE_ID = dialect.MAVLINK_MSG_ID_ATTITUDE
+STATUS_ID = dialect.MAVLINK_MSG_ID_FORMATION_STATUS
 CYCLE_S = 0.05  # the ground station's cycle: 20 Hz of simulated time
 
 
@@ -55,15 +59,24 @@ class SimTimeWatch:
     def __init__(self) -> None:
         self.sim_s = 0.0
         self.changed = threading.Condition()
+        self.in_formation: set[int] = set()  # followers whose FORMATION_STATUS said so
+        self._mav = make_mav(255, 191)
 
     def saw_datagram(self, data: bytes) -> None:
         for frame in split_frames(data):
-            if len(frame) >= 14 and frame[0] == 0xFD and message_id(frame) == ATTITUDE_ID:
+            if len(frame) < 14 or frame[0] != 0xFD:
+                continue
+            kind = message_id(frame)
+            if kind == ATTITUDE_ID:
                 t = int.from_bytes(frame[10:14], "little") / 1000.0
                 if t > self.sim_s:
                     with self.changed:
                         self.sim_s = t
                         self.changed.notify_all()
+            elif kind == STATUS_ID and (frame[5] - 1) % 5:  # a follower's status
+                msg = self._mav.decode(bytearray(frame))
+                if msg.formation_state == dialect.FORMATION_STATE_IN_FORMATION:
+                    self.in_formation.add(frame[5])
 
     def wait_past(self, t_s: float, stop: threading.Event) -> None:
         with self.changed:
@@ -93,11 +106,17 @@ def uplink(vehicles: int, clock: SimTimeWatch, stop: threading.Event) -> None:
 
 
 def run_case(
-    vehicles: int, speed: float, sim_s: float, vicon: bool = False, workers: int = 1
+    vehicles: int,
+    speed: float,
+    sim_s: float,
+    vicon: bool = False,
+    workers: int = 1,
+    truth: bool = False,
 ) -> dict:
     """One SITL run; returns CPU share, deadlines and telemetry counts. ``vicon``: the SITL
     also streams its emulated Vicon (120 Hz) to a port nobody reads; ``workers``: the
-    SITL's worker processes (CPU is the sum over them)."""
+    SITL's worker processes (CPU is the sum over them); ``truth``: it also samples its
+    truth metrics (100 Hz), as with a metrics report for its own sake."""
     tmp = Path(tempfile.mkdtemp())
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))
@@ -128,7 +147,7 @@ def run_case(
         "--vehicles", str(vehicles), "--speed", str(speed), "--duration", str(sim_s),
         "--start-at", "2", "--gcs-port", str(gcs_port), "--api-base", "30000",
         "--local-base", "40000", "--flash-dir", str(tmp / "flash"),
-        "--metrics-json", str(metrics),
+        "--metrics-json", str(metrics), "--truth-metrics" if truth else "--no-truth-metrics",
         "--vicon-port", str(_free_udp_port()) if vicon else "0", "--workers", str(workers),
     ]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
@@ -147,7 +166,8 @@ def run_case(
     report = json.loads(metrics.read_text())
     cpu = cpu_end - cpu_start
     return {
-        "vehicles": vehicles if workers == 1 else f"{vehicles} ({workers} workers)",
+        "vehicles": f"{vehicles}{f' ({workers} workers)' if workers > 1 else ''}"
+        f"{' + truth metrics' if truth else ''}",
         "speed": speed,
         "wall_s": wall,
         "cpu_share": cpu / wall,
@@ -156,7 +176,7 @@ def run_case(
         "max_late_ms": 1000 * report["deadlines"]["max_late_s"],
         "achieved": report["deadlines"]["achieved_speed"],
         "telemetry_per_vehicle_hz": received[0] / wall / vehicles,
-        "flying": sum(r["samples"] > 0 for r in report["followers"]),
+        "flying": len(clock.in_formation),
     }
 
 
@@ -191,10 +211,12 @@ def main() -> None:
     if args.case == "cpu":
         print(_row(run_case(5, 1.0, args.seconds)))
         print(_row({**run_case(5, 1.0, args.seconds, vicon=True), "vehicles": "5 + Vicon"}))
+        print(_row(run_case(5, 1.0, args.seconds, truth=True)))
     elif args.case == "speed":
-        for speed in (10, 12, 14, 16, 20, 30, 40):
-            r = run_case(5, speed, args.seconds)
-            print(_row(r), flush=True)
+        for speed in (10, 16, 20, 20, 20, 25, 30):
+            print(_row(run_case(5, speed, args.seconds)), flush=True)
+        for speed in (16, 20):
+            print(_row(run_case(5, speed, args.seconds, truth=True)), flush=True)
     else:
         for vehicles, workers in ((25, 1), (50, 1), (100, 1), (100, 2), (125, 2), (150, 2)):
             print(_row(run_case(vehicles, 1.0, args.seconds, workers=workers)), flush=True)

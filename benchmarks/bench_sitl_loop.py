@@ -27,7 +27,14 @@ from sitl.scenario import load_scenario
 
 GCS_PERIOD_S = 0.05
 DRAIN_EVERY_TICKS = 50
-CASES = ((5, "ideal"), (5, "esp32"), (25, "esp32"), (100, "esp32"))
+CASES = (  # (FCs, links, truth metrics)
+    (5, "ideal", True),
+    (5, "esp32", True),
+    (5, "esp32", False),
+    (25, "esp32", True),
+    (100, "esp32", True),
+    (100, "esp32", False),
+)
 
 
 def _drain(sock: socket.socket) -> None:
@@ -38,8 +45,9 @@ def _drain(sock: socket.socket) -> None:
             return
 
 
-def run(vehicles: int, profile: str, sim_s: float) -> dict:
-    """One unpaced run; CPU per simulated second and the followers that flew."""
+def run(vehicles: int, profile: str, sim_s: float, truth: bool = True) -> dict:
+    """One unpaced run; CPU per simulated second and the followers that flew (in formation
+    at the end; ``truth``: the SITL also samples its truth metrics, 100 Hz)."""
     base = free_port_base(2 * vehicles + 1)
     ports = PortConfig(api_base=base, local_base=base + vehicles, gcs_port=base + 2 * vehicles)
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -54,6 +62,7 @@ def run(vehicles: int, profile: str, sim_s: float) -> dict:
             speed=1000.0,  # (never paced here)
             ports=ports,
             start_at_s=2.0,
+            truth_metrics=truth,
         )
         sitl = Sitl(config)
         mav = make_mav(255, 190)
@@ -78,7 +87,10 @@ def run(vehicles: int, profile: str, sim_s: float) -> dict:
                 if k % DRAIN_EVERY_TICKS == 0:
                     _drain(sink)
             cpu_s = time.process_time() - cpu_start
-            flying = sum(r["samples"] > 0 for r in sitl.report()["followers"])
+            flying = sum(
+                u.vehicle.phase.name == "formation" and not u.vehicle.guidance.is_leader
+                for u in sitl.fleet.units
+            )
         finally:
             sitl.close()
             sink.close()
@@ -90,14 +102,18 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=60.0, help="simulated seconds per run")
     parser.add_argument("--repeats", type=int, default=3, help="runs per case (best kept)")
     args = parser.parse_args()
-    print("| FCs | links | CPU per simulated s | one core carries | followers in formation |")
-    print("|---:|---|---:|---:|---:|")
-    for vehicles, profile in CASES:
-        runs = [run(vehicles, profile, args.seconds) for _ in range(args.repeats)]
+    print(
+        "| FCs | links | truth metrics | CPU per simulated s | one core carries "
+        "| followers in formation |"
+    )
+    print("|---:|---|---|---:|---:|---:|")
+    for vehicles, profile, truth in CASES:
+        runs = [run(vehicles, profile, args.seconds, truth) for _ in range(args.repeats)]
         best = min(runs, key=lambda r: r["cpu_ms_per_sim_s"])
         cost = best["cpu_ms_per_sim_s"]
         print(
-            f"| {vehicles} | {profile} | {cost:.1f} ms | {1000 / cost:.1f}x | {best['flying']} |",
+            f"| {vehicles} | {profile} | {'on' if truth else 'off'} | {cost:.1f} ms "
+            f"| {1000 / cost:.1f}x | {best['flying']} |",
             flush=True,
         )
 

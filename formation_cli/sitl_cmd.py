@@ -59,6 +59,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, help="stop after this much simulated time [s]")
     p.add_argument("--metrics-json", type=Path, help="write truth metrics here on exit")
     p.add_argument(
+        "--truth-metrics",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="sample the truth metrics at 100 Hz (default: with --metrics-json); "
+        "--no-truth-metrics leaves only the loop's counters in the report",
+    )
+    p.add_argument(
         "--start-at",
         type=float,
         metavar="T",
@@ -112,6 +119,9 @@ def run(args: argparse.Namespace) -> int:
         vision=args.vision,
         duration_s=args.duration,
         metrics_path=args.metrics_json,
+        truth_metrics=(  # (nobody reads them without a report)
+            args.metrics_json is not None if args.truth_metrics is None else args.truth_metrics
+        ),
         start_at_s=args.start_at,
         links_bypass=bypass,
         api_bypass=args.api_bypass,

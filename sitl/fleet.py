@@ -103,6 +103,8 @@ class Fleet:
     units: list[FleetUnit]
     truth_path: np.ndarray
     metrics_after_s: float
+    measure_truth: bool = True
+    """Sample the truth metrics (100 Hz); off when nobody will read them."""
     truth: dict[int, TruthAccumulator] = field(default_factory=dict)
     estimates: dict[int, EstimateAccumulator] = field(default_factory=dict)
     _formation_start: dict[int, float] = field(default_factory=dict)
@@ -113,7 +115,7 @@ class Fleet:
         self.physics.step(now_s, dt_s)
         for unit in self.units:
             unit.vehicle.after_physics(now_s)
-        if now_s + 1e-9 >= self._next_metrics_s:
+        if self.measure_truth and now_s + 1e-9 >= self._next_metrics_s:
             self._next_metrics_s = now_s + 0.01
             self.sample_truth(now_s)
             self.sample_estimates(now_s)

@@ -55,6 +55,8 @@ NEIGHBOUR_MSG_ID = dialect.MAVLINK_MSG_ID_FORMATION_NEIGHBOUR_STATE
 METRICS_PERIOD_S = 0.01  # the fleet's truth metrics sample period
 LINK_STATS_PERIOD_S = 1.0  # FORMATION_LINK_STATS from every bridge
 MAX_TICKS_PER_RECEIVE = 4  # a late loop still reads its sockets every 20 ms of sim time
+EARLY_WALL_S = 0.001  # a wake-up runs ticks up to this far ahead (at least one tick)
+SPIN_BELOW_S = 0.0003  # a shorter wait polls the sockets instead of sleeping
 MAX_RESOLVE_ROUNDS = 64  # deliveries -> replies -> deliveries within one tick
 LINKS_SEED_TAG = 0x4C494E4B  # "LINK": the medium's random stream, apart from the fleet's
 VICON_SEED_TAG = 0x5649434F  # "VICO": the mocap noise and dropouts
@@ -105,6 +107,7 @@ class SitlConfig:
     vicon_host: str = "127.0.0.1"
     vicon_port: int | None = None  # the Vicon Object Stream goes here at 120 Hz; None: off
     control_port: int | None = None  # the SITL control channel (sitl/control.py); None: off
+    truth_metrics: bool = True  # sample the truth metrics (the CLI: only for --metrics-json)
     first_vehicle: int = 0  # a worker of a larger fleet (sitl/workers.py): its first index
     fleet_vehicles: int | None = None  # that fleet's size (None: this SITL is the fleet)
 
@@ -146,6 +149,7 @@ class Sitl:
             internal_vision=config.vision == "internal",
             first_index=config.first_vehicle,
         )
+        self.fleet.measure_truth = config.truth_metrics
         self._listeners = self.fleet.listeners()
         self.medium = build_medium(
             config.scenario.links,
@@ -295,6 +299,8 @@ class Sitl:
     def _advance_windows(self, now_s: float) -> None:
         """The metrics-from window's samples, and the delivery counts when windows open."""
         view = self._from_fleet
+        if not self.config.truth_metrics:
+            return
         if (
             view is not None
             and now_s + 1e-9 >= self.config.metrics_from_s
@@ -325,16 +331,22 @@ class Sitl:
     def run(self) -> None:
         """Run until ``stop_event`` is set or the configured duration has elapsed.
 
-        With the ticks that are due the loop also runs the next one, up to one tick period
-        early: at 1x this halves the wake-ups (in a VM a wake-up costs about 0.1 ms of CPU
-        and leaves the caches cold), and no tick runs later than it would have.
+        With the ticks that are due the loop also runs the next ones early: one tick at up
+        to 5x, as many as fit in ``EARLY_WALL_S`` of wall time above (2 at 10x, 4 at 20x;
+        never more than ``MAX_TICKS_PER_RECEIVE`` in all). In a VM a wake-up costs about
+        0.1 ms of CPU and leaves the caches cold: at 1x this halves the wake-ups, and at 20x,
+        where a tick's period is 0.25 ms, it keeps the loop from sleeping between ticks. No
+        tick runs later than it would have. A wait shorter than ``SPIN_BELOW_S`` polls the
+        sockets instead of sleeping (the wake-up would cost more and might come late).
         """
         duration = self.config.duration_s
         clock = self.clock
+        early = max(1, int(EARLY_WALL_S * clock.speed / TICK_S + 1e-9))
         while not self.stop_event.is_set():
-            self._receive(min(clock.seconds_until_next(), 0.02))
+            wait_s = clock.seconds_until_next()
+            self._receive(0.0 if wait_s < SPIN_BELOW_S else min(wait_s, 0.02))
             due = min(clock.due_ticks(), MAX_TICKS_PER_RECEIVE)
-            for _ in range(due + 1 if due else 0):
+            for _ in range(min(due + early, MAX_TICKS_PER_RECEIVE) if due else 0):
                 self.step()
                 if duration is not None and clock.now_s >= duration:
                     self.stop_event.set()
@@ -366,6 +378,7 @@ class Sitl:
             "scenario": self.config.scenario.name,
             "speed": self.config.speed,
             "sim_time_s": self.clock.now_s,
+            "truth_metrics": self.config.truth_metrics,
             "deadlines": {
                 "ticks": stats.ticks,
                 "missed": stats.missed,

@@ -233,6 +233,7 @@ def merge_reports(reports: list[dict]) -> dict:
         "scenario": first["scenario"],
         "speed": first["speed"],
         "sim_time_s": min(r["sim_time_s"] for r in reports),
+        "truth_metrics": first["truth_metrics"],
         "workers": len(reports),
         "deadlines": {
             "ticks": sum(d["ticks"] for d in deadlines),

@@ -141,8 +141,9 @@ def _scripted(tmp_path: Path, speed: float) -> dict:
 def test_speed_factor_does_not_change_the_result(tmp_path: Path) -> None:
     fast = _scripted(tmp_path / "fast", 10.0)
     slow = _scripted(tmp_path / "slow", 1.0)
-    for run, speed in ((fast, 10.0), (slow, 1.0)):  # the loop runs at most one tick ahead
-        assert run["deadlines"]["max_early_s"] <= 0.005 / speed + 0.001, run["deadlines"]
+    for run, speed in ((fast, 10.0), (slow, 1.0)):  # ahead by one tick or 1 ms at most
+        early_s = max(0.005 / speed, 0.001)
+        assert run["deadlines"]["max_early_s"] <= early_s + 0.001, run["deadlines"]
     for fast_row, slow_row in zip(fast["followers"], slow["followers"], strict=True):
         assert fast_row["samples"] > 2000
         for key in ("max_path_error_m", "rms_path_error_m", "max_arc_error_m", "rms_arc_error_m"):

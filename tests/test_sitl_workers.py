@@ -3,7 +3,8 @@
 In process: a worker's share of the fleet flies exactly as those vehicles do in the whole
 fleet (sysids, ports, roles, random streams, telemetry phases). As a real subprocess: two
 workers serve ten vehicles on the single-process port scheme, stop cleanly on SIGINT and
-write one merged report.
+write one merged report. And the truth metrics, which a worker's parent merges, are
+sampled only when asked for.
 """
 
 from __future__ import annotations
@@ -126,6 +127,7 @@ def test_merge_reports_adds_counts_and_keeps_the_worst() -> None:
             "scenario": "lab",
             "speed": 1.0,
             "sim_time_s": 10.0,
+            "truth_metrics": True,
             "deadlines": {
                 "ticks": ticks,
                 "missed": missed,
@@ -206,3 +208,31 @@ def test_two_worker_processes_serve_ten_vehicles(tmp_path: Path) -> None:
     for port in range(sitl.api_base, sitl.api_base + 10):  # nothing left bound
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
             probe.bind(("127.0.0.1", port))
+
+
+def test_truth_metrics_off_samples_nothing_and_changes_no_flight(tmp_path: Path) -> None:
+    off = Sitl(_config(tmp_path / "off", vehicles=5, truth_metrics=False))
+    try:
+        report = _fly(off, range(1, 6))
+        triggers = [u.vehicle.guidance.triggers for u in off.fleet.units]
+    finally:
+        off.close()
+    assert report["truth_metrics"] is False
+    assert [r["samples"] for r in report["followers"]] == [0, 0, 0, 0]
+    assert report["estimators"] == []
+    on = Sitl(_config(tmp_path / "on", vehicles=5))
+    try:
+        report_on = _fly(on, range(1, 6))
+        assert [u.vehicle.guidance.triggers for u in on.fleet.units] == triggers
+    finally:
+        on.close()
+    assert all(r["samples"] > 0 for r in report_on["followers"])
+    assert report_on["endpoints"] == report["endpoints"]  # the same flight, measured or not
+
+
+def test_no_truth_metrics_flag_keeps_the_loop_counters(tmp_path: Path) -> None:
+    with running_sitl(tmp_path, "--no-truth-metrics", "--duration", "3") as sitl:
+        sitl.process.wait(timeout=60)
+    metrics = json.loads(sitl.metrics_path.read_text())
+    assert metrics["truth_metrics"] is False
+    assert metrics["deadlines"]["ticks"] == 600
