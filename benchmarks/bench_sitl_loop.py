@@ -22,7 +22,7 @@ from pathlib import Path
 from formation_links import free_port_base
 
 from firmware_model.mavlink import dialect, encode, make_mav
-from sitl.runtime import PortConfig, Sitl, SitlConfig
+from sitl.runtime import PortConfig, Sitl, SitlConfig, freeze_setup_objects
 from sitl.scenario import load_scenario
 
 GCS_PERIOD_S = 0.05
@@ -70,6 +70,7 @@ def run(vehicles: int, profile: str, sim_s: float, truth: bool = True) -> dict:
         seq, next_gcs_s = 0, 0.0
         ticks = round(sim_s / 0.005)
         try:
+            freeze_setup_objects()  # as Sitl.run does
             cpu_start = time.process_time()
             for k in range(ticks):
                 now = sitl.clock.now_s

@@ -96,7 +96,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sitl.runtime import PortConfig, Sitl, SitlConfig, install_signal_handlers
+    from sitl.runtime import (
+        PortConfig,
+        Sitl,
+        SitlConfig,
+        freeze_setup_objects,
+        install_signal_handlers,
+    )
     from sitl.scenario import load_scenario
     from sitl.workers import SitlWorkers
 
@@ -130,7 +136,12 @@ def run(args: argparse.Namespace) -> int:
         vicon_port=args.vicon_port or None,
         control_port=args.control_port,
     )
-    sitl = Sitl(config) if args.workers == 1 else SitlWorkers(config, args.workers)
+    if args.workers == 1:
+        sitl = Sitl(config)
+        freeze_setup_objects()  # (the set-up's objects: never walked by the GC again)
+        sitl.restart_clock()
+    else:
+        sitl = SitlWorkers(config, args.workers)
     install_signal_handlers(sitl)
     last = args.api_base + args.vehicles - 1
     workers = f", {args.workers} worker processes" if args.workers > 1 else ""

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import gc
 import json
 import logging
 import selectors
@@ -435,6 +436,19 @@ class Sitl:
                 row["delivered_rate_hz"] / trig if ok and listeners and trig else None
             )
         return rows
+
+
+def freeze_setup_objects() -> None:
+    """Take everything built so far out of the garbage collector's sight (``gc.freeze``).
+
+    numba, pymavlink and the scenario leave hundreds of thousands of long-lived objects; a
+    full collection walks them all, 40-70 ms on this project's machines (measured with
+    ``gc.callbacks``), which is a burst of missed deadlines at any speed. Frozen, they are
+    never walked again; what the loop allocates later is collected as usual. For a process
+    that runs one SITL (the CLI, a worker): its objects stay frozen until the process ends.
+    """
+    gc.collect()
+    gc.freeze()
 
 
 def build_medium(

@@ -28,7 +28,7 @@ import time
 from dataclasses import dataclass
 
 from sitl.fleet import GROUP
-from sitl.runtime import Sitl, SitlConfig, install_signal_handlers
+from sitl.runtime import Sitl, SitlConfig, freeze_setup_objects, install_signal_handlers
 
 log = logging.getLogger(__name__)
 
@@ -98,6 +98,7 @@ def _worker_main(
     except Exception as exc:  # (sent to the parent, which names the worker)
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
         return
+    freeze_setup_objects()
     install_signal_handlers(sitl)
     try:
         conn.send(("ready", None))
