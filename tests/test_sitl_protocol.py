@@ -702,9 +702,15 @@ def test_every_supported_command_is_acknowledged(sitl: SitlHandle, client_factor
 
 
 def measured_rate(c: StdClient, kind: str, seconds: float) -> float:
-    """Arrivals of ``kind`` per second of wall time (the SITL runs at --speed 1)."""
+    """The rate of ``kind`` in the FC's own time: messages collected for ``seconds`` of wall
+    time, per second of their time_boot_ms span (0 when none came). The streams are paced in
+    simulated time, so a loaded test machine slowing the 1x SITL does not skew the rate."""
     c.drain()
-    return len(c.collect(kind, seconds)) / seconds
+    msgs = c.collect(kind, seconds)
+    if len(msgs) < 2:
+        return 0.0 if not msgs else 1.0 / seconds
+    span_s = (msgs[-1].time_boot_ms - msgs[0].time_boot_ms) / 1000.0
+    return (len(msgs) - 1) / span_s
 
 
 def interval(c: StdClient, msg_id: int) -> int:
