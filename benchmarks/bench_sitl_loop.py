@@ -70,7 +70,7 @@ def run(vehicles: int, profile: str, sim_s: float, truth: bool = True) -> dict:
         seq, next_gcs_s = 0, 0.0
         ticks = round(sim_s / 0.005)
         try:
-            freeze_setup_objects()  # as Sitl.run does
+            freeze_setup_objects()  # as `formation sitl` does before its clock starts
             cpu_start = time.process_time()
             for k in range(ticks):
                 now = sitl.clock.now_s

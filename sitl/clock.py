@@ -32,7 +32,7 @@ class DeadlineStats:
     slipped_s: float = 0.0
     """Wall seconds the clock gave up because the loop was more than max_lag_s behind."""
     max_early_s: float = 0.0
-    """The most wall time a tick ran before its deadline (the loop runs one tick ahead)."""
+    """The most wall time a tick ran before its deadline (the loop runs ticks ahead)."""
 
 
 class SimClock:

@@ -299,9 +299,9 @@ class Sitl:
 
     def _advance_windows(self, now_s: float) -> None:
         """The metrics-from window's samples, and the delivery counts when windows open."""
-        view = self._from_fleet
         if not self.config.truth_metrics:
             return
+        view = self._from_fleet
         if (
             view is not None
             and now_s + 1e-9 >= self.config.metrics_from_s
@@ -497,6 +497,8 @@ def _with_fleet_sysids(links: dict, first_vehicle: int) -> dict:
 
 
 class Stoppable(Protocol):
+    """What a signal stops: a ``Sitl`` or ``sitl.workers.SitlWorkers``."""
+
     stop_event: threading.Event
 
 
