@@ -66,6 +66,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--headless", action="store_true", help="no web view")
     p.add_argument("--view-host", default="127.0.0.1", help="web view address (127.0.0.1)")
     p.add_argument("--view-port", type=int, default=8080, help="web view port (8080; 0: any)")
+    p.add_argument(
+        "--allow-remote-view",
+        action="store_true",
+        help="let --view-host be beyond loopback (the view is then reachable from the network)",
+    )
     p.add_argument("--replay", type=Path, metavar="FILE", help="play a .tlog into the view")
     p.add_argument("--replay-speed", type=float, default=1.0)
     p.add_argument("--tlog", type=Path, help="record the operator's MAVLink traffic here")
@@ -299,6 +304,10 @@ def run(args: argparse.Namespace) -> int:
     )
     if not args.verbose:  # the fitter's start-up notices are expected; keep the console clean
         logging.getLogger("gcs.ellipse_fit").setLevel(logging.ERROR)
+    if not args.headless:  # before the SITL starts
+        from gcs.web.access import check_view_host
+
+        check_view_host(args.view_host, args.allow_remote_view)
     if args.replay is not None:
         return run_replay(args)
     return run_live(args)
@@ -315,7 +324,10 @@ def _install_stop(stop: threading.Event) -> None:
 def _start_view(args, slot, scene):
     from gcs.web.view import ViewConfig, WebView
 
-    view = WebView(slot, ViewConfig(host=args.view_host, port=args.view_port, scene=scene))
+    config = ViewConfig(
+        host=args.view_host, port=args.view_port, scene=scene, allow_remote=args.allow_remote_view
+    )
+    view = WebView(slot, config)
     if args.view_port and view.port != args.view_port:
         print(f"view: port {args.view_port} is taken, serving on {view.port}", file=sys.stderr)
     return view.start()
@@ -412,6 +424,7 @@ def run_live(args: argparse.Namespace) -> int:
                 gcs,
                 host=args.view_host,
                 port=args.view_port,
+                allow_remote=args.allow_remote_view,
                 scene=scene_config(scenario, lab_scale),
                 operator=op,
                 vehicles=tuple(range(1, n + 1)),
@@ -428,7 +441,7 @@ def run_live(args: argparse.Namespace) -> int:
             view = session.view
             if args.view_port and view.port != args.view_port:
                 print(f"view: port {args.view_port} is taken, using {view.port}", file=sys.stderr)
-            print(f"web view: {view.url}", flush=True)
+            print(f"web view: {view.url}", flush=True)  # with the operator token
         gcs_stop = threading.Event()
         gcs_thread = threading.Thread(target=gcs.run, args=(gcs_stop,), name="gcs", daemon=True)
         gcs_thread.start()

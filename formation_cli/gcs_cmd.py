@@ -88,6 +88,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--view-host", default="127.0.0.1", help="web view address (127.0.0.1)")
     p.add_argument(
+        "--allow-remote-view",
+        action="store_true",
+        help="let --view-host be beyond loopback (the view is then reachable from the network)",
+    )
+    p.add_argument(
         "--api-base",
         type=int,
         default=14540,
@@ -132,6 +137,10 @@ def _write_json(path: Path, data: dict) -> None:
 def run(args: argparse.Namespace) -> int:
     from gcs.app import GcsConfig, GroundStation
 
+    if args.view_port is not None:  # before anything binds
+        from gcs.web.access import check_view_host
+
+        check_view_host(args.view_host, args.allow_remote_view)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
@@ -192,9 +201,13 @@ def _start_view(args: argparse.Namespace, gcs, config):
     from gcs.web.session import GcsViewSession
 
     session = GcsViewSession.start(
-        gcs, host=args.view_host, port=args.view_port, api_base=args.api_base
+        gcs,
+        host=args.view_host,
+        port=args.view_port,
+        allow_remote=args.allow_remote_view,
+        api_base=args.api_base,
     )
-    print(f"web view: {session.view.url}", flush=True)
+    print(f"web view: {session.view.url}", flush=True)  # with the operator token
     return session
 
 

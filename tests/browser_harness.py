@@ -41,14 +41,19 @@ class Console:
 
 
 @contextmanager
-def chromium_page(viewport: dict | None = None) -> Iterator[tuple[object, Console]]:
-    """A fresh page in headless Chromium and its console log."""
+def chromium_page(
+    viewport: dict | None = None, extra_args: tuple[str, ...] = ()
+) -> Iterator[tuple[object, Console]]:
+    """A fresh page in headless Chromium (``extra_args`` added to its command line) and
+    its console log."""
     if not CHROMIUM.exists():
         pytest.fail(f"Chromium not found at {CHROMIUM}: install it (apt-get install chromium)")
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        browser = pw.chromium.launch(
+            executable_path=str(CHROMIUM), args=[*CHROMIUM_ARGS, *extra_args]
+        )
         try:
             page = browser.new_page(viewport=viewport or VIEWPORT)
             console = Console()

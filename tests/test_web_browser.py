@@ -1,21 +1,28 @@
 """The web view in a real headless Chromium against a real SITL subprocess (issue 7).
 
 One SITL (lab scenario, esp32 links, Vicon stream, ``--vision mavlink``), one ground station
-(in a thread) with its web view and operator controls, one browser page for the module.
-The tests run in file order: load, vehicles listed and shown, a mission from the form, arm
-all + start, screenshot. Every wait is on a DOM condition or a MAVLink message, with a
-timeout. Chromium missing = failure (browser_harness).
+(in a thread) with its web view and operator controls, one browser page for the module,
+opened on the operator's token URL (``view.url``). The tests run in file order: load,
+vehicles listed and shown, a mission from the form, arm all + start, screenshot; then, in
+fresh browser contexts, the page without the token (read-only: no controls) and a foreign
+page's websocket to the view (refused at the handshake: issue 12, row 9). Every wait is on a
+DOM condition or a MAVLink message, with a timeout. Chromium missing = failure
+(browser_harness).
 """
 
 from __future__ import annotations
 
+import http.server
 import math
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+import viser
 from browser_harness import SCENE_VEHICLES_JS, chromium_page, scene_labels
 from mav_client import MavClient
 from sitl_harness import free_port_block, running_sitl
@@ -33,6 +40,9 @@ FORMATION = dialect.FORMATION_MODE_FORMATION
 ARMED = dialect.MAV_MODE_FLAG_SAFETY_ARMED
 LOAD_TIMEOUT_MS = 30_000
 ROWS = ".vehicle-row"
+EVIL_HOST = "evil.example.com"
+"""Resolved to 127.0.0.1 by the test's Chromium (``--host-resolver-rules``)."""
+SUBPROTOCOL = f"viser-v{viser.__version__}"
 
 
 @dataclass
@@ -62,7 +72,8 @@ def live(tmp_path_factory):
             gcs, port=0, scene=scene, api_base=sitl.api_base, sitl_control_port=control_port
         )
         try:
-            with chromium_page() as (page, console):
+            resolve = f"--host-resolver-rules=MAP {EVIL_HOST} 127.0.0.1"
+            with chromium_page(extra_args=(resolve,)) as (page, console):
                 page.goto(session.view.url)
                 yield Live(sitl, gcs, session, page, console, tmp)
         finally:
@@ -97,6 +108,7 @@ def _wait_result(page, action: str, ok: str, timeout_ms: int = 60_000) -> None:
 def test_page_loads_without_console_errors_and_lists_five_vehicles(live) -> None:
     page = live.page
     page.locator(ROWS).nth(4).wait_for(timeout=LOAD_TIMEOUT_MS)
+    page.locator('.view-role[data-role="operator"]').wait_for(timeout=LOAD_TIMEOUT_MS)
     sysids = page.eval_on_selector_all(ROWS, "rows => rows.map(r => Number(r.dataset.sysid))")
     assert sysids == [1, 2, 3, 4, 5]
     assert page.locator(".fleet-status").get_attribute("data-vehicles") == "5"
@@ -129,7 +141,8 @@ def test_mission_from_the_form_is_on_every_vehicle(live) -> None:
         field = page.get_by_label(name, exact=True)
         field.fill(text)
         field.press("Enter")
-    fields = live.session.controls.mission_fields
+    (panel,) = live.session.controls.panels.values()  # this page's own controls
+    fields = panel.mission_fields
     _wait_for(lambda: all(fields[k].value == float(v) for k, v in values.items()), 10.0)
     page.get_by_role("button", name="Upload mission", exact=True).click()
     _wait_result(page, "Upload mission", "5/5")
@@ -184,3 +197,73 @@ def test_screenshot_is_saved(live) -> None:
     data = path.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 50_000
     assert live.console.errors == [], live.console.errors
+
+
+def test_the_page_without_the_token_is_read_only(live) -> None:
+    page = live.page.context.browser.new_page()  # a new context: no cookie
+    try:
+        page.goto(live.session.view.viewer_url)
+        page.locator(ROWS).nth(4).wait_for(timeout=LOAD_TIMEOUT_MS)
+        page.locator('.view-role[data-role="viewer"]').wait_for(timeout=LOAD_TIMEOUT_MS)
+        for name in ("Arm all", "Start", "Upload mission", "Set parameter", "Set wind"):
+            assert page.get_by_role("button", name=name, exact=True).count() == 0, name
+        assert len(live.session.controls.panels) == 1  # the operator's page only
+        assert live.session.view.access.stats.refused_controls == 0
+    finally:
+        page.close()
+
+
+@contextmanager
+def foreign_site() -> Iterator[int]:
+    """Another web site on this machine (a plain page on 127.0.0.1:PORT): what a page the
+    operator opens looks like to the view once its name resolves to loopback (DNS
+    rebinding) or it is another local app. Chromium's Local Network Access checks block a
+    public site's websocket to 127.0.0.1 before it is sent; a loopback site passes them."""
+
+    class Page(http.server.BaseHTTPRequestHandler):
+        def do_GET(self) -> None:
+            body = b"<html><body>not the view</body></html>"
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html")
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *args) -> None:
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Page)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield server.server_port
+    finally:
+        server.shutdown()
+        server.server_close()
+        thread.join(5.0)
+
+
+def test_a_foreign_page_cannot_open_the_views_websocket(live) -> None:
+    """Issue 12, row 9: a page from another origin opens a websocket to the view (with the
+    token, even): the view refuses it at the handshake (HTTP 403)."""
+    view = live.session.view
+    refused = view.access.stats.refused_origin
+    operators = view.access.stats.operator_connections
+    with foreign_site() as port:
+        for origin in (f"http://{EVIL_HOST}:{port}/", f"http://127.0.0.1:{port}/"):
+            page = live.page.context.browser.new_page()
+            try:
+                page.goto(origin)
+                outcome = page.evaluate(
+                    """([url, protocol]) => new Promise(done => {
+                         const ws = new WebSocket(url, [protocol]);
+                         ws.onopen = () => done("open");
+                         ws.onclose = () => done("closed");
+                       })""",
+                    [f"ws://127.0.0.1:{view.port}/?token={view.access.token}", SUBPROTOCOL],
+                )
+            finally:
+                page.close()
+            assert outcome == "closed", origin
+    assert view.access.stats.refused_origin == refused + 2  # the view saw both and refused
+    assert view.access.stats.operator_connections == operators

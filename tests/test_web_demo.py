@@ -21,6 +21,8 @@ from gcs.operator.tlog import TlogWriter
 
 D = dialect
 FORMATION = [sys.executable, "-m", "formation_cli.main"]
+TOKEN_URL = r"web view: (http://127\.0\.0\.1:(\d+)/\?token=[\w-]{32})$"
+"""The printed operator URL: the page with the view's token."""
 
 
 class Proc:
@@ -109,9 +111,10 @@ def test_headless_demo_meets_the_lab_thresholds_through_the_operator_flow() -> N
 
 def test_ctrl_c_stops_the_demo_and_frees_every_port() -> None:
     demo = Proc("demo", "--view-port", "0", "--no-start")
-    url = demo.wait_line(r"web view: (http://127\.0\.0\.1:(\d+)/)", 120.0)
-    page = urllib.request.urlopen(url.group(1), timeout=10).read()
-    assert b"<html" in page[:200].lower()
+    url = demo.wait_line(TOKEN_URL, 120.0)
+    with urllib.request.urlopen(url.group(1), timeout=10) as response:
+        assert b"<html" in response.read()[:200].lower()
+        assert response.headers["Set-Cookie"].startswith(f"formation_view_{url.group(2)}=")
     demo.wait_line(r"upload mission: 5/5 ok", 60.0)
     demo.wait_line(r"running; Ctrl-C stops", 30.0)
     api = int(re.search(r"API 127\.0\.0\.1:(\d+)-", demo.text).group(1))
@@ -135,7 +138,7 @@ def test_a_tlog_replays_into_the_view(tmp_path) -> None:
             writer.write_datagram(hb.pack(mav) + lpn.pack(mav), 1000.0 + k / 10)
     writer.close()
     demo = Proc("demo", "--replay", str(path), "--view-port", "0", "--duration", "4")
-    m = demo.wait_line(r"replaying .*short\.tlog \(4\.9 s\) at (http://\S+)", 60.0)
+    m = demo.wait_line(r"replaying .*short\.tlog \(4\.9 s\) at (http://\S+\?token=[\w-]{32})", 60.0)
     assert b"<html" in urllib.request.urlopen(m.group(1), timeout=10).read()[:200].lower()
     assert demo.finish(30.0) == 0, demo.text
     bad = Proc("demo", "--replay", str(tmp_path / "missing.tlog"))
@@ -148,7 +151,9 @@ def test_gcs_serves_its_web_view() -> None:
         "gcs", "--port", str(base), "--vicon-port", str(base + 1), "--view-port", "0",
         "--duration", "6",
     )  # fmt: skip
-    m = gcs.wait_line(r"web view: (http://127\.0\.0\.1:(\d+)/)", 60.0)
-    assert b"<html" in urllib.request.urlopen(m.group(1), timeout=10).read()[:200].lower()
+    m = gcs.wait_line(TOKEN_URL, 60.0)
+    with urllib.request.urlopen(m.group(1), timeout=10) as response:
+        assert b"<html" in response.read()[:200].lower()
+        assert response.headers["Set-Cookie"].startswith(f"formation_view_{m.group(2)}=")
     assert gcs.finish(60.0) == 0, gcs.text
     assert _tcp_free(int(m.group(2))) and _udp_free(base) and _udp_free(base + 1)

@@ -197,7 +197,8 @@ def test_view_serves_on_the_configured_port_pushes_frames_and_frees_the_port() -
     slot = SnapshotSlot()
     view = WebView(slot, ViewConfig(port=port, rate_hz=30.0, scene=SceneConfig(slots=lab_slots())))
     try:
-        assert view.port == port and view.url == f"http://127.0.0.1:{port}/"
+        assert view.port == port and view.viewer_url == f"http://127.0.0.1:{port}/"
+        assert view.url == f"http://127.0.0.1:{port}/?token={view.access.token}"
         view.start()
         page = urllib.request.urlopen(view.url, timeout=10).read()
         assert b"<html" in page[:200].lower()

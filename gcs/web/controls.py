@@ -1,11 +1,13 @@
 """Operator controls of the web view: fleet and per-vehicle commands, the mission, parameters,
 and (with a SITL) the simulator's own controls.
 
-Every button calls the operator API (``gcs.operator``, through an ``OperatorThread``) or the
-SITL control client (``gcs.web.sitl_client``) from viser's callback threads; one action
-runs at a time (a second click while one runs is refused with a notice). The outcome of the
-last action is shown in an HTML line with ``data-action`` and ``data-ok`` ("ok/total"), so
-a test or a script can read it from the page.
+They exist only for operator clients (those that opened the view's token URL): each gets its
+own :class:`ControlPanel` in its client-scoped GUI. Every button calls the operator API
+(``gcs.operator``, through an ``OperatorThread``) or the SITL control client
+(``gcs.web.sitl_client``) from viser's callback threads; one action runs at a time across
+all panels (a second click while one runs is refused with a notice). The outcome of the last
+action is shown on every panel in an HTML line with ``data-action`` and ``data-ok``
+("ok/total"), so a test or a script can read it from the page.
 """
 
 from __future__ import annotations
@@ -39,11 +41,17 @@ def outcome_text(results: dict[int, Any]) -> tuple[int, int, str]:
 
 
 class OperatorControls:
-    """The control folders; ``operator`` is a started ``gcs.operator.OperatorThread``."""
+    """The actions and the operator clients' panels; ``operator`` is a started
+    ``gcs.operator.OperatorThread``.
+
+    The controls are client-scoped GUI (``client.gui``): :meth:`attach` builds a
+    :class:`ControlPanel` for one operator client (the web view calls it only for clients
+    that presented the token), so a read-only client never receives them. The panels share
+    one action lock and the outcome line (every operator tab shows the last outcome).
+    """
 
     def __init__(
         self,
-        server: viser.ViserServer,
         operator,
         vehicles: tuple[int, ...] = (1, 2, 3, 4, 5),
         *,
@@ -52,32 +60,11 @@ class OperatorControls:
         mission_defaults: dict[str, float] | None = None,
         on_camera: Callable[[str, bool], None] | None = None,
     ) -> None:
-        self.server = server
         self.operator = operator
         self.sitl = sitl
         self.vehicles = tuple(vehicles)
-        self._busy = threading.Lock()
-        self._on_camera = on_camera
-        self.last: dict[str, Any] = {}
-        gui = server.gui
-        ids = [str(v) for v in self.vehicles]
-        with gui.add_folder("Commands", expand_by_default=True):
-            self.result = gui.add_html('<div class="op-result" data-action="" data-ok="">-</div>')
-            fleet = [
-                ("Arm all", lambda op: op.arm("all")),
-                ("Take off all", lambda op: op.takeoff("all", wait=False)),
-                ("Start", lambda op: op.start_formation("all")),
-                ("Land all", lambda op: op.land("all", wait=False)),
-                ("Disarm all", lambda op: op.disarm("all")),
-            ]
-            for label, fn in fleet:
-                self._button(label, fn)
-            self.vehicle = gui.add_dropdown("vehicle", ids, initial_value=ids[0])
-            self.per_vehicle = gui.add_button_group(
-                "this vehicle", ("arm", "take off", "start", "land", "hold", "disarm")
-            )
-            self.per_vehicle.on_click(lambda event: self._vehicle_action(event.target.value))
-        defaults = {
+        self.cameras = tuple(cameras)
+        self.mission_defaults = {
             "center_x_m": 0.0,
             "center_y_m": 0.0,
             "semi_major_m": 3.0,
@@ -87,33 +74,36 @@ class OperatorControls:
             "speed_mps": 0.5,
             **(mission_defaults or {}),
         }
-        with gui.add_folder("Mission", expand_by_default=False):
-            self.mission_fields = {
-                key: gui.add_number(key, float(value), step=0.01) for key, value in defaults.items()
-            }
-            self._button("Upload mission", lambda op: op.upload_mission(self.form_mission()))
-            self.mission_file = gui.add_upload_button("Upload mission file (.toml, .waypoints)")
-            self.mission_file.on_upload(lambda event: self._upload_file(event.target.value))
-        with gui.add_folder("Parameters", expand_by_default=False):
-            self.param_vehicle = gui.add_dropdown("on", ["all", *ids], initial_value="all")
-            self.param_name = gui.add_text("name", "FORM_U0")
-            self.param_value = gui.add_number("value", 0.5, step=0.001)
-            read = gui.add_button("Read parameter")
-            read.on_click(lambda _: self._read_param())
-            write = gui.add_button("Set parameter")
-            write.on_click(lambda _: self._set_param())
-        if sitl is not None:
-            self._sitl_folder(ids, cameras)
+        self.on_camera = on_camera
+        self._busy = threading.Lock()
+        self._panels_lock = threading.Lock()
+        self.panels: dict[int, ControlPanel] = {}
+        """Client id -> that operator client's panel."""
+        self.last: dict[str, Any] = {}
+        self._result_html = '<div class="op-result" data-action="" data-ok="">-</div>'
 
-    # ------------------------------------------------------------------ plumbing
+    def attach(self, client: viser.ClientHandle) -> None:
+        """Build the controls for ``client`` (once per client)."""
+        with self._panels_lock:
+            if client.client_id not in self.panels:
+                self.panels[client.client_id] = ControlPanel(self, client.gui)
+
+    def detach(self, client_id: int) -> None:
+        """Forget a client's panel (viser removes its GUI with the connection)."""
+        with self._panels_lock:
+            self.panels.pop(client_id, None)
 
     def _show(self, action: str, ok: int | None, total: int | None, text: str) -> None:
         okay = "" if ok is None else f"{ok}/{total}"
         self.last = {"action": action, "ok": ok, "total": total, "text": text}
-        self.result.content = (
+        self._result_html = (
             f'<div class="op-result" data-action="{html.escape(action)}" data-ok="{okay}" '
             f'style="font-size:11px"><b>{html.escape(action)}</b>: {html.escape(text)}</div>'
         )
+        with self._panels_lock:
+            panels = list(self.panels.values())
+        for panel in panels:
+            panel.result.content = self._result_html
 
     def run_action(self, action: str, work: Callable[[], Any]) -> None:
         """Run one action (refused while another runs) and show its outcome."""
@@ -134,12 +124,60 @@ class OperatorControls:
         finally:
             self._busy.release()
 
-    def _operator(self, action: str, fn: Callable) -> None:
+    def run_operator(self, action: str, fn: Callable) -> None:
+        """An operator API call as an action."""
         self.run_action(action, lambda: self.operator.call(fn, ACTION_TIMEOUT_S))
 
+
+class ControlPanel:
+    """One operator client's folders: Commands, Mission, Parameters and (with a SITL) SITL.
+    Its form fields are its own; the actions go through the shared :class:`OperatorControls`.
+    """
+
+    def __init__(self, controls: OperatorControls, gui: viser.GuiApi) -> None:
+        self.controls = controls
+        self.gui = gui
+        ids = [str(v) for v in controls.vehicles]
+        self.buttons: dict[str, viser.GuiButtonHandle] = {}
+        with gui.add_folder("Commands", expand_by_default=True):
+            self.result = gui.add_html(controls._result_html)
+            fleet = [
+                ("Arm all", lambda op: op.arm("all")),
+                ("Take off all", lambda op: op.takeoff("all", wait=False)),
+                ("Start", lambda op: op.start_formation("all")),
+                ("Land all", lambda op: op.land("all", wait=False)),
+                ("Disarm all", lambda op: op.disarm("all")),
+            ]
+            for label, fn in fleet:
+                self._button(label, fn)
+            self.vehicle = gui.add_dropdown("vehicle", ids, initial_value=ids[0])
+            self.per_vehicle = gui.add_button_group(
+                "this vehicle", ("arm", "take off", "start", "land", "hold", "disarm")
+            )
+            self.per_vehicle.on_click(lambda event: self._vehicle_action(event.target.value))
+        with gui.add_folder("Mission", expand_by_default=False):
+            self.mission_fields = {
+                key: gui.add_number(key, float(value), step=0.01)
+                for key, value in controls.mission_defaults.items()
+            }
+            self._button("Upload mission", lambda op: op.upload_mission(self.form_mission()))
+            self.mission_file = gui.add_upload_button("Upload mission file (.toml, .waypoints)")
+            self.mission_file.on_upload(lambda event: self._upload_file(event.target.value))
+        with gui.add_folder("Parameters", expand_by_default=False):
+            self.param_vehicle = gui.add_dropdown("on", ["all", *ids], initial_value="all")
+            self.param_name = gui.add_text("name", "FORM_U0")
+            self.param_value = gui.add_number("value", 0.5, step=0.001)
+            read = gui.add_button("Read parameter")
+            read.on_click(lambda _: self._read_param())
+            write = gui.add_button("Set parameter")
+            write.on_click(lambda _: self._set_param())
+        if controls.sitl is not None:
+            self._sitl_folder(ids, controls.cameras)
+
     def _button(self, label: str, fn: Callable) -> viser.GuiButtonHandle:
-        button = self.server.gui.add_button(label)
-        button.on_click(lambda _: self._operator(label, fn))
+        button = self.gui.add_button(label)
+        button.on_click(lambda _: self.controls.run_operator(label, fn))
+        self.buttons[label] = button
         return button
 
     # ------------------------------------------------------------------ actions
@@ -154,7 +192,7 @@ class OperatorControls:
             "hold": lambda op: op.set_mode("HOLD", v),
             "disarm": lambda op: op.disarm(v),
         }
-        self._operator(f"{which} {v}", actions[which])
+        self.controls.run_operator(f"{which} {v}", actions[which])
 
     def form_mission(self):
         """The formation mission of the form's fields."""
@@ -174,15 +212,17 @@ class OperatorControls:
     def _upload_file(self, uploaded) -> None:
         from gcs.operator import load_mission_file
 
+        operator = self.controls.operator
+
         def work():
             suffix = Path(uploaded.name).suffix or ".toml"
             with tempfile.TemporaryDirectory() as tmp:
                 path = Path(tmp) / (Path(uploaded.name).name or f"mission{suffix}")
                 path.write_bytes(uploaded.content)
                 mission = load_mission_file(path)
-            return self.operator.call(lambda op: op.upload_mission(mission), ACTION_TIMEOUT_S)
+            return operator.call(lambda op: op.upload_mission(mission), ACTION_TIMEOUT_S)
 
-        self.run_action(f"Upload {uploaded.name}", work)
+        self.controls.run_action(f"Upload {uploaded.name}", work)
 
     def _param_targets(self):
         v = self.param_vehicle.value
@@ -191,37 +231,41 @@ class OperatorControls:
     def _read_param(self) -> None:
         name = self.param_name.value.strip()
         target = self._param_targets()
-        first = self.vehicles[0] if target == "all" else target
+        first = self.controls.vehicles[0] if target == "all" else target
+        operator = self.controls.operator
 
         def work():
-            value = self.operator.call(lambda op: op.get_param(first, name), ACTION_TIMEOUT_S)
+            value = operator.call(lambda op: op.get_param(first, name), ACTION_TIMEOUT_S)
             self.param_value.value = float(value)
             return f"{name} = {value:g} on {first}"
 
-        self.run_action(f"Read {name}", work)
+        self.controls.run_action(f"Read {name}", work)
 
     def _set_param(self) -> None:
         name = self.param_name.value.strip()
         value = float(self.param_value.value)
         target = self._param_targets()
-        self._operator(f"Set {name}={value:g}", lambda op: op.set_param(target, name, value))
+        self.controls.run_operator(
+            f"Set {name}={value:g}", lambda op: op.set_param(target, name, value)
+        )
 
     # ------------------------------------------------------------------ SITL
 
     def _sitl_folder(self, ids: list[str], cameras: tuple[str, ...]) -> None:
-        gui = self.server.gui
-        sitl = self.sitl
+        gui = self.gui
+        sitl = self.controls.sitl
+        run = self.controls.run_action
         with gui.add_folder("SITL", expand_by_default=False):
             self.wind = gui.add_slider("wind scale", 0.0, 0.2, 0.005, 0.025)
             apply_wind = gui.add_button("Set wind")
             apply_wind.on_click(
-                lambda _: self.run_action("Set wind", lambda: _text(sitl.set_wind(self.wind.value)))
+                lambda _: run("Set wind", lambda: _text(sitl.set_wind(self.wind.value)))
             )
             self.link_vehicle = gui.add_dropdown("link of", ids, initial_value=ids[-1])
             self.link_profile = gui.add_dropdown("profile", LINK_PROFILES, initial_value="esp32")
             set_profile = gui.add_button("Set link profile")
             set_profile.on_click(
-                lambda _: self.run_action(
+                lambda _: run(
                     "Set link profile",
                     lambda: _text(
                         sitl.set_link_profile(int(self.link_vehicle.value), self.link_profile.value)
@@ -230,7 +274,7 @@ class OperatorControls:
             )
             kill = gui.add_button_group("link", ("Kill link", "Restore link"))
             kill.on_click(
-                lambda event: self.run_action(
+                lambda event: run(
                     event.target.value,
                     lambda: _text(
                         sitl.set_link_down(
@@ -246,14 +290,15 @@ class OperatorControls:
 
     def _camera(self, blocked: bool) -> None:
         name = self.camera.value
+        controls = self.controls
 
         def work():
-            result = self.sitl.set_camera_blocked(name, blocked)
-            if self._on_camera is not None:
-                self._on_camera(name, blocked)
+            result = controls.sitl.set_camera_blocked(name, blocked)
+            if controls.on_camera is not None:
+                controls.on_camera(name, blocked)
             return _text(result)
 
-        self.run_action("Occlude camera" if blocked else "Restore camera", work)
+        controls.run_action("Occlude camera" if blocked else "Restore camera", work)
 
 
 def _text(result: dict) -> str:

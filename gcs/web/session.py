@@ -1,9 +1,10 @@
 """A running GCS with its web view: snapshots, view, operator controls, SITL controls.
 
 ``GcsViewSession.start(gcs, ...)`` hooks a :class:`gcs.web.state.GcsSnapshotPublisher` into
-the ground station's loop, serves the :class:`gcs.web.view.WebView` and attaches the
-operator controls (an ``OperatorThread`` on the vehicles' API ports, or the one given) and,
-with ``sitl_control_port``, the SITL-only controls. :meth:`close` undoes all of it.
+the ground station's loop, serves the :class:`gcs.web.view.WebView` and gives every operator
+client (one that opened ``view.url``, with the token) the operator controls (an
+``OperatorThread`` on the vehicles' API ports, or the one given) and, with
+``sitl_control_port``, the SITL-only controls. :meth:`close` undoes all of it.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import contextlib
 from dataclasses import dataclass, field
 
+from gcs.web.controls import OperatorControls
 from gcs.web.scene import SceneConfig
 from gcs.web.state import GcsSnapshotPublisher, SnapshotSlot
 from gcs.web.view import ViewConfig, WebView
@@ -24,7 +26,7 @@ class GcsViewSession:
     slot: SnapshotSlot
     view: WebView
     operator: object | None = None
-    controls: object | None = None
+    controls: OperatorControls | None = None
     sitl: object | None = None
     _owned: list = field(default_factory=list)
 
@@ -35,6 +37,7 @@ class GcsViewSession:
         *,
         host: str = "127.0.0.1",
         port: int = 8080,
+        allow_remote: bool = False,
         rate_hz: float = 30.0,
         scene: SceneConfig | None = None,
         operator=None,
@@ -43,13 +46,16 @@ class GcsViewSession:
         sitl_control_port: int | None = None,
         mission_defaults: dict[str, float] | None = None,
     ) -> GcsViewSession:
-        from gcs.web.controls import OperatorControls
-
         slot = SnapshotSlot()
         gcs.after_poll = GcsSnapshotPublisher(slot, rate_hz=max(60.0, 2 * rate_hz))
-        view = WebView(
-            slot, ViewConfig(host=host, port=port, rate_hz=rate_hz, scene=scene or SceneConfig())
+        config = ViewConfig(
+            host=host,
+            port=port,
+            rate_hz=rate_hz,
+            scene=scene or SceneConfig(),
+            allow_remote=allow_remote,
         )
+        view = WebView(slot, config)
         session = cls(gcs, slot, view)
         try:
             if operator is None:
@@ -66,8 +72,7 @@ class GcsViewSession:
                 session.sitl = SitlControlClient(sitl_control_port)
                 session._owned.append(session.sitl)
             cameras = tuple(c.name for c in view.config.scene.cameras)
-            session.controls = OperatorControls(
-                view.server,
+            session.controls = controls = OperatorControls(
                 operator,
                 vehicles,
                 sitl=session.sitl,
@@ -75,6 +80,8 @@ class GcsViewSession:
                 on_camera=view.scene.set_camera_blocked,
                 mission_defaults=mission_defaults,
             )
+            view.on_operator_connect(controls.attach)
+            view.on_client_disconnect(controls.detach)
             view.start()
         except BaseException:
             session.close()

@@ -1,18 +1,21 @@
 """The web view: a Viser server, its scene and side panel, and the update loop.
 
-``WebView(slot, config)`` serves on ``config.host:config.port`` (127.0.0.1 by default; port 0
-picks a free one; viser moves on to the next port if the asked one is taken, so read
-:attr:`WebView.url`). Its own thread runs the update loop at ``rate_hz``: take the newest
-snapshot from the :class:`gcs.web.state.SnapshotSlot`, update the history, push the scene
-and panel inside one ``server.atomic()`` (the browser applies a frame at once). A frame
-without a new snapshot pushes nothing. Controls (operator, SITL) are attached by the
-caller with :meth:`WebView.add_controls`.
+``WebView(slot, config)`` serves on ``config.host:config.port`` (127.0.0.1 by default; a
+host beyond loopback only with ``allow_remote``, and a warning; port 0 picks a free one;
+viser moves on to the next port if the asked one is taken, so read :attr:`WebView.url`,
+which carries the view's operator token). Every page request and websocket handshake
+passes the view's :class:`gcs.web.access.ViewGate` (Origin check, token, roles;
+:mod:`gcs.web.viser_hooks`). Its own thread runs the update loop at ``rate_hz``: take the
+newest snapshot from the :class:`gcs.web.state.SnapshotSlot`, update the history, push the
+scene and panel inside one ``server.atomic()`` (the browser applies a frame at once). A
+frame without a new snapshot pushes nothing. Operator controls are per client: the caller
+attaches them with :meth:`WebView.on_operator_connect` (only clients with the token get
+them); a read-only client sees a note instead.
 """
 
 from __future__ import annotations
 
-import contextlib
-import io
+import html
 import logging
 import math
 import threading
@@ -22,6 +25,8 @@ from dataclasses import dataclass, field
 
 import viser
 
+from gcs.web import viser_hooks
+from gcs.web.access import Role, ViewGate, check_view_host, is_loopback, remote_view_warning
 from gcs.web.history import History
 from gcs.web.panel import SidePanel
 from gcs.web.scene import FleetScene, SceneConfig
@@ -45,6 +50,8 @@ class ViewConfig:
     camera_look_at_m: tuple[float, float, float] = (0.0, 0.4, 0.6)
     trail_s: float = 35.0
     """Trail length (GCS seconds): about one lap of the lab ellipse."""
+    allow_remote: bool = False
+    """Serve on a host beyond loopback (``--allow-remote-view``)."""
 
     def __post_init__(self) -> None:
         if isinstance(self.port, bool) or not isinstance(self.port, int):
@@ -53,6 +60,7 @@ class ViewConfig:
             raise ValueError(f"view port must be 0-65535 (0: any free port), got {self.port}")
         if not (isinstance(self.rate_hz, (int, float)) and 0 < self.rate_hz <= 240):
             raise ValueError(f"view rate must be in (0, 240] Hz, got {self.rate_hz!r}")
+        check_view_host(self.host, self.allow_remote)
 
 
 @dataclass
@@ -85,9 +93,18 @@ class WebView:
     def __init__(self, slot: SnapshotSlot, config: ViewConfig | None = None) -> None:
         self.slot = slot
         self.config = cfg = config if config is not None else ViewConfig()
-        with contextlib.redirect_stdout(io.StringIO()):  # viser's banner; we print the URL
-            self.server = viser.ViserServer(host=cfg.host, port=cfg.port, verbose=False)
+        self.access = ViewGate(cfg.host)
+        self.server = viser_hooks.start_server(cfg.host, cfg.port, self.access)
         try:
+            viser_hooks.track_clients(
+                self.server, self.access.client_opened, self.access.client_closed
+            )
+            viser_hooks.guard_messages(
+                self.server,
+                lambda client_id: self.access.role(client_id) is Role.OPERATOR,
+                self.access.refused,
+            )
+            self.server.on_client_connect(self._show_role)
             self.server.gui.configure_theme(control_width="large", show_share_button=False)
             self.server.gui.main_panel.dock_right()
             self.server.gui.set_panel_label(cfg.title)
@@ -100,6 +117,8 @@ class WebView:
         except Exception:
             self._stop_server()
             raise
+        if not is_loopback(cfg.host):
+            log.warning(remote_view_warning(cfg.host, self.port))
         self.stats = ViewStats()
         self.frame_hooks: list[Callable[[Snapshot], None]] = []
         """Called in the update thread after each pushed frame (controls refresh)."""
@@ -113,10 +132,47 @@ class WebView:
         return self.server.get_port()
 
     @property
-    def url(self) -> str:
+    def viewer_url(self) -> str:
+        """The page without the token: a read-only view."""
         host = self.config.host
-        shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
+        shown = "127.0.0.1" if host in ("0.0.0.0", "", "::") else host
+        shown = f"[{shown}]" if ":" in shown else shown
         return f"http://{shown}:{self.port}/"
+
+    @property
+    def url(self) -> str:
+        """The operator's URL (with this view's token): what the CLI prints to open."""
+        return f"{self.viewer_url}?token={self.access.token}"
+
+    def on_operator_connect(self, cb: Callable[[viser.ClientHandle], None]) -> None:
+        """``cb(client)`` for every client that presented the token (also those already
+        connected). It runs on viser's event loop, before the client's next message, so the
+        client is still connected (``cb`` must not block)."""
+
+        async def for_operators(client: viser.ClientHandle) -> None:
+            if self.access.role(client.client_id) is Role.OPERATOR:
+                cb(client)
+
+        self.server.on_client_connect(for_operators)
+
+    def on_client_disconnect(self, cb: Callable[[int], None]) -> None:
+        """``cb(client_id)`` when a client is gone."""
+        self.server.on_client_disconnect(lambda client: cb(client.client_id))
+
+    async def _show_role(self, client: viser.ClientHandle) -> None:
+        role = self.access.role(client.client_id)
+        if role is Role.OPERATOR:
+            text = "operator: controls enabled"
+        else:
+            text = (
+                "read-only view: the controls need the URL with the token "
+                "(printed by formation gcs / formation demo)"
+            )
+        client.gui.add_html(
+            f'<div class="view-role" data-role="{role.value}" style="font-size:11px">'
+            f"{html.escape(text)}</div>",
+            order=-1.0,
+        )
 
     def start(self) -> WebView:
         """Start the update thread."""
@@ -175,5 +231,4 @@ class WebView:
         self._stop_server()
 
     def _stop_server(self) -> None:
-        with contextlib.redirect_stdout(io.StringIO()):  # "(viser) Server stopped"
-            self.server.stop()
+        viser_hooks.stop_server(self.server)
