@@ -27,6 +27,8 @@ from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 
+from formation_cli.arg_types import DURATION_S, PORT_OR_OFF, SEED, SPEED
+
 log = logging.getLogger("formation.demo")
 
 READY_TIMEOUT_S = 120.0
@@ -60,14 +62,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="link profile of every vehicle (lab: esp32; paper: the scenario's, ideal)",
     )
-    p.add_argument("--speed", type=float, default=1.0, help="simulated/wall time factor (1)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    p.add_argument("--speed", type=SPEED, default=1.0, help="simulated/wall time factor (1)")
+    p.add_argument("--seed", type=SEED, default=0)
+    p.add_argument("--duration", type=DURATION_S, help="stop after this many simulated seconds")
     p.add_argument("--headless", action="store_true", help="no web view")
     p.add_argument("--view-host", default="127.0.0.1", help="web view address (127.0.0.1)")
-    p.add_argument("--view-port", type=int, default=8080, help="web view port (8080; 0: any)")
+    p.add_argument(
+        "--view-port", type=PORT_OR_OFF, default=8080, help="web view port (8080; 0: any)"
+    )
     p.add_argument("--replay", type=Path, metavar="FILE", help="play a .tlog into the view")
-    p.add_argument("--replay-speed", type=float, default=1.0)
+    p.add_argument("--replay-speed", type=SPEED, default=1.0)
     p.add_argument("--tlog", type=Path, help="record the operator's MAVLink traffic here")
     p.add_argument("--metrics-json", type=Path, help="write the SITL's truth metrics here")
     p.add_argument(

@@ -12,6 +12,10 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from formation_cli.arg_types import DURATION_S, PORT, PORT_OR_OFF
+
+MAX_CONFIG_BYTES = 1_000_000
+
 
 def _body(text: str) -> tuple[str, int]:
     name, sep, sysid = text.partition("=")
@@ -82,19 +86,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", type=Path, help="TOML file with GcsConfig keys (CLI wins)")
     p.add_argument(
         "--view-port",
-        type=int,
+        type=PORT_OR_OFF,
         default=None,
         help="serve the live 3D web view on this port (0: any free one; default: no view)",
     )
     p.add_argument("--view-host", default="127.0.0.1", help="web view address (127.0.0.1)")
     p.add_argument(
         "--api-base",
-        type=int,
+        type=PORT,
         default=14540,
         help="the vehicles' API ports for the view's operator controls (14540)",
     )
     p.add_argument("--tlog", type=Path, metavar="FILE", help="record every MAVLink packet here")
-    p.add_argument("--duration", type=float, help="stop after this many wall seconds")
+    p.add_argument("--duration", type=DURATION_S, help="stop after this many wall seconds")
     p.add_argument("--status-json", type=Path, help="write the status here on exit")
     p.add_argument("-v", "--verbose", action="store_true")
     p.set_defaults(func=run)
@@ -107,10 +111,14 @@ def _config_table(args: argparse.Namespace) -> dict[str, Any]:
             import tomllib
         except ModuleNotFoundError:  # Python 3.10
             import tomli as tomllib  # type: ignore[no-redef]
+        with open(args.config, "rb") as handle:
+            raw = handle.read(MAX_CONFIG_BYTES + 1)
+        if len(raw) > MAX_CONFIG_BYTES:
+            raise ValueError(f"{args.config}: larger than {MAX_CONFIG_BYTES} bytes")
         try:
-            table = dict(tomllib.loads(args.config.read_text()))
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"{args.config}: {exc}") from None
+            table = dict(tomllib.loads(raw.decode("utf-8")))
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError) as exc:
+            raise ValueError(f"{args.config}: not a TOML configuration: {exc}") from None
     if args.bodies:
         table["bodies"] = dict(args.bodies)
     if args.mission is not None:

@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from formation_cli.arg_types import TIME_S
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -25,7 +27,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "0 ok, 2 unreadable file.",
     )
     replay.add_argument("file", type=Path, metavar="FILE")
-    replay.add_argument("--until", type=float, metavar="S", help="stop S seconds into the log")
+    replay.add_argument("--until", type=TIME_S, metavar="S", help="stop S seconds into the log")
     replay.add_argument("--json", action="store_true", help="print the states as JSON")
     replay.set_defaults(func=run_replay)
 

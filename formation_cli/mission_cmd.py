@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from formation_cli.arg_types import integer
 from formation_cli.operator_common import (
     EXIT_BAD_INPUT,
     EXIT_FAILED,
@@ -39,11 +40,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         parents=[connection_parent("all")],
         help="upload a mission file to the selected vehicles",
         description="Validate FILE, then upload it to every selected vehicle at once. "
-        "A vehicle keeps its previous mission unless the whole upload arrives.",
+        "A vehicle keeps its previous mission unless the whole upload arrives. An empty "
+        "file (a header-only WPL) or one over --capacity is refused and nothing is sent: "
+        "only formation mission clear clears a mission.",
         epilog=EPILOG,
     )
     up.add_argument("file", type=Path, metavar="FILE", help=".toml or QGC WPL 110 file")
     up.add_argument("--verify", action="store_true", help="download afterwards and compare")
+    up.add_argument(
+        "--capacity",
+        type=integer(1, 65535),
+        metavar="N",
+        help="the vehicles' mission capacity: a larger mission is refused before anything "
+        "is sent (500, this project's FCs)",
+    )
     up.set_defaults(func=run_upload)
     down = actions.add_parser(
         "download",
@@ -73,13 +83,17 @@ def _bad(message: str) -> int:
 def run_upload(args: argparse.Namespace) -> int:
     from gcs.operator import FormationMission, MissionFileError, load_mission_file
     from gcs.operator.mission_client import same_mission
+    from gcs.operator.mission_limits import MISSION_CAPACITY, mission_problem
 
+    capacity = args.capacity or MISSION_CAPACITY
     try:
         sysids = selected(args)
-        mission = load_mission_file(args.file)
-        if isinstance(mission, FormationMission):
-            for k in sysids:
-                mission.to_items(k)
+        mission = load_mission_file(args.file, capacity)
+        for k in sysids:
+            items = mission.to_items(k) if isinstance(mission, FormationMission) else mission
+            problem = mission_problem(items, capacity)
+            if problem is not None:
+                raise ValueError(f"{args.file}: vehicle {k}: {problem}; nothing is sent")
     except (MissionFileError, ValueError) as exc:
         return _bad(str(exc))
     progress = FleetProgress(sysids, "mission upload", args.quiet)

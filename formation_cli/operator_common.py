@@ -14,6 +14,8 @@ from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any, TextIO, TypeVar
 
+from formation_cli.arg_types import MAX_SYSID, PORT, PORT_OR_OFF, SYSID, integer
+
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
@@ -23,18 +25,16 @@ T = TypeVar("T")
 def _address(text: str) -> tuple[int, tuple[str, int]]:
     sysid, sep, rest = text.partition("=")
     host, colon, port = rest.rpartition(":")
-    if not (sep and colon and sysid.strip().isdigit() and port.isdigit() and host):
-        raise argparse.ArgumentTypeError(f"--address wants SYSID=HOST:PORT, got {text!r}")
-    return int(sysid), (host, int(port))
+    if not (sep and colon and host):
+        raise argparse.ArgumentTypeError(f"wants SYSID=HOST:PORT, got {text!r}")
+    return SYSID(sysid), (host, PORT(port))
 
 
 def _bind(text: str) -> tuple[str, int]:
     host, colon, port = text.rpartition(":")
     if not colon:
         return text, 0
-    if not port.isdigit():
-        raise argparse.ArgumentTypeError(f"--bind wants HOST[:PORT], got {text!r}")
-    return host or "0.0.0.0", int(port)
+    return host or "0.0.0.0", PORT_OR_OFF(port)
 
 
 def connection_parent(vehicle_default: str | None = "all") -> argparse.ArgumentParser:
@@ -51,8 +51,13 @@ def connection_parent(vehicle_default: str | None = "all") -> argparse.ArgumentP
         + (f"; default {vehicle_default}" if vehicle_default else ""),
     )
     g.add_argument("--api-host", default="127.0.0.1", help="host of the API ports (127.0.0.1)")
-    g.add_argument("--api-base", type=int, default=14540, help="API port of vehicle 1 (14540)")
-    g.add_argument("--count", type=int, default=5, help="vehicles 1..COUNT in the map (5)")
+    g.add_argument("--api-base", type=PORT, default=14540, help="API port of vehicle 1 (14540)")
+    g.add_argument(
+        "--count",
+        type=integer(1, MAX_SYSID),
+        default=5,
+        help=f"vehicles 1..COUNT in the map, COUNT <= {MAX_SYSID} (5)",
+    )
     g.add_argument(
         "--address",
         dest="addresses",
@@ -77,6 +82,7 @@ def vehicle_map(args: argparse.Namespace) -> dict[int, tuple[str, int]] | None:
 async def with_operator(args: argparse.Namespace, body: Callable[[Any], Awaitable[T]]) -> T:
     """Connect as the arguments say, run ``body(operator)``, close."""
     from gcs.operator import Operator
+    from gcs.operator.mission_limits import MISSION_CAPACITY
 
     op = await Operator.connect(
         vehicle_map(args),
@@ -85,6 +91,7 @@ async def with_operator(args: argparse.Namespace, body: Callable[[Any], Awaitabl
         count=args.count,
         bind=args.bind,
         tlog_path=args.tlog,
+        mission_capacity=getattr(args, "capacity", None) or MISSION_CAPACITY,
     )
     try:
         return await body(op)

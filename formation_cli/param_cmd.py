@@ -135,16 +135,45 @@ def run_get(args: argparse.Namespace) -> int:
     return run_async(with_operator(args, body))
 
 
+async def _refusal(op, sysids: list[int], name: str, value: float) -> str | None:
+    """Why ``value`` cannot be set on one of ``sysids`` (its type there), or None; vehicles
+    that do not answer are left to the set, which reports them."""
+    import asyncio
+
+    from gcs.operator import OperatorError
+    from gcs.operator.param_client import wire_value
+
+    types = await asyncio.gather(
+        *(op.params.param_type(k, name) for k in sysids), return_exceptions=True
+    )
+    for k, ptype in zip(sysids, types, strict=True):
+        if isinstance(ptype, OperatorError):
+            continue
+        if isinstance(ptype, BaseException):
+            raise ptype
+        try:
+            wire_value(name, value, ptype)
+        except ValueError as exc:
+            kept = op.params.known(k).values.get(name)
+            keeps = "its value" if kept is None else _fmt(kept)
+            return f"vehicle {k}: {exc}; nothing is set (vehicle {k} keeps {keeps})"
+    return None
+
+
 def run_set(args: argparse.Namespace) -> int:
-    from gcs.operator.param_client import check_param_name
+    from gcs.operator.param_client import check_param_name, wire_value
 
     try:
         sysids = selected(args)
         check_param_name(args.name)
+        wire_value(args.name, args.value, None)
     except ValueError as exc:
         return _bad(str(exc))
 
     async def body(op) -> int:
+        refusal = await _refusal(op, sysids, args.name, args.value)
+        if refusal is not None:
+            return _bad(refusal)
         return report(await op.set_param(sysids, args.name, args.value), f"param set {args.name}")
 
     return run_async(with_operator(args, body))
@@ -185,7 +214,7 @@ def run_load(args: argparse.Namespace) -> int:
         return _bad(str(exc))
 
     async def body(op) -> int:
-        from gcs.operator.param_client import f32
+        from gcs.operator.param_client import f32, wire_value
         from gcs.operator.results import ParamSetResult
 
         current: dict[int, dict[str, float]] = {}
@@ -197,6 +226,12 @@ def run_load(args: argparse.Namespace) -> int:
             if unknown:
                 e = unknown[0]
                 return _bad(f"{args.file}:{e.line}: {e.name} is not a parameter of vehicle {k}")
+            types = op.params.known(k).types
+            for e in entries:
+                try:
+                    wire_value(e.name, e.value, types.get(e.name))
+                except ValueError as exc:
+                    return _bad(f"{args.file}:{e.line}: {exc} (vehicle {k}); nothing is set")
             current[k] = values
         results: dict[int, ParamSetResult] = {}
         for k in sysids:

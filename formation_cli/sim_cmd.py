@@ -8,6 +8,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from formation_cli.arg_types import SEED, integer
+
+MAX_RUNS = 100_000
+
 TABLE_COLUMNS = (
     ("max_path_error_after_30s_m", "path>30s m", "{:.3f}"),
     ("settle_time_s", "settle s", "{:.1f}"),
@@ -32,8 +36,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="Run a scenario headless (batch kernel, perfect network) and print metrics.",
     )
     p.add_argument("scenario", help="shipped scenario name (paper, lab) or a TOML path")
-    p.add_argument("--runs", type=int, default=1, help="Monte-Carlo runs (randomised)")
-    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument(
+        "--runs", type=integer(1, MAX_RUNS), default=1, help="Monte-Carlo runs (randomised)"
+    )
+    p.add_argument("--seed", type=SEED, default=0, help="random seed")
     p.add_argument("--json", type=Path, help="write the metrics as JSON here")
     p.add_argument("--plots", type=Path, help="write PNG figures into this folder")
     p.add_argument(
@@ -88,8 +94,6 @@ def run(args: argparse.Namespace) -> int:
     from sitl.scenario import load_scenario
 
     scenario = load_scenario(args.scenario, args.overrides)
-    if args.runs < 1:
-        raise ValueError(f"--runs must be >= 1, got {args.runs}")
     progress = None
     bar = None
     if not args.no_progress and args.runs * scenario.duration_s >= 1000:

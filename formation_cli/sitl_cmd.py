@@ -7,6 +7,20 @@ import logging
 import sys
 from pathlib import Path
 
+from formation_cli.arg_types import (
+    DURATION_S,
+    MAX_SYSID,
+    PORT,
+    PORT_OR_OFF,
+    SEED,
+    SPEED,
+    TIME_S,
+    integer,
+)
+
+MAX_VEHICLES = MAX_SYSID // 5 * 5
+"""250: whole groups of five, every system id below the ground station's 255."""
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -19,22 +33,27 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("--scenario", default="lab", help="scenario name or TOML path (lab)")
-    p.add_argument("--speed", type=float, default=1.0, help="simulated/wall time factor (1)")
-    p.add_argument("--vehicles", type=int, default=5, help="number of FCs, groups of 5 (5)")
+    p.add_argument("--speed", type=SPEED, default=1.0, help="simulated/wall time factor (1)")
+    p.add_argument(
+        "--vehicles",
+        type=integer(1, MAX_VEHICLES),
+        default=5,
+        help=f"number of FCs, groups of 5, at most {MAX_VEHICLES} (5)",
+    )
     p.add_argument(
         "--workers",
-        type=int,
+        type=integer(1, MAX_VEHICLES // 5),
         default=1,
         help="processes sharing the groups, one Wi-Fi cell each (docs/sitl.md); "
         "more than 1 needs --vicon-port 0 (1)",
     )
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=SEED, default=0)
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--host", default="127.0.0.1", help="address the FC sockets bind to")
     p.add_argument("--gcs-host", default="127.0.0.1")
-    p.add_argument("--gcs-port", type=int, default=14550)
-    p.add_argument("--api-base", type=int, default=14540)
-    p.add_argument("--local-base", type=int, default=18570)
+    p.add_argument("--gcs-port", type=PORT, default=14550)
+    p.add_argument("--api-base", type=PORT, default=14540)
+    p.add_argument("--local-base", type=PORT, default=18570)
     p.add_argument(
         "--vision",
         choices=("internal", "mavlink"),
@@ -44,19 +63,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--vicon-host", default="127.0.0.1", help="where the Vicon stream goes")
     p.add_argument(
         "--vicon-port",
-        type=int,
+        type=PORT_OR_OFF,
         default=51001,
         help="UDP port of the emulated Vicon Tracker's Object Stream (120 Hz); 0: off (51001)",
     )
     p.add_argument(
         "--control-port",
-        type=int,
+        type=PORT,
         default=None,
         help="UDP port of the SITL control channel (JSON: wind, links, cameras; "
         "docs/web_view.md); default off",
     )
     p.add_argument("--flash-dir", type=Path, default=Path(".sitl-flash"))
-    p.add_argument("--duration", type=float, help="stop after this much simulated time [s]")
+    p.add_argument(
+        "--duration", type=DURATION_S, help="stop after this much simulated time [s] (> 0)"
+    )
     p.add_argument("--metrics-json", type=Path, help="write truth metrics here on exit")
     p.add_argument(
         "--truth-metrics",
@@ -67,7 +88,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--start-at",
-        type=float,
+        type=TIME_S,
         metavar="T",
         help="arm and start the mission on every FC at simulated time T (reproducible runs)",
     )
@@ -87,7 +108,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--metrics-from",
-        type=float,
+        type=TIME_S,
         metavar="T",
         help="also report truth metrics accumulated from simulated time T (e.g. a recovery)",
     )

@@ -25,7 +25,7 @@ import heapq
 import math
 import os
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields, replace
 from enum import Enum
 from importlib import resources
@@ -183,6 +183,35 @@ _PROBS = {
     "duplicate_prob",
 }
 _MIN_ONE = {"batch_max_messages", "uart_bits_per_byte"}
+MAX_DELAY_MS = 60_000.0
+"""Any delay or timer of a profile: at most a minute."""
+_HIGH: dict[str, float] = {
+    "base_latency_ms": MAX_DELAY_MS,
+    "jitter_median_ms": MAX_DELAY_MS,
+    "jitter_log_sigma": 10.0,
+    "tail_scale_ms": MAX_DELAY_MS,
+    "tail_alpha": 100.0,
+    "jitter_max_ms": MAX_DELAY_MS,
+    "powersave_dtim_interval_ms": 10_000.0,
+    "powersave_awake_window_ms": 10_000.0,
+    "radio_rate_mbps": 100_000.0,
+    "airtime_overhead_us": 1e6,
+    "queue_limit_bytes": 10**9,
+    "queue_limit_packets": 10**7,
+    "reorder_delay_ms": MAX_DELAY_MS,
+    "duplicate_delay_ms": MAX_DELAY_MS,
+    "batch_max_messages": 10_000,
+    "batch_max_bytes": 65_507,
+    "batch_timeout_ms": MAX_DELAY_MS,
+    "uart_baud": 100_000_000,
+    "uart_bits_per_byte": 16,
+    "uart_buffer_bytes": 10**9,
+}
+"""Upper bound of every numeric field that is not a probability."""
+_LOW_IF_ON: dict[str, float] = {"radio_rate_mbps": 1e-3, "uart_baud": 300}
+"""Rates that are 0 (off/unlimited) or at least this."""
+MAX_PROFILE_BYTES = 100_000
+"""A profile is a flat table of ~35 keys; a larger file is refused unread."""
 
 
 def _check_value(key: str, value: Any, source: str) -> Any:
@@ -202,12 +231,15 @@ def _check_value(key: str, value: Any, source: str) -> Any:
         if not isinstance(value, bool):
             raise bad("true or false")
         return value
+    if isinstance(value, int) and not -(2**63) <= value < 2**63:
+        raise ValueError(f"{source}: key {key!r}: {str(value)[:12]}... is out of range")
     if kind == "int":
         if isinstance(value, bool) or not isinstance(value, int):
             raise bad("an integer")
         low = 1 if key in _MIN_ONE else 0
         if value < low:
             raise bad(f"an integer >= {low}")
+        _check_high(key, value, bad)
         return value
     # float
     if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -223,7 +255,17 @@ def _check_value(key: str, value: Any, source: str) -> Any:
             raise bad("a number > 0")
     elif value < 0.0:
         raise bad("a number >= 0")
+    _check_high(key, value, bad)
     return value
+
+
+def _check_high(key: str, value: float, bad: Callable[[str], ValueError]) -> None:
+    high = _HIGH.get(key)
+    if high is not None and value > high:
+        raise bad(f"at most {high:g}")
+    low = _LOW_IF_ON.get(key)
+    if low is not None and 0 < value < low:
+        raise bad(f"0 (off) or at least {low:g}")
 
 
 def _check_profile(
@@ -302,7 +344,10 @@ def load_profile(
     if isinstance(name_or_path, os.PathLike) or text.endswith(".toml") or os.sep in text:
         path = Path(name_or_path)
         source = str(path)
-        raw = path.read_bytes()
+        with open(path, "rb") as handle:
+            raw = handle.read(MAX_PROFILE_BYTES + 1)
+        if len(raw) > MAX_PROFILE_BYTES:
+            raise ValueError(f"{source}: larger than {MAX_PROFILE_BYTES} bytes: not a profile")
     else:
         res = _profiles_dir().joinpath(f"{text}.toml")
         if not res.is_file():
@@ -313,8 +358,8 @@ def load_profile(
         raw = res.read_bytes()
     try:
         data = tomllib.loads(raw.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{source}: invalid TOML: {exc}") from exc
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError) as exc:
+        raise ValueError(f"{source}: invalid TOML: {exc}") from None
     profile = profile_from_mapping(data, source)
     if overrides:
         profile = override_profile(profile, overrides, f"{source} overrides")

@@ -2,7 +2,10 @@
 
 A scenario is found by name (shipped in ``sitl/scenarios/``) or by path. Every key is
 checked: an unknown key, a wrong type or a bad value raises ``ScenarioError`` naming the
-file and the dotted key. ``--set key=value`` overrides use the same dotted keys
+file and the dotted key. Every number has a documented range (``bounded`` fields,
+docs/scenarios.md), checked once by :meth:`Scenario.check`, and a batch run's size is
+capped (:data:`MAX_FOLLOWER_STEPS`), so no scenario can overflow a float or allocate
+absurd arrays. ``--set key=value`` overrides use the same dotted keys
 (``wind.scale=0.5``, ``followers.2.lane_m=1``, ``control.FORM_K1=0.05`` or just
 ``FORM_K1=0.05``).
 """
@@ -28,24 +31,95 @@ from firmware_model import topology as topo
 from firmware_model.params import CONTROL_PARAM_BY_NAME, validate_values
 from sitl.link_model import LinkProfile, load_profile, override_profile
 
+TAU = 2 * math.pi
+MAX_CENTER_M = 10_000.0
+"""Path centre, per axis."""
+MAX_POSITION_M = 20_000.0
+"""Initial positions, per axis (the centre plus the largest semi-axis)."""
+MAX_SEMI_AXIS_M = 10_000.0
+"""The FC's own limit (firmware_model.mission.MAX_SEMI_AXIS_M)."""
+MAX_DURATION_S = 86_400.0
+MAX_FOLLOWERS = 64
+MAX_FOLLOWER_STEPS = 20_000_000
+"""duration_s / control_dt_s x followers: a batch run records 8 bytes per follower and
+step (160 MB at this cap); the lab's 120 s are 48,000."""
+MAX_SYSID = 254
+MAX_EDGE_WEIGHT = 1000.0
+MAX_HALL_M = 1000.0
+"""Vicon hall size and camera coordinates, per axis."""
+MAX_CAMERAS = 64
+MAX_FILE_BYTES = 1_000_000
+"""A scenario is a few kB; a larger file is refused unread."""
+
 
 class ScenarioError(ValueError):
     """A scenario file or override is invalid; the message names the key."""
 
 
 @dataclass(frozen=True)
+class Range:
+    """The allowed values of a numeric key: [low, high], (low, high] with ``low_open``."""
+
+    low: float
+    high: float
+    low_open: bool = False
+    unit: str = ""
+
+    def check(self, key: str, value: float) -> None:
+        """Raise ScenarioError naming ``key`` unless ``value`` is finite and inside."""
+        span = f"{'(' if self.low_open else '['}{self.low:g}, {self.high:g}]"
+        span += f" {self.unit}" if self.unit else ""
+        if not math.isfinite(value):
+            raise ScenarioError(f"{key}: must be finite, got {value} (range {span})")
+        if value < self.low or (self.low_open and value == self.low):
+            bound = f"> {self.low:g}" if self.low_open else f">= {self.low:g}"
+            bound = "positive" if bound == "> 0" else bound
+            raise ScenarioError(f"{key}: must be {bound}, got {value:.6g} (range {span})")
+        if value > self.high:
+            raise ScenarioError(f"{key}: must be <= {self.high:g}, got {value:.6g} (range {span})")
+
+
+def bounded(
+    low: float,
+    high: float,
+    default: Any = dataclasses.MISSING,
+    *,
+    low_open: bool = False,
+    unit: str = "",
+) -> Any:
+    """A dataclass field whose value must lie in a :class:`Range` (checked by
+    :func:`check_ranges`)."""
+    return field(default=default, metadata={"range": Range(low, high, low_open, unit)})
+
+
+def check_ranges(spec: Any, prefix: str = "") -> None:
+    """Check every ``bounded`` field of ``spec`` and of the dataclasses (and tuples of
+    them) it holds; errors name the dotted key (array items 1-based)."""
+    for f in dataclasses.fields(spec):
+        value = getattr(spec, f.name)
+        key = prefix + f.name
+        if "range" in f.metadata:
+            f.metadata["range"].check(key, value)
+        elif dataclasses.is_dataclass(value):
+            check_ranges(value, key + ".")
+        elif isinstance(value, tuple):
+            for n, item in enumerate(value, start=1):
+                if dataclasses.is_dataclass(item):
+                    check_ranges(item, f"{key}.{n}.")
+
+
+@dataclass(frozen=True)
 class PathSpec:
     """The nominal ellipse (world frame: x east, y north)."""
 
-    center_x_m: float
-    center_y_m: float
-    semi_major_m: float
-    semi_minor_m: float
-    rotation_rad: float = 0.0
+    center_x_m: float = bounded(-MAX_CENTER_M, MAX_CENTER_M, unit="m")
+    center_y_m: float = bounded(-MAX_CENTER_M, MAX_CENTER_M, unit="m")
+    semi_major_m: float = bounded(0.0, MAX_SEMI_AXIS_M, low_open=True, unit="m")
+    semi_minor_m: float = bounded(0.0, MAX_SEMI_AXIS_M, low_open=True, unit="m")
+    rotation_rad: float = bounded(-TAU, TAU, 0.0, unit="rad")
     direction: int = -1  # -1 clockwise, +1 counter-clockwise
 
     def check(self) -> None:
-        _positive(self, "semi_major_m", "semi_minor_m")
         if self.direction not in (-1, 1):
             raise ScenarioError(f"path.direction: must be -1 or 1, got {self.direction}")
 
@@ -54,20 +128,27 @@ class PathSpec:
 class PoseSpec:
     """A leader's initial pose."""
 
-    x_m: float
-    y_m: float
-    heading_rad: float = 0.0
+    x_m: float = bounded(-MAX_POSITION_M, MAX_POSITION_M, unit="m")
+    y_m: float = bounded(-MAX_POSITION_M, MAX_POSITION_M, unit="m")
+    heading_rad: float = bounded(-TAU, TAU, 0.0, unit="rad")
 
 
 @dataclass(frozen=True)
 class FollowerSpec:
     """A follower's initial pose and its place in the formation."""
 
-    x_m: float
-    y_m: float
-    heading_rad: float = 0.0
-    lane_m: float = 0.0  # s_d: lane offset, level-set units (~m), > 0 outside
-    slot_m: float = 0.0  # p_i: arc position relative to the leader, < 0 behind
+    x_m: float = bounded(-MAX_POSITION_M, MAX_POSITION_M, unit="m")
+    y_m: float = bounded(-MAX_POSITION_M, MAX_POSITION_M, unit="m")
+    heading_rad: float = bounded(-TAU, TAU, 0.0, unit="rad")
+    lane_m: float = 0.0  # s_d: lane offset, level-set units (~m), > 0 outside (FORM_LANE)
+    slot_m: float = 0.0  # p_i: arc position relative to the leader, < 0 behind (FORM_SLOT)
+
+    def check(self, key: str) -> None:
+        for name, param in (("lane_m", "FORM_LANE"), ("slot_m", "FORM_SLOT")):
+            try:
+                CONTROL_PARAM_BY_NAME[param].validate(getattr(self, name))
+            except ValueError as exc:
+                raise ScenarioError(f"{key}.{name}: {exc}") from None
 
 
 @dataclass(frozen=True)
@@ -88,11 +169,18 @@ class TopologySpec:
             built = topo.by_name(self.name)
         else:
             edges = []
-            for k, edge in enumerate(self.edges):
+            for k, edge in enumerate(self.edges, start=1):
+                key = f"topology.edges.{k}"
                 if len(edge) not in (2, 3):
-                    raise ScenarioError(f"topology.edges[{k}]: expected [i, j] or [i, j, weight]")
-                i, j = (int(edge[0]) - 1, int(edge[1]) - 1)
-                edges.append((i, j, float(edge[2]) if len(edge) == 3 else 1.0))
+                    raise ScenarioError(f"{key}: expected [i, j] or [i, j, weight]")
+                for end in edge[:2]:
+                    if not (end.is_integer() and 0 <= end <= n_followers):
+                        raise ScenarioError(
+                            f"{key}: {end:g} is not a vehicle (0 = leader, 1..{n_followers})"
+                        )
+                weight = edge[2] if len(edge) == 3 else 1.0
+                Range(0.0, MAX_EDGE_WEIGHT, low_open=True).check(f"{key}.3", weight)
+                edges.append((int(edge[0]) - 1, int(edge[1]) - 1, weight))
             try:
                 built = topo.from_edges(self.name, n_followers, edges, self.directed)
             except ValueError as exc:
@@ -108,11 +196,8 @@ class TopologySpec:
 class VehicleSpec:
     """Actuator dynamics of the world's unicycles (limits come from the control table)."""
 
-    speed_lag_s: float = 0.0
-    turn_lag_s: float = 0.0
-
-    def check(self) -> None:
-        _non_negative(self, "speed_lag_s", "turn_lag_s")
+    speed_lag_s: float = bounded(0.0, 10.0, 0.0, unit="s")
+    turn_lag_s: float = bounded(0.0, 10.0, 0.0, unit="s")
 
 
 @dataclass(frozen=True)
@@ -120,52 +205,41 @@ class WindSpec:
     """The paper's deterministic wind, scaled, plus an Ornstein-Uhlenbeck gust per axis."""
 
     model: str = "paper"  # "paper" or "none"
-    scale: float = 1.0
-    gust_std_mps: float = 0.0
-    gust_tau_s: float = 2.0
+    scale: float = bounded(0.0, 10.0, 1.0)
+    gust_std_mps: float = bounded(0.0, 10.0, 0.0, unit="m/s")
+    gust_tau_s: float = bounded(1e-3, 3600.0, 2.0, unit="s")
 
     def check(self) -> None:
         if self.model not in ("paper", "none"):
             raise ScenarioError(f"wind.model: must be 'paper' or 'none', got {self.model!r}")
-        _non_negative(self, "scale", "gust_std_mps")
-        _positive(self, "gust_tau_s")
 
 
 @dataclass(frozen=True)
 class NoiseSpec:
     """White noise on the FC's own state estimate (position, heading, ground velocity)."""
 
-    position_std_m: float = 0.0
-    heading_std_rad: float = 0.0
-    velocity_std_mps: float = 0.0
-
-    def check(self) -> None:
-        _non_negative(self, "position_std_m", "heading_std_rad", "velocity_std_mps")
+    position_std_m: float = bounded(0.0, 10.0, 0.0, unit="m")
+    heading_std_rad: float = bounded(0.0, math.pi, 0.0, unit="rad")
+    velocity_std_mps: float = bounded(0.0, 10.0, 0.0, unit="m/s")
 
 
 @dataclass(frozen=True)
 class MonteCarloSpec:
     """Randomisation of a Monte-Carlo sweep (uniform, +- spread around the nominal)."""
 
-    position_spread_m: float = 5.0
-    heading_spread_rad: float = 0.5
-    wind_phase_spread_s: float = 100.0
-
-    def check(self) -> None:
-        _non_negative(self, "position_spread_m", "heading_spread_rad", "wind_phase_spread_s")
+    position_spread_m: float = bounded(0.0, MAX_CENTER_M, 5.0, unit="m")
+    heading_spread_rad: float = bounded(0.0, TAU, 0.5, unit="rad")
+    wind_phase_spread_s: float = bounded(0.0, 100_000.0, 100.0, unit="s")
 
 
 @dataclass(frozen=True)
 class ThresholdSpec:
     """Pass/fail thresholds of a run (the paper's claims by default)."""
 
-    path_error_m: float = 0.3
-    arc_error_m: float = 0.5
-    neighbour_error_m: float = 0.2
-    min_mean_interval_s: float = 0.15
-
-    def check(self) -> None:
-        _positive(self, "path_error_m", "arc_error_m", "neighbour_error_m")
+    path_error_m: float = bounded(0.0, MAX_CENTER_M, 0.3, low_open=True, unit="m")
+    arc_error_m: float = bounded(0.0, MAX_CENTER_M, 0.5, low_open=True, unit="m")
+    neighbour_error_m: float = bounded(0.0, MAX_CENTER_M, 0.2, low_open=True, unit="m")
+    min_mean_interval_s: float = bounded(0.0, 3600.0, 0.15, unit="s")
 
 
 @dataclass(frozen=True)
@@ -184,7 +258,7 @@ class LinksSpec:
     overrides: dict[str, Any] = field(default_factory=dict)
     vehicles: dict[int, dict[str, Any]] = field(default_factory=dict)
     partitions: tuple[tuple[int, float, float], ...] = ()
-    seed_offset: int = 0
+    seed_offset: int = bounded(0, 2**32 - 1, 0)
 
     def profile_for(self, sysid: int) -> LinkProfile:
         """The validated link profile of vehicle ``sysid`` (raises ScenarioError)."""
@@ -205,18 +279,16 @@ class LinksSpec:
         return profile
 
     def check(self) -> None:
-        if self.seed_offset < 0:
-            raise ScenarioError(f"links.seed_offset: must be >= 0, got {self.seed_offset}")
         for sysid in self.vehicles:
-            if sysid < 1:
-                raise ScenarioError(f"links.vehicles.{sysid}: system ids start at 1")
+            if not 1 <= sysid <= MAX_SYSID:
+                raise ScenarioError(f"links.vehicles.{sysid}: system ids are 1..{MAX_SYSID}")
         for sysid in (0, *self.vehicles):  # 0: the fleet's profile
             self.profile_for(sysid)
         for k, (sysid, start, end) in enumerate(self.partitions, start=1):
-            if sysid < 1 or not (0.0 <= start < end):
+            if not (1 <= sysid <= MAX_SYSID and 0.0 <= start < end <= MAX_DURATION_S):
                 raise ScenarioError(
-                    f"links.partitions.{k}: expected [sysid >= 1, start_s >= 0, end_s > start_s],"
-                    f" got {[sysid, start, end]}"
+                    f"links.partitions.{k}: expected [sysid 1..{MAX_SYSID}, start_s >= 0, "
+                    f"start_s < end_s <= {MAX_DURATION_S:g}], got {[sysid, start, end]}"
                 )
 
     @classmethod
@@ -243,7 +315,7 @@ class LinksSpec:
                 raise ScenarioError(f"{key}.vehicles: expected a table keyed by system id")
             vehicles = {}
             for sysid, own in table.items():
-                if not str(sysid).isdigit():
+                if not (str(sysid).isdecimal() and len(str(sysid)) <= 3):
                     raise ScenarioError(f"{key}.vehicles.{sysid}: expected a system id (1, 2, ...)")
                 if not isinstance(own, dict):
                     raise ScenarioError(f"{key}.vehicles.{sysid}: expected a table")
@@ -276,16 +348,16 @@ class CameraSpec:
     """One Vicon camera of the hall: where it hangs and where it looks."""
 
     name: str
-    x_m: float
-    y_m: float
-    z_m: float
-    look_at_x_m: float = 0.0
-    look_at_y_m: float = 0.0
-    look_at_z_m: float = 0.5
-    fov_deg: float = 90.0
+    x_m: float = bounded(-MAX_HALL_M, MAX_HALL_M, unit="m")
+    y_m: float = bounded(-MAX_HALL_M, MAX_HALL_M, unit="m")
+    z_m: float = bounded(-MAX_HALL_M, MAX_HALL_M, unit="m")
+    look_at_x_m: float = bounded(-MAX_HALL_M, MAX_HALL_M, 0.0, unit="m")
+    look_at_y_m: float = bounded(-MAX_HALL_M, MAX_HALL_M, 0.0, unit="m")
+    look_at_z_m: float = bounded(-MAX_HALL_M, MAX_HALL_M, 0.5, unit="m")
+    fov_deg: float = bounded(0.0, 180.0, 90.0, low_open=True, unit="deg")
 
     def check(self, key: str) -> None:
-        if not 0 < self.fov_deg < 180:
+        if self.fov_deg == 180:
             raise ScenarioError(f"{key}.fov_deg: must be in (0, 180), got {self.fov_deg}")
         if (self.x_m, self.y_m, self.z_m) == (self.look_at_x_m, self.look_at_y_m, self.look_at_z_m):
             raise ScenarioError(f"{key}: the camera looks at its own position")
@@ -299,26 +371,22 @@ class ViconSpec:
     ``camera_height_m`` up, aimed at the centre.
     """
 
-    hall_x_m: float = 10.0
-    hall_y_m: float = 8.0
-    camera_height_m: float = 3.0
+    hall_x_m: float = bounded(0.0, MAX_HALL_M, 10.0, low_open=True, unit="m")
+    hall_y_m: float = bounded(0.0, MAX_HALL_M, 8.0, low_open=True, unit="m")
+    camera_height_m: float = bounded(0.0, 100.0, 3.0, low_open=True, unit="m")
     cameras: tuple[CameraSpec, ...] = ()
-    rate_hz: float = 120.0
-    position_noise_std_m: float = 0.0025
-    latency_min_s: float = 0.005
-    latency_max_s: float = 0.010
-    dropout_start_prob: float = 0.01
-    dropout_max_frames: int = 3
+    rate_hz: float = bounded(1.0, 1000.0, 120.0, unit="Hz")
+    position_noise_std_m: float = bounded(0.0, 1.0, 0.0025, unit="m")
+    latency_min_s: float = bounded(0.0, 1.0, 0.005, unit="s")
+    latency_max_s: float = bounded(0.0, 1.0, 0.010, unit="s")
+    dropout_start_prob: float = bounded(0.0, 1.0, 0.01)
+    dropout_max_frames: int = bounded(1, 10_000, 3)
 
     def check(self) -> None:
-        _positive(self, "hall_x_m", "hall_y_m", "camera_height_m", "rate_hz")
-        _non_negative(self, "position_noise_std_m", "latency_min_s", "dropout_start_prob")
         if self.latency_max_s < self.latency_min_s:
             raise ScenarioError("vicon.latency_max_s: must be >= vicon.latency_min_s")
-        if self.dropout_start_prob > 1:
-            raise ScenarioError("vicon.dropout_start_prob: must be <= 1")
-        if self.dropout_max_frames < 1:
-            raise ScenarioError("vicon.dropout_max_frames: must be >= 1")
+        if len(self.cameras) > MAX_CAMERAS:
+            raise ScenarioError(f"vicon.cameras: at most {MAX_CAMERAS} cameras")
         names = [c.name for c in self.cameras]
         for k, camera in enumerate(self.cameras, start=1):
             camera.check(f"vicon.cameras.{k}")
@@ -335,10 +403,10 @@ class Scenario:
     leader: PoseSpec
     followers: tuple[FollowerSpec, ...]
     description: str = ""
-    duration_s: float = 120.0
-    control_dt_s: float = 0.01
-    metrics_after_s: float = 30.0
-    usde_after_s: float = 5.0
+    duration_s: float = bounded(0.0, MAX_DURATION_S, 120.0, low_open=True, unit="s")
+    control_dt_s: float = bounded(1e-4, 0.05, 0.01, unit="s")
+    metrics_after_s: float = bounded(0.0, MAX_DURATION_S, 30.0, unit="s")
+    usde_after_s: float = bounded(0.0, MAX_DURATION_S, 5.0, unit="s")
     topology: TopologySpec = field(default_factory=TopologySpec)
     control: dict[str, float] = field(default_factory=dict)
     vehicle: VehicleSpec = field(default_factory=VehicleSpec)
@@ -350,12 +418,21 @@ class Scenario:
     vicon: ViconSpec = field(default_factory=ViconSpec)
 
     def check(self) -> None:
-        _positive(self, "duration_s", "control_dt_s")
-        _non_negative(self, "metrics_after_s", "usde_after_s")
-        if self.control_dt_s > 0.05:
-            raise ScenarioError(f"control_dt_s: {self.control_dt_s} s is too coarse (<= 0.05)")
-        if not self.followers:
-            raise ScenarioError("followers: at least one follower is required")
+        """Every range (:func:`check_ranges`), then the rules across keys."""
+        check_ranges(self)
+        if not 1 <= len(self.followers) <= MAX_FOLLOWERS:
+            raise ScenarioError(
+                f"followers: 1..{MAX_FOLLOWERS} followers, got {len(self.followers)}"
+            )
+        steps = self.duration_s / self.control_dt_s * len(self.followers)
+        if steps > MAX_FOLLOWER_STEPS:
+            raise ScenarioError(
+                f"duration_s: {self.duration_s:g} s at control_dt_s {self.control_dt_s:g} s "
+                f"with {len(self.followers)} followers is {steps:.3g} follower steps, more "
+                f"than a run may take ({MAX_FOLLOWER_STEPS:.0e})"
+            )
+        for k, follower in enumerate(self.followers, start=1):
+            follower.check(f"followers.{k}")
         for name, value in self.control.items():
             if name not in CONTROL_PARAM_BY_NAME:
                 raise ScenarioError(f"control.{name}: unknown parameter")
@@ -363,9 +440,8 @@ class Scenario:
                 validate_values({name: value})
             except ValueError as exc:
                 raise ScenarioError(f"control.{name}: {exc}") from None
-        for part in (self.path, self.vehicle, self.wind, self.noise, self.monte_carlo):
-            part.check()
-        self.thresholds.check()
+        self.path.check()
+        self.wind.check()
         self.links.check()
         self.vicon.check()
         self.topology.build(len(self.followers))
@@ -380,33 +456,12 @@ class Scenario:
         return validate_values(values)
 
 
-def _positive(spec: object, *names: str) -> None:
-    for name in names:
-        value = getattr(spec, name)
-        if not (math.isfinite(value) and value > 0):
-            raise ScenarioError(f"{_section(spec)}{name}: must be positive, got {value}")
+INT64 = 2**63
+"""TOML integers are 64-bit (tomllib reads larger ones too: refused here)."""
 
 
-def _non_negative(spec: object, *names: str) -> None:
-    for name in names:
-        value = getattr(spec, name)
-        if not (math.isfinite(value) and value >= 0):
-            raise ScenarioError(f"{_section(spec)}{name}: must be >= 0, got {value}")
-
-
-_SECTIONS = {
-    PathSpec: "path.",
-    VehicleSpec: "vehicle.",
-    WindSpec: "wind.",
-    NoiseSpec: "noise.",
-    MonteCarloSpec: "monte_carlo.",
-    ThresholdSpec: "thresholds.",
-    ViconSpec: "vicon.",
-}
-
-
-def _section(spec: object) -> str:
-    return _SECTIONS.get(type(spec), "")
+def _short(value: float) -> str:
+    return f"{value:.6g}" if abs(value) < 1e300 else f"{str(value)[:12]}..."
 
 
 def _convert(value: Any, hint: Any, key: str) -> Any:
@@ -429,6 +484,8 @@ def _convert(value: Any, hint: Any, key: str) -> Any:
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ScenarioError(f"{key}: expected a number, got {value!r}")
+        if isinstance(value, int) and not -INT64 <= value < INT64:
+            raise ScenarioError(f"{key}: {_short(value)} is out of range")
         if not math.isfinite(value):
             raise ScenarioError(f"{key}: must be finite, got {value!r}")
         return float(value)
@@ -437,6 +494,8 @@ def _convert(value: Any, hint: Any, key: str) -> Any:
             isinstance(value, int) or (isinstance(value, float) and value.is_integer())
         ):
             raise ScenarioError(f"{key}: expected an integer, got {value!r}")
+        if not -INT64 <= value < INT64:
+            raise ScenarioError(f"{key}: {_short(value)} is out of range")
         return int(value)
     if hint is bool:
         if not isinstance(value, bool):
@@ -485,9 +544,16 @@ def _read(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
     if path.suffix == ".toml" or path.exists():
         source = str(path)
         try:
-            text = path.read_text()
+            with open(path, "rb") as handle:
+                raw = handle.read(MAX_FILE_BYTES + 1)
         except OSError as exc:
-            raise ScenarioError(f"{source}: cannot read: {exc.strerror}") from None
+            raise ScenarioError(f"{source}: cannot read: {exc.strerror or exc}") from None
+        if len(raw) > MAX_FILE_BYTES:
+            raise ScenarioError(f"{source}: larger than {MAX_FILE_BYTES} bytes: not a scenario")
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ScenarioError(f"{source}: not UTF-8 text ({exc.reason})") from None
     else:
         shipped = resources.files("sitl") / "scenarios" / f"{name_or_path}.toml"
         if not shipped.is_file():
@@ -496,10 +562,17 @@ def _read(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
             )
         source = f"{name_or_path}.toml"
         text = shipped.read_text()
+    return parse_toml(text, source), source
+
+
+def parse_toml(text: str, source: str) -> dict[str, Any]:
+    """The TOML table of ``text`` (ScenarioError naming ``source`` and the line)."""
     try:
-        return tomllib.loads(text), source
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"{source}: arrays or tables nested too deeply") from None
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -513,6 +586,8 @@ def parse_override(text: str) -> tuple[list[str], Any]:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw
+    except RecursionError:
+        raise ScenarioError(f"--set {key}: value nested too deeply") from None
     parts = key.split(".")
     if len(parts) == 1 and parts[0] in CONTROL_PARAM_BY_NAME:
         parts = ["control", parts[0]]
@@ -540,7 +615,7 @@ def apply_override(data: dict[str, Any], parts: list[str], value: Any) -> None:
 
 
 def _list_item(node: list, part: str, walked: list[str]) -> Any:
-    if not part.isdigit() or not 1 <= int(part) <= len(node):
+    if not (part.isdecimal() and len(part) <= 6) or not 1 <= int(part) <= len(node):
         raise ScenarioError(f"--set {'.'.join(walked)}: index must be 1..{len(node)}")
     return node[int(part) - 1]
 
@@ -548,6 +623,17 @@ def _list_item(node: list, part: str, walked: list[str]) -> Any:
 def load_scenario(name_or_path: str | Path, overrides: list[str] | None = None) -> Scenario:
     """Load, override and validate a scenario."""
     data, source = _read(name_or_path)
+    return _scenario(data, source, overrides)
+
+
+def parse_scenario(
+    text: str, source: str = "<scenario>", overrides: list[str] | None = None
+) -> Scenario:
+    """A validated scenario from TOML text (ScenarioError naming ``source`` and the key)."""
+    return _scenario(parse_toml(text, source), source, overrides)
+
+
+def _scenario(data: dict[str, Any], source: str, overrides: list[str] | None) -> Scenario:
     if isinstance(data.get("topology"), str):  # the short form, so topology.* overrides work
         data["topology"] = {"name": data["topology"]}
     for text in overrides or []:

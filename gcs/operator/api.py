@@ -34,6 +34,7 @@ from gcs.operator.connection import (
 )
 from gcs.operator.mission_client import MissionClient, MissionTiming, Progress
 from gcs.operator.mission_file import FormationMission
+from gcs.operator.mission_limits import MISSION_CAPACITY, check_capacity
 from gcs.operator.param_client import ParamClient, ParamTiming
 from gcs.operator.results import CommandResult, ParamSetResult, TransferResult
 from gcs.operator.selection import VehicleSelection, resolve_vehicles
@@ -53,9 +54,10 @@ class Operator:
         mission_timing: MissionTiming | None = None,
         param_timing: ParamTiming | None = None,
         command_timing: CommandTiming | None = None,
+        mission_capacity: int = MISSION_CAPACITY,
     ) -> None:
         self.conn = conn
-        self.missions = MissionClient(conn, mission_timing)
+        self.missions = MissionClient(conn, mission_timing, mission_capacity)
         self.params = ParamClient(conn, param_timing)
         self.commands = CommandClient(conn, command_timing)
 
@@ -72,11 +74,15 @@ class Operator:
         mission_timing: MissionTiming | None = None,
         param_timing: ParamTiming | None = None,
         command_timing: CommandTiming | None = None,
+        mission_capacity: int = MISSION_CAPACITY,
     ) -> Operator:
         """Open the operator's UDP socket towards ``vehicles`` (system id -> (host, port);
         default ``api_host:api_base + k - 1`` for k = 1..count) and start the 1 Hz GCS
         heartbeat. ``bind`` defaults to an ephemeral port on loopback (0.0.0.0 when a
-        vehicle is not local). ``tlog_path``: record every packet to this .tlog."""
+        vehicle is not local). ``tlog_path``: record every packet to this .tlog.
+        ``mission_capacity``: the vehicles' mission size limit (500: this project's FCs);
+        larger missions are refused before anything is sent."""
+        check_capacity(mission_capacity)
         table = (
             dict(vehicles) if vehicles is not None else default_vehicles(api_host, api_base, count)
         )
@@ -95,6 +101,7 @@ class Operator:
             mission_timing=mission_timing,
             param_timing=param_timing,
             command_timing=command_timing,
+            mission_capacity=mission_capacity,
         )
 
     async def close(self) -> None:
@@ -213,7 +220,8 @@ class Operator:
     ) -> dict[int, TransferResult]:
         """Upload to every selected vehicle at once: a FormationMission gives each its own
         items (``to_items(sysid)``), a list of items goes to all. ``progress(sysid, done,
-        total)`` is called as items are taken."""
+        total)`` is called as items are taken. An empty, oversized or invalid mission is
+        not sent (each vehicle's result says why); clearing is :meth:`clear_mission`."""
 
         def items_for(k: int) -> Sequence[MissionItem]:
             return mission.to_items(k) if isinstance(mission, FormationMission) else mission

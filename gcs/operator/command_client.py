@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from firmware_model.mavlink import dialect
+from firmware_model.mission import MAX_ALTITUDE_M
 from gcs.operator.connection import VEHICLE_COMPID, OperatorConnection
 from gcs.operator.results import CommandResult
 from gcs.vehicles import MODE_NAMES
@@ -96,8 +97,8 @@ def disarm(force: bool = False) -> Command:
 def takeoff(altitude_m: float | None = None) -> Command:
     """NAV_TAKEOFF to ``altitude_m`` (None: the vehicle's TKO_ALT)."""
     alt = math.nan if altitude_m is None else float(altitude_m)
-    if altitude_m is not None and not (math.isfinite(alt) and alt > 0):
-        raise ValueError(f"takeoff altitude {altitude_m!r} m must be > 0")
+    if altitude_m is not None and not (math.isfinite(alt) and 0 < alt <= MAX_ALTITUDE_M):
+        raise ValueError(f"takeoff altitude {altitude_m!r} m must be in (0, {MAX_ALTITUDE_M:g}]")
     return Command.of(
         dialect.MAV_CMD_NAV_TAKEOFF, "takeoff", 0, 0, 0, math.nan, math.nan, math.nan, alt
     )

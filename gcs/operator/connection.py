@@ -48,8 +48,8 @@ def default_vehicles(
     api_host: str = DEFAULT_API_HOST, api_base: int = DEFAULT_API_BASE, count: int = 5
 ) -> dict[int, Address]:
     """The SITL's address map: system id k at ``api_host:api_base + k - 1``."""
-    if count < 1:
-        raise ValueError(f"count must be >= 1, got {count}")
+    if not 1 <= count <= 254:
+        raise ValueError(f"count must be 1..254 (system ids), got {count}")
     if not 1 <= api_base <= 65535 - count + 1:
         raise ValueError(f"api_base {api_base}: ports {api_base}..{api_base + count - 1} invalid")
     return {k: (api_host, api_base + k - 1) for k in range(1, count + 1)}

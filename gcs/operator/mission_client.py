@@ -28,8 +28,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from firmware_model.mavlink import dialect
-from firmware_model.mission import MissionItem, validate_mission
+from firmware_model.mission import MissionItem
 from gcs.operator.connection import VEHICLE_COMPID, OperatorConnection
+from gcs.operator.mission_limits import MISSION_CAPACITY, check_capacity, mission_problem
 from gcs.operator.results import OperatorError, TransferResult
 
 log = logging.getLogger(__name__)
@@ -45,8 +46,6 @@ RETRYABLE_RESULTS = frozenset(
 )
 """Results a fresh attempt can cure (transport trouble, a busy vehicle); the others
 (NO_SPACE, UNSUPPORTED, INVALID_PARAMx, ...) say the mission itself is refused."""
-CLIENT_CAPACITY = 65_535
-"""Size limit checked before sending (MISSION_COUNT is uint16); the vehicle has its own."""
 
 Progress = Callable[[int, int, int], None]
 """``progress(sysid, done_items, total_items)``."""
@@ -120,9 +119,16 @@ class _Attempt:
 class MissionClient:
     """Mission transfers with one vehicle at a time (run several concurrently)."""
 
-    def __init__(self, conn: OperatorConnection, timing: MissionTiming | None = None) -> None:
+    def __init__(
+        self,
+        conn: OperatorConnection,
+        timing: MissionTiming | None = None,
+        capacity: int = MISSION_CAPACITY,
+    ) -> None:
         self.conn = conn
         self.timing = timing or MissionTiming()
+        self.capacity = check_capacity(capacity)
+        """The vehicles' mission capacity: a larger mission is refused before sending."""
         self.compid = VEHICLE_COMPID
 
     def _subscribe(self, sysid: int, *types: str):
@@ -135,15 +141,14 @@ class MissionClient:
         sysid: int,
         items: Sequence[MissionItem],
         progress: Progress | None = None,
-        *,
-        validate: bool = True,
     ) -> TransferResult:
-        """Upload ``items`` (renumbered 0..n-1) to vehicle ``sysid``."""
+        """Upload ``items`` (renumbered 0..n-1) to vehicle ``sysid``. Nothing is sent for
+        a mission that is empty (an empty upload would clear the vehicle's mission: use
+        :meth:`clear`), larger than ``capacity`` or invalid (``mission_problem``)."""
         mission = [item.with_seq(i) for i, item in enumerate(items)]
-        if validate:
-            check = validate_mission(mission, CLIENT_CAPACITY)
-            if not check.ok:
-                return TransferResult(False, f"not sent, invalid mission: {check.reason}", 0)
+        problem = mission_problem(mission, self.capacity)
+        if problem is not None:
+            return TransferResult(False, f"not sent: {problem}", 0)
         report = progress or (lambda _s, _d, _n: None)
         last = _Attempt(False, "not attempted")
         for attempt in range(1, self.timing.attempts + 1):

@@ -36,6 +36,7 @@ from firmware_model.mission import (
     validate_mission,
 )
 from firmware_model.params import CONTROL_PARAM_BY_NAME
+from gcs.operator.mission_limits import MISSION_CAPACITY
 from gcs.operator.wpl import MissionFileError, read_wpl
 
 try:
@@ -50,6 +51,10 @@ LAB_SLOTS_M = (0.0, -0.5, -0.5, -1.0, -1.0)
 """The lab scenario's arc slot p_i by role (leader, F1-F4)."""
 FAILSAFE_ACTIONS = {"continue": 0, "hold": 1, "land": 2}
 WPL_SUFFIXES = (".waypoints", ".txt", ".mission", ".wpl")
+MAX_CENTER_M = 100_000.0
+"""Ellipse centre bound per axis (the MISSION_ITEM_INT int32 x/y hold +-214 km at 1e-4 m)."""
+MAX_TOML_BYTES = 1_000_000
+"""A formation mission file is a few hundred bytes; a larger file is refused unread."""
 
 
 def failsafe_number(action: str | int) -> int:
@@ -62,7 +67,11 @@ def failsafe_number(action: str | int) -> int:
 
 
 def _finite(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{name} must be a finite number, got {str(value)[:40]!r}")
+    if isinstance(value, int) and not -(2**63) <= value < 2**63:
+        raise ValueError(f"{name} {str(value)[:12]}... is out of range")
+    if not math.isfinite(value):
         raise ValueError(f"{name} must be a finite number, got {value!r}")
     return float(value)
 
@@ -72,13 +81,14 @@ class FormationMission:
     """What the operator plans; every field is checked on construction (ValueError)."""
 
     center_x_m: float
-    """Ellipse centre, world x (east), m."""
+    """Ellipse centre, world x (east), m, within +-MAX_CENTER_M."""
     center_y_m: float
-    """Ellipse centre, world y (north), m."""
+    """Ellipse centre, world y (north), m, within +-MAX_CENTER_M."""
     semi_major_m: float
+    """(0, 10000] m, as the FC checks."""
     semi_minor_m: float
     rotation_rad: float
-    """Rotation of the semi-major axis, CCW from world +x (east)."""
+    """Rotation of the semi-major axis, CCW from world +x (east), in [-2 pi, 2 pi]."""
     altitude_m: float
     """Take-off and flight altitude above the hall origin, m, positive up."""
     speed_mps: float
@@ -95,8 +105,15 @@ class FormationMission:
     """End the mission with a NAV_LAND item."""
 
     def __post_init__(self) -> None:
-        for name in ("center_x_m", "center_y_m", "rotation_rad"):
-            object.__setattr__(self, name, _finite(name, getattr(self, name)))
+        for name in ("center_x_m", "center_y_m"):
+            value = _finite(name, getattr(self, name))
+            if not abs(value) <= MAX_CENTER_M:
+                raise ValueError(f"{name} must be in [-{MAX_CENTER_M:g}, {MAX_CENTER_M:g}] m")
+            object.__setattr__(self, name, value)
+        rotation = _finite("rotation_rad", self.rotation_rad)
+        if not abs(rotation) <= 2 * math.pi:
+            raise ValueError(f"rotation_rad must be in [-2 pi, 2 pi], got {rotation:g}")
+        object.__setattr__(self, "rotation_rad", rotation)
         for name in ("semi_major_m", "semi_minor_m"):
             value = _finite(name, getattr(self, name))
             if not 0 < value <= 10_000:
@@ -178,8 +195,8 @@ class FormationMission:
                     raise ValueError(f"{key} must be a table of system id = metres")
                 table = {}
                 for k, v in value.items():
-                    if not str(k).isdigit():
-                        raise ValueError(f"{key}.{k}: key must be a system id")
+                    if not (str(k).isdecimal() and len(str(k)) <= 3):
+                        raise ValueError(f"{key}.{str(k)[:20]}: key must be a system id 1-254")
                     table[int(k)] = v
                 value = table
             kwargs[key] = value
@@ -237,6 +254,13 @@ def parse_mission_toml(text: str, source: str = "<mission>") -> FormationMission
         end = max(1, len(text.splitlines()))  # "at end of document"
         line = match.group(1) if match else str(end if "end of document" in str(exc) else 1)
         raise MissionFileError(f"{source}:{line}: TOML syntax: {exc}") from None
+    except RecursionError:
+        raise MissionFileError(f"{source}:1: TOML arrays or tables nested too deeply") from None
+    if not data:
+        raise MissionFileError(
+            f"{source}:1: empty mission file (nothing is sent; formation mission clear "
+            "clears a mission)"
+        )
     try:
         return FormationMission.from_mapping(data)
     except (KeyError, ValueError, TypeError) as exc:
@@ -266,23 +290,34 @@ def format_mission_toml(mission: FormationMission) -> str:
 
 
 def read_mission_toml(path: Path | str) -> FormationMission:
+    """A FormationMission from a TOML file (at most MAX_TOML_BYTES; MissionFileError)."""
     path = Path(path)
     try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MissionFileError(f"{path}: cannot read: {exc}") from None
+        with open(path, "rb") as handle:
+            raw = handle.read(MAX_TOML_BYTES + 1)
+    except OSError as exc:
+        raise MissionFileError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if len(raw) > MAX_TOML_BYTES:
+        raise MissionFileError(f"{path}: larger than {MAX_TOML_BYTES} bytes: not a mission")
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise MissionFileError(f"{path}: not UTF-8 text ({exc.reason})") from None
     return parse_mission_toml(text, str(path))
 
 
-def load_mission_file(path: Path | str) -> FormationMission | list[MissionItem]:
+def load_mission_file(
+    path: Path | str, max_items: int = MISSION_CAPACITY
+) -> FormationMission | list[MissionItem]:
     """A formation mission (``.toml``) or mission items (QGC WPL: ``.waypoints``, ``.txt``,
-    ``.mission``, ``.wpl``); MissionFileError naming the file (and line) if it is bad."""
+    ``.mission``, ``.wpl``, at most ``max_items``); MissionFileError naming the file (and
+    line) if it is bad, empty or too large."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".toml":
         return read_mission_toml(path)
     if suffix in WPL_SUFFIXES:
-        return read_wpl(path)
+        return read_wpl(path, max_items)
     raise MissionFileError(
         f"{path}: unknown mission file type {suffix or '(none)'!r}: use .toml (formation "
         f"mission) or {', '.join(WPL_SUFFIXES)} (QGC WPL 110)"

@@ -6,8 +6,10 @@ stream pauses (``idle_timeout_s``), then request each missing index with
 PARAM_REQUEST_READ, ``batch`` at a time, each up to ``read_retries`` times. No answer to the
 list request at all: it is sent again (``list_retries``, QGC's 4).
 
-Set: PARAM_SET with the parameter's MAV_PARAM_TYPE (learnt from an earlier PARAM_VALUE, or
-read first), then the vehicle's PARAM_VALUE echo decides: the requested value (as float32,
+Set: the value is checked first (:func:`wire_value`: finite, within float32, and for an
+integer type a whole number in the type's range: never rounded); then PARAM_SET with the
+parameter's MAV_PARAM_TYPE (learnt from an earlier PARAM_VALUE, or read first), then the
+vehicle's PARAM_VALUE echo decides: the requested value (as float32,
 integers C-cast) means accepted; another value means rejected (the echo carries the value
 the vehicle kept). No echo: PARAM_SET again. Values travel C-cast (the value is the float of
 the integer), as this project's FCs, ArduPilot and MAVProxy do.
@@ -23,9 +25,6 @@ from dataclasses import dataclass, field
 from firmware_model.mavlink import dialect
 from gcs.operator.connection import VEHICLE_COMPID, OperatorConnection
 from gcs.operator.results import OperatorError, ParamSetResult, VehicleTimeoutError
-
-INT_TYPES = frozenset(range(dialect.MAV_PARAM_TYPE_UINT8, dialect.MAV_PARAM_TYPE_INT64 + 1))
-REAL32 = dialect.MAV_PARAM_TYPE_REAL32
 
 
 @dataclass(frozen=True)
@@ -69,11 +68,50 @@ def f32(value: float) -> float:
     return struct.unpack("<f", struct.pack("<f", float(value)))[0]
 
 
-def wire_value(value: float, param_type: int) -> float:
-    """What the vehicle echoes for ``value`` of ``param_type`` (C-cast)."""
-    if param_type in INT_TYPES:
-        return float(round(value))
-    return f32(value)
+INT_RANGES = {
+    dialect.MAV_PARAM_TYPE_UINT8: ("UINT8", 0, 2**8 - 1),
+    dialect.MAV_PARAM_TYPE_INT8: ("INT8", -(2**7), 2**7 - 1),
+    dialect.MAV_PARAM_TYPE_UINT16: ("UINT16", 0, 2**16 - 1),
+    dialect.MAV_PARAM_TYPE_INT16: ("INT16", -(2**15), 2**15 - 1),
+    dialect.MAV_PARAM_TYPE_UINT32: ("UINT32", 0, 2**32 - 1),
+    dialect.MAV_PARAM_TYPE_INT32: ("INT32", -(2**31), 2**31 - 1),
+    dialect.MAV_PARAM_TYPE_UINT64: ("UINT64", 0, 2**64 - 1),
+    dialect.MAV_PARAM_TYPE_INT64: ("INT64", -(2**63), 2**63 - 1),
+}
+FLOAT32_MAX = 3.4028234663852886e38
+
+
+def wire_value(name: str, value: float, param_type: int | None) -> float:
+    """The PARAM_SET value for ``value`` of ``param_type`` (None: not known yet), which the
+    vehicle echoes when it accepts it; ValueError saying why the value cannot be sent.
+
+    Every value must be a finite number within float32 (what PARAM_SET carries). An
+    integer type (C-cast) takes only whole numbers within its range that float32 holds
+    exactly: 1.5 for an INT32 parameter is refused, never rounded. A REAL32 value is sent
+    as the nearest float32."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{name}: {value!r} is not a number")
+    try:
+        number = float(value)
+    except OverflowError:
+        raise ValueError(f"{name}: {value} is beyond the float32 range of PARAM_SET") from None
+    if not math.isfinite(number):
+        raise ValueError(f"{name}: {value!r} is not finite")
+    if abs(number) > FLOAT32_MAX:
+        raise ValueError(
+            f"{name}: {value!r} is beyond the float32 range of PARAM_SET (+-{FLOAT32_MAX:.9g})"
+        )
+    if param_type not in INT_RANGES:
+        return f32(number)
+    kind, low, high = INT_RANGES[param_type]
+    what = f"{name} is an integer parameter ({kind}): {value!r}"
+    if not number.is_integer():
+        raise ValueError(f"{what} is not a whole number")
+    if not low <= number <= high:
+        raise ValueError(f"{what} is outside {low}..{high}")
+    if f32(number) != number:
+        raise ValueError(f"{what} has no exact float32 (PARAM_SET carries it as a float)")
+    return number
 
 
 @dataclass
@@ -210,21 +248,32 @@ class ParamClient:
                 return msg
         return None
 
+    async def param_type(self, sysid: int, name: str) -> int:
+        """The MAV_PARAM_TYPE of ``name`` on ``sysid`` (read first if not seen yet;
+        VehicleTimeoutError if the vehicle does not answer)."""
+        known = self.known(sysid)
+        if name not in known.types:
+            await self.read(sysid, name)
+        return known.types[name]
+
     # ------------------------------------------------------------------ set
 
     async def set(self, sysid: int, name: str, value: float) -> ParamSetResult:
-        """Set ``name`` on vehicle ``sysid`` and verify it from the echo."""
+        """Set ``name`` on vehicle ``sysid`` and verify it from the echo. A value that
+        :func:`wire_value` refuses for the parameter's type is not sent (``refused``)."""
         check_param_name(name)
-        if not math.isfinite(value):
-            return ParamSetResult(False, None, f"{name}: value {value} is not finite (not sent)")
         known = self.known(sysid)
-        if name not in known.types:
+        try:
+            wire_value(name, value, None)  # before asking the vehicle anything
             try:
-                await self.read(sysid, name)
+                ptype = await self.param_type(sysid, name)
             except VehicleTimeoutError as exc:
                 return ParamSetResult(False, None, str(exc))
-        ptype = known.types[name]
-        want = wire_value(value, ptype)
+            want = wire_value(name, value, ptype)
+        except ValueError as exc:
+            kept = known.values.get(name)
+            keeps = f"; the vehicle keeps {kept:g}" if kept is not None else ""
+            return ParamSetResult(False, kept, f"not sent: {exc}{keeps}", refused=True)
         t = self.timing
         rejected: float | None = None
         with self._sub(sysid) as sub:

@@ -6,8 +6,10 @@
   VALUE<TAB>MAV_PARAM_TYPE`` per line.
 
 :func:`read_param_file` reads either (line by line) and checks every entry before anything
-is sent: a legal name, a finite number, no duplicates, and for the parameters of the
-control table (``firmware_model.params``) the documented range. Errors name the file and
+is sent: a legal name, a finite number within float32 (what PARAM_SET carries), for a
+QGC line's integer type a whole number in its range, no duplicates, and for the parameters
+of the control table (``firmware_model.params``) the documented range. Files are read line
+by line (lines of at most 4096 characters, at most 65535 parameters). Errors name the file and
 line (:class:`ParamFileError`). :func:`diff_params` compares values with defaults.
 """
 
@@ -15,14 +17,20 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 from firmware_model.params import CONTROL_PARAM_BY_NAME, default_values
+from gcs.operator.param_client import wire_value
+from gcs.operator.text_lines import file_lines, text_lines
 
 NAME = re.compile(r"^[A-Za-z0-9_]{1,16}$")
 QGC_SUFFIXES = (".params",)
+MAV_PARAM_TYPES = frozenset(str(t) for t in range(1, 11))
+"""MAV_PARAM_TYPE_UINT8 (1) .. REAL64 (10)."""
+MAX_PARAMS = 0xFFFF
+"""A vehicle has at most this many (PARAM_VALUE's param_count is a uint16)."""
 
 
 class ParamFileError(ValueError):
@@ -40,13 +48,17 @@ class ParamEntry:
     """MAV_PARAM_TYPE (QGC files only)."""
 
 
-def _value(text: str, where: str, name: str) -> float:
+def _value(text: str, where: str, name: str, param_type: int | None) -> float:
     try:
         value = float(int(text[2:], 16)) if text.lower().startswith("0x") else float(text)
-    except ValueError:
+    except (ValueError, OverflowError):
         raise ParamFileError(f"{where}: {name}: {text!r} is not a number") from None
     if not math.isfinite(value):
         raise ParamFileError(f"{where}: {name}: {text!r} is not finite")
+    try:
+        wire_value(name, value, param_type)
+    except ValueError as exc:
+        raise ParamFileError(f"{where}: {exc}") from None
     definition = CONTROL_PARAM_BY_NAME.get(name)
     if definition is not None:
         try:
@@ -58,9 +70,18 @@ def _value(text: str, where: str, name: str) -> float:
 
 def parse_param_text(text: str, source: str = "<params>") -> list[ParamEntry]:
     """Entries of a MAVProxy or QGC parameter text (ParamFileError naming source:line)."""
+    return _parse_lines(text_lines(text), source)
+
+
+def read_param_file(path: Path | str) -> list[ParamEntry]:
+    """Entries of a parameter file (either format), read line by line."""
+    return _parse_lines(file_lines(path, ParamFileError), str(path))
+
+
+def _parse_lines(lines: Iterable[tuple[int, str]], source: str) -> list[ParamEntry]:
     entries: list[ParamEntry] = []
     seen: dict[str, int] = {}
-    for number, raw in enumerate(text.splitlines(), start=1):
+    for number, raw in lines:
         where = f"{source}:{number}"
         line = raw.split("#", 1)[0].strip()
         if not line:
@@ -68,37 +89,37 @@ def parse_param_text(text: str, source: str = "<params>") -> list[ParamEntry]:
         tabbed = [f for f in line.split("\t") if f.strip()]
         if len(tabbed) == 5:  # QGC: sysid compid name value type
             sysid, compid, name, value_text, type_text = (f.strip() for f in tabbed)
-            if not (sysid.isdigit() and compid.isdigit() and type_text.isdigit()):
+            if not (sysid.isdecimal() and compid.isdecimal() and type_text.isdecimal()):
                 raise ParamFileError(
-                    f"{where}: QGC line needs sysid, compid, name, value, type; got {line!r}"
+                    f"{where}: QGC line needs sysid, compid, name, value, type; got {line[:80]!r}"
+                )
+            if type_text not in MAV_PARAM_TYPES:
+                raise ParamFileError(
+                    f"{where}: {name[:20]}: type {type_text[:20]} is not a MAV_PARAM_TYPE (1-10)"
                 )
             param_type: int | None = int(type_text)
         else:
             fields = line.replace(",", " ").split()
             if len(fields) != 2:
                 raise ParamFileError(
-                    f"{where}: expected NAME VALUE (or QGC's 5 tab-separated fields), got {line!r}"
+                    f"{where}: expected NAME VALUE (or QGC's 5 tab-separated fields), "
+                    f"got {line[:80]!r}"
                 )
             (name, value_text), param_type = fields, None
         if not NAME.match(name):
-            raise ParamFileError(f"{where}: {name!r} is not a parameter name (1-16 of A-Z 0-9 _)")
+            raise ParamFileError(
+                f"{where}: {name[:40]!r} is not a parameter name (1-16 of A-Z 0-9 _)"
+            )
         if name in seen:
             raise ParamFileError(f"{where}: {name} already set on line {seen[name]}")
+        if len(entries) == MAX_PARAMS:
+            raise ParamFileError(f"{where}: more than {MAX_PARAMS} parameters (param_count)")
         seen[name] = number
-        entries.append(ParamEntry(name, _value(value_text, where, name), number, param_type))
+        value = _value(value_text, where, name, param_type)
+        entries.append(ParamEntry(name, value, number, param_type))
     if not entries:
         raise ParamFileError(f"{source}:1: no parameters in the file")
     return entries
-
-
-def read_param_file(path: Path | str) -> list[ParamEntry]:
-    """Entries of a parameter file (either format)."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ParamFileError(f"{path}: cannot read: {exc}") from None
-    return parse_param_text(text, str(path))
 
 
 def _number(value: float) -> str:

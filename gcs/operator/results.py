@@ -33,6 +33,9 @@ class ParamSetResult:
     value: float | None
     """The value the vehicle reports now (the old one if it rejected the set; None: no echo)."""
     detail: str
+    refused: bool = False
+    """The client refused the value before sending it (wrong for the parameter's type or
+    beyond float32); ``value`` is then the vehicle's current one, if known."""
 
 
 class OperatorError(Exception):

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Collection, Iterable
 
 VehicleSelection = str | int | Iterable[int]
+MAX_SYSID = 254
 
 
 def resolve_vehicles(selection: VehicleSelection, known: Collection[int]) -> list[int]:
@@ -34,16 +35,12 @@ def parse_vehicle_list(text: str) -> list[int]:
     for part in text.split(","):
         part = part.strip()
         lo, sep, hi = part.partition("-")
-        try:
-            if sep:
-                a, b = int(lo), int(hi)
-                if a > b:
-                    raise ValueError
-                ids.extend(range(a, b + 1))
-            else:
-                ids.append(int(part))
-        except ValueError:
+        bounds = (lo, hi) if sep else (part,)
+        numbers = [int(b) for b in bounds if b.strip().isdecimal() and len(b.strip()) <= 3]
+        if len(numbers) != len(bounds) or numbers[0] > numbers[-1] or numbers[-1] > MAX_SYSID:
             raise ValueError(
-                f"vehicles: {part!r} is not a system id or range (use all, 2, 2,3 or 1-3)"
-            ) from None
+                f"vehicles: {part[:20]!r} is not a system id 1-{MAX_SYSID} or a range of them "
+                "(use all, 2, 2,3 or 1-3)"
+            )
+        ids.extend(range(numbers[0], numbers[-1] + 1))
     return ids

@@ -11,18 +11,23 @@ goes through ``wp load`` / ``wp save`` unchanged: for commands that MAVLink's co
 marks as positional (here NAV_TAKEOFF and NAV_LAND) the column is the MISSION_ITEM_INT
 integer / 1e7; for the formation commands (ORBIT, SLOT, unknown to other tools) it is the
 MISSION_ITEM_INT integer itself, i.e. local-frame metres * 1e4 (an ORBIT centre 0.5 m north
-is written 5000). Every item is checked with ``firmware_model.mission.validate_item``;
-errors name the file and line (:class:`MissionFileError`).
+is written 5000). Every item is checked as it is read (``mission_limits.item_problem``:
+the FC's own validation and the wire's field types); errors name the file and line
+(:class:`MissionFileError`). A file without items is refused (an empty upload would clear
+the vehicles' missions), and so is one with more items than the vehicle holds: the reader
+stops at item ``max_items + 1`` (default 500, this project's FCs), reading line by line.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from firmware_model.mavlink import dialect
-from firmware_model.mission import MissionItem, validate_item
+from firmware_model.mission import MissionItem
+from gcs.operator.mission_limits import MISSION_CAPACITY, item_problem
+from gcs.operator.text_lines import file_lines, text_lines
 
 HEADER = "QGC WPL 110"
 LOCATION_SCALE = 1e7
@@ -90,61 +95,82 @@ def _to_int(text: str, command: int, where: str, name: str) -> int:
     return scaled
 
 
-def parse_wpl(text: str, source: str = "<mission>") -> list[MissionItem]:
+def parse_wpl(
+    text: str, source: str = "<mission>", max_items: int = MISSION_CAPACITY
+) -> list[MissionItem]:
     """Items of a QGC WPL 110 text; MissionFileError naming ``source:line`` otherwise."""
-    lines = text.splitlines()
-    first = next((i for i, line in enumerate(lines) if line.strip()), None)
-    if first is None:
-        raise MissionFileError(f"{source}:1: empty file (expected the header {HEADER!r})")
-    if lines[first].strip() != HEADER:
-        raise MissionFileError(
-            f"{source}:{first + 1}: expected the header {HEADER!r}, got {lines[first].strip()!r}"
-        )
+    return _parse_lines(text_lines(text), source, max_items)
+
+
+def read_wpl(path: Path | str, max_items: int = MISSION_CAPACITY) -> list[MissionItem]:
+    """Items of a QGC WPL 110 file (MissionFileError naming the file and line), read line
+    by line: it stops at the first of ``max_items + 1`` items (the vehicle's capacity)."""
+    return _parse_lines(file_lines(path, MissionFileError), str(path), max_items)
+
+
+def _parse_lines(
+    lines: Iterable[tuple[int, str]], source: str, max_items: int
+) -> list[MissionItem]:
+    header_line = None
     items: list[MissionItem] = []
-    for number, line in enumerate(lines[first + 1 :], start=first + 2):
+    for number, line in lines:
         stripped = line.strip()
+        if header_line is None:
+            if not stripped:
+                continue
+            if stripped != HEADER:
+                raise MissionFileError(
+                    f"{source}:{number}: expected the header {HEADER!r}, got {stripped[:40]!r}"
+                )
+            header_line = number
+            continue
         if not stripped or stripped.startswith("#"):
             continue
-        where = f"{source}:{number}"
-        fields = stripped.split()
-        if len(fields) != 12:
-            raise MissionFileError(f"{where}: expected 12 fields, got {len(fields)}")
-        try:
-            seq, _current, frame, command = (int(f) for f in fields[:4])
-            autocontinue = int(fields[11])
-        except ValueError:
+        if len(items) == max_items:
             raise MissionFileError(
-                f"{where}: seq, current, frame, command and autocontinue must be integers"
-            ) from None
-        if seq != len(items):
-            raise MissionFileError(f"{where}: seq {seq}, expected {len(items)}")
-        try:
-            params = [float(f) for f in fields[4:8]]
-            z = float(fields[10])
-        except ValueError:
-            raise MissionFileError(f"{where}: param1-4 and z must be numbers") from None
-        item = MissionItem(
-            seq,
-            command,
-            frame,
-            *params,
-            x=_to_int(fields[8], command, where, "x"),
-            y=_to_int(fields[9], command, where, "y"),
-            z=z,
-            autocontinue=autocontinue,
+                f"{source}:{number}: more than {max_items} items (the vehicle's capacity); "
+                "nothing is sent"
+            )
+        items.append(_item(stripped, f"{source}:{number}", len(items)))
+    if header_line is None:
+        raise MissionFileError(f"{source}:1: empty file (expected the header {HEADER!r})")
+    if not items:
+        raise MissionFileError(
+            f"{source}:{header_line}: no mission items after the header; an empty upload "
+            "would clear the vehicles' missions (use formation mission clear for that)"
         )
-        check = validate_item(item)
-        if not check.ok:
-            raise MissionFileError(f"{where}: item {seq}: {check.reason}")
-        items.append(item)
     return items
 
 
-def read_wpl(path: Path | str) -> list[MissionItem]:
-    """Items of a QGC WPL 110 file (MissionFileError naming the file and line)."""
-    path = Path(path)
+def _item(text: str, where: str, expected_seq: int) -> MissionItem:
+    fields = text.split()
+    if len(fields) != 12:
+        raise MissionFileError(f"{where}: expected 12 fields, got {len(fields)}")
     try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MissionFileError(f"{path}: cannot read: {exc}") from None
-    return parse_wpl(text, str(path))
+        seq, _current, frame, command = (int(f) for f in fields[:4])
+        autocontinue = int(fields[11])
+    except ValueError:
+        raise MissionFileError(
+            f"{where}: seq, current, frame, command and autocontinue must be integers"
+        ) from None
+    if seq != expected_seq:
+        raise MissionFileError(f"{where}: seq {seq}, expected {expected_seq}")
+    try:
+        params = [float(f) for f in fields[4:8]]
+        z = float(fields[10])
+    except ValueError:
+        raise MissionFileError(f"{where}: param1-4 and z must be numbers") from None
+    item = MissionItem(
+        seq,
+        command,
+        frame,
+        *params,
+        x=_to_int(fields[8], command, where, "x"),
+        y=_to_int(fields[9], command, where, "y"),
+        z=z,
+        autocontinue=autocontinue,
+    )
+    problem = item_problem(item)
+    if problem is not None:
+        raise MissionFileError(f"{where}: item {seq}: {problem}")
+    return item
