@@ -28,6 +28,7 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 from firmware_model import topology as topo
+from firmware_model.mission import MAX_SEMI_AXIS_M
 from firmware_model.params import CONTROL_PARAM_BY_NAME, validate_values
 from sitl.link_model import LinkProfile, load_profile, override_profile
 
@@ -36,8 +37,6 @@ MAX_CENTER_M = 10_000.0
 """Path centre, per axis."""
 MAX_POSITION_M = 20_000.0
 """Initial positions, per axis (the centre plus the largest semi-axis)."""
-MAX_SEMI_AXIS_M = 10_000.0
-"""The FC's own limit (firmware_model.mission.MAX_SEMI_AXIS_M)."""
 MAX_DURATION_S = 86_400.0
 MAX_FOLLOWERS = 64
 MAX_FOLLOWER_STEPS = 20_000_000

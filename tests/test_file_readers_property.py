@@ -10,21 +10,24 @@ before (NaN, infinities, 1e39, 1e300, 2^63, fractions where integers belong, hug
 from __future__ import annotations
 
 import math
+import tempfile
 from importlib import resources
+from pathlib import Path
 
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gcs.operator.mission_file import FormationMission, parse_mission_toml
+from gcs.operator.mission_file import FormationMission, load_mission_file, parse_mission_toml
 from gcs.operator.mission_limits import mission_problem
 from gcs.operator.param_client import FLOAT32_MAX
-from gcs.operator.param_files import ParamFileError, parse_param_text
+from gcs.operator.param_files import ParamFileError, parse_param_text, read_param_file
 from gcs.operator.wpl import MissionFileError, parse_wpl
 from sitl.scenario import (
     MAX_FOLLOWER_STEPS,
     Scenario,
     ScenarioError,
     check_ranges,
+    load_scenario,
     parse_scenario,
 )
 
@@ -200,3 +203,33 @@ def test_scenario_reader_returns_a_runnable_scenario_or_a_scenario_error(
     check_ranges(scenario)
     steps = scenario.duration_s / scenario.control_dt_s * len(scenario.followers)
     assert steps <= MAX_FOLLOWER_STEPS
+
+
+# ---------------------------------------------------------------- files of any bytes
+
+FILE_READERS = (
+    ("m.waypoints", load_mission_file, MissionFileError),
+    ("m.toml", load_mission_file, MissionFileError),
+    ("p.parm", read_param_file, ParamFileError),
+    ("s.toml", load_scenario, ScenarioError),
+)
+
+
+@SETTINGS
+@given(
+    st.one_of(
+        st.binary(max_size=300),
+        st.text(max_size=300).map(lambda t: t.encode("utf-8", "surrogatepass")),
+        wpl_texts().map(lambda t: (t + "\n\xff").encode("latin-1", "replace")),
+    )
+)
+def test_every_file_reader_takes_any_bytes(data: bytes) -> None:
+    """Not UTF-8, NUL bytes, lone surrogates: the reader's own error naming the file."""
+    with tempfile.TemporaryDirectory() as folder:
+        for name, read, error in FILE_READERS:
+            path = Path(folder) / name
+            path.write_bytes(data)
+            try:
+                read(path)
+            except error as exc:
+                assert str(path) in str(exc)

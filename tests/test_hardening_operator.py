@@ -8,7 +8,6 @@ plays a vehicle (what is refused must not send a single datagram).
 from __future__ import annotations
 
 import asyncio
-import os
 import socket
 import subprocess
 import sys
@@ -34,6 +33,20 @@ def formation(*args: str, timeout_s: float = 120.0) -> subprocess.CompletedProce
 
 def run(coro):
     return asyncio.run(asyncio.wait_for(coro, 120.0))
+
+
+PEAK_RSS = """
+import runpy, sys
+sys.argv = ["formation", *sys.argv[1:]]
+try:
+    runpy.run_module("formation_cli.main", run_name="__main__")
+finally:
+    with open("/proc/self/status") as status:
+        kb = next(line.split()[1] for line in status if line.startswith("VmHWM"))
+    print("peak-rss-kb", kb, file=sys.stderr)
+"""
+"""``python -m formation_cli.main`` that prints its own peak RSS (VmHWM: this program's,
+unlike ru_maxrss, which keeps the forking parent's across exec)."""
 
 
 def orbit_lines(n: int, first: int = 0) -> str:
@@ -200,17 +213,17 @@ def test_row14_two_million_line_wpl_is_refused_early_in_bounded_memory(
         for first in range(0, 2_000_000, 100_000):
             f.write(orbit_lines(100_000, first))
     assert path.stat().st_size > 70e6
-    with open(tmp_path / "out", "w") as out:
-        proc = subprocess.Popen(
-            [*CLI, "mission", "upload", str(path), *recorder.target()], stdout=out, stderr=out
-        )
-        _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    text = (tmp_path / "out").read_text()
-    assert proc.returncode == 2, text
-    assert f"{path}:502: more than 500 items (the vehicle's capacity)" in text
-    assert "Traceback" not in text
-    peak_mb = usage.ru_maxrss / 1024  # Linux: kB
+    args = ["mission", "upload", str(path), *recorder.target()]
+    done = subprocess.run(
+        [sys.executable, "-c", PEAK_RSS, *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert f"{path}:502: more than 500 items (the vehicle's capacity)" in done.stderr
+    assert "Traceback" not in done.stderr
+    peak_mb = int(done.stderr.rsplit("peak-rss-kb ", 1)[1]) / 1024
     assert peak_mb < 250, f"peak RSS {peak_mb:.0f} MB"
     assert recorder.received() == []
 
