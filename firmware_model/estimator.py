@@ -34,7 +34,7 @@ import enum
 import math
 import operator
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
@@ -526,6 +526,9 @@ class EstimatorConfig:
     """Diverged when the horizontal velocity std exceeds this."""
     reject_diverged_s: float = 0.2
     """Diverged when every vision fix of this long has been rejected."""
+    max_dead_reckoning_s: float = 2.0
+    """Diverged when no vision fix has been accepted for this long (measurement time):
+    IMU and flow alone bound the velocity, not the position (FC parameter FS_VIS_TIMEOUT)."""
     reset_after_s: float = 0.5
     """Re-initialise from vision after this long of rejected fixes (and at least 3)."""
 
@@ -543,6 +546,7 @@ class EstimatorConfig:
             "vision_timeout_s",
             "flow_timeout_s",
             "imu_timeout_s",
+            "max_dead_reckoning_s",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
@@ -597,7 +601,8 @@ class EstimatorHealth:
     imu_ok: bool
     """A finite IMU sample within ``imu_timeout_s``."""
     diverged: bool
-    """Initialised but untrustworthy: non-finite, std too large, or vision rejected too long."""
+    """Initialised but untrustworthy: non-finite, std too large, vision rejected too long, or
+    no vision fix accepted for ``max_dead_reckoning_s``."""
     pos_std_m: float
     vel_std_mps: float
     yaw_std_rad: float
@@ -971,16 +976,42 @@ class OnboardEstimator:
             bits |= HEALTH_DIVERGED
         return bits
 
+    def set_max_dead_reckoning(self, seconds: float) -> None:
+        """Change ``config.max_dead_reckoning_s`` (the FC's FS_VIS_TIMEOUT); must be > 0."""
+        if not (math.isfinite(seconds) and seconds > 0.0):
+            raise ValueError(f"max_dead_reckoning_s must be finite and > 0, got {seconds}")
+        self.config = replace(self.config, max_dead_reckoning_s=float(seconds))
+
+    def fault(self, now_s: float | None = None) -> str:
+        """Why the estimate must not be flown on at ``now_s`` ("" if it may: ``position_ok``):
+        a short, stable reason (it becomes the FC's failsafe reason and STATUSTEXT)."""
+        now = self._t_imu if now_s is None else now_s
+        if not self.initialised:
+            return "estimator not initialised"
+        if now - self._t_imu > self.config.imu_timeout_s:
+            return "IMU silent"
+        return self._divergence(now)
+
     def _diverged(self, now_s: float) -> bool:
-        """Untrustworthy once initialised: non-finite, std too large, or rejecting too long."""
+        return bool(self._divergence(now_s))
+
+    def _divergence(self, now_s: float) -> str:
+        """Why the initialised estimate is untrustworthy ("" if it is not): non-finite, std
+        too large, every fix rejected too long, or dead-reckoning too long."""
         cfg = self.config
         f = self._f.tolist()  # (Python floats: several times cheaper than numpy calls here)
         # Non-finite: numpy's sum of the state is (a NaN or inf anywhere propagates). Values
         # whose magnitudes sum to a finite float this small sum to one in any order, numpy's
         # too; otherwise (NaN, inf or huge values) ask numpy's sum itself.
         if not sum(map(abs, f)) <= _NO_OVERFLOW and not math.isfinite(float(self._f.sum())):
-            return True
+            return "estimate not finite"
         var_x, var_y, var_vx, var_vy = _horizontal_variances(f)
-        if max(var_x, var_y) > cfg.max_pos_std_m**2 or max(var_vx, var_vy) > cfg.max_vel_std_mps**2:
-            return True
-        return self._reject_streak > 0 and now_s - self._reject_since >= cfg.reject_diverged_s
+        if max(var_x, var_y) > cfg.max_pos_std_m**2:
+            return "position std too large"
+        if max(var_vx, var_vy) > cfg.max_vel_std_mps**2:
+            return "velocity std too large"
+        if self._reject_streak > 0 and now_s - self._reject_since >= cfg.reject_diverged_s:
+            return "vision fixes rejected"
+        if now_s - self._t_vision > cfg.max_dead_reckoning_s:
+            return "no vision fix (dead reckoning)"
+        return ""

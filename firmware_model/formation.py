@@ -61,6 +61,12 @@ from firmware_model.trigger import (
 )
 
 LEADER_SYSID = 1
+NEIGHBOUR_MAX_AGE_S = 5.0
+"""A broadcast stamped more than this before the receiver's clock is implausible (the
+links deliver in well under a second; a stale state is no use to the predictor either)."""
+NEIGHBOUR_MAX_LEAD_S = 0.5
+"""A broadcast stamped more than this after the receiver's clock is implausible (the FCs
+share the formation clock; this is the tolerance of its synchronisation)."""
 
 
 @dataclass
@@ -280,8 +286,18 @@ class FormationGuidance:
         predictor: int | None = None,
         reference_arc_m: float = math.nan,
         arc_m: float = math.nan,
-    ) -> bool:
-        """Store a received broadcast; returns False if it is not a neighbour's or is stale.
+        *,
+        now_s: float,
+    ) -> str:
+        """Store a received broadcast; "" if stored, else why not (a bounded set of reasons).
+
+        Plausibility, against the receiver's clock ``now_s`` and state: from a neighbour (or
+        the leader), every number finite, stamped within [now - NEIGHBOUR_MAX_AGE_S, now +
+        NEIGHBOUR_MAX_LEAD_S], the slot within the perimeter of the path in use. Order: a
+        broadcast older than the one held (or as old, with a seq not above it) is a
+        duplicate, reordered or replayed. The seq orders only broadcasts of one instant:
+        time, checked against the receiver's clock, orders the stream, so neither a seq of
+        2^32 - 1 nor a sender's reboot (seq from 0) can hold the real broadcasts back.
 
         A leader broadcast carrying its reference arc makes ell_0(t) a known function of time;
         with the leader's own arc ``arc_m`` too it is anchored by position (see
@@ -289,13 +305,17 @@ class FormationGuidance:
         """
         track = self.leader if sysid == self.leader_sysid else self.neighbours.get(sysid)
         if track is None:
-            return False
-        bc = track.broadcast
-        if bc[B_VALID] and (seq <= bc[B_SEQ] or t_s < bc[B_T]):
-            return False  # duplicate, reordered or replayed
+            return "not a neighbour"
         values = (x, y, vx, vy, turn_rate, t_s)
-        if not all(math.isfinite(v) for v in values):
-            return False
+        if not (all(math.isfinite(v) for v in values) and math.isfinite(slot_m)):
+            return "not finite"
+        if not now_s - NEIGHBOUR_MAX_AGE_S <= t_s <= now_s + NEIGHBOUR_MAX_LEAD_S:
+            return "time outside the receiver's window"
+        if self.path is not None and abs(slot_m) > self.path.item(PATH_PERIMETER):
+            return "slot beyond the path"
+        bc = track.broadcast
+        if bc[B_VALID] and (t_s < bc[B_T] or (t_s == bc[B_T] and seq <= bc[B_SEQ])):
+            return "stale"  # duplicate, reordered or replayed
         track.previous[:] = bc
         bc[B_X], bc[B_Y], bc[B_VX], bc[B_VY], bc[B_TURN], bc[B_T] = values
         bc[B_SEQ] = float(seq)
@@ -314,12 +334,14 @@ class FormationGuidance:
             else:
                 self._leader_anchor = None
                 self.set_virtual_leader(reference_arc_m, t_s)
-        return True
+        return ""
 
     def start(self, t_s: float, x: float, y: float) -> None:
         """Enter formation: the leader's reference starts at its own arc."""
         if self.path is None:
             raise RuntimeError("no ellipse: set_path before start")
+        if not np.isfinite(self.state).all():  # (only a fault can have put a NaN there)
+            self.state = new_state(self.params[P_U0])
         if self.is_leader:
             self.set_virtual_leader(arc_coordinate(self.path, x, y)[0], t_s)
         self.started = True

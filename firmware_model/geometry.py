@@ -32,6 +32,13 @@ PATH_SIZE = 11
 
 _RHO_MIN = 1e-9
 
+MIN_SEMI_AXIS_M = 0.1
+"""Smallest semi-axis of a path: below it, (a/b)^2 in the elliptic parameter overflows for
+long ellipses, and no vehicle can fly a 10 cm ellipse anyway."""
+MAX_SEMI_AXIS_M = 10_000.0
+MAX_CENTRE_M = 10_000.0
+"""Largest |x|, |y| of a path's centre (the path model works in metres of one hall/field)."""
+
 
 def make_path(
     center_x_m: float,
@@ -41,14 +48,26 @@ def make_path(
     rotation_rad: float,
     direction: int = -1,
 ) -> np.ndarray:
-    """Pack an ellipse (centre, semi-axes along body p/q, rotation CCW from +x, direction)."""
-    if not (semi_major_m > 0 and semi_minor_m > 0):
-        raise ValueError(f"semi-axes must be positive, got {semi_major_m}, {semi_minor_m}")
-    if direction not in (-1, 1):
-        raise ValueError(f"direction must be -1 (CW) or +1 (CCW), got {direction}")
+    """Pack an ellipse (centre, semi-axes along body p/q, rotation CCW from +x, direction).
+
+    Raises ValueError outside the path model's limits: semi-axes in
+    [MIN_SEMI_AXIS_M, MAX_SEMI_AXIS_M], |centre| <= MAX_CENTRE_M, everything finite.
+    """
     values = [center_x_m, center_y_m, semi_major_m, semi_minor_m, rotation_rad]
     if not all(math.isfinite(v) for v in values):
         raise ValueError(f"ellipse parameters must be finite, got {values}")
+    for axis in (semi_major_m, semi_minor_m):
+        if not MIN_SEMI_AXIS_M <= axis <= MAX_SEMI_AXIS_M:
+            raise ValueError(
+                f"semi-axes must be in [{MIN_SEMI_AXIS_M:g}, {MAX_SEMI_AXIS_M:g}] m, "
+                f"got {semi_major_m}, {semi_minor_m}"
+            )
+    if max(abs(center_x_m), abs(center_y_m)) > MAX_CENTRE_M:
+        raise ValueError(
+            f"centre must be within {MAX_CENTRE_M:g} m, got {center_x_m}, {center_y_m}"
+        )
+    if direction not in (-1, 1):
+        raise ValueError(f"direction must be -1 (CW) or +1 (CCW), got {direction}")
     path = np.empty(PATH_SIZE)
     path[PATH_CX] = center_x_m
     path[PATH_CY] = center_y_m

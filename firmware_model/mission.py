@@ -8,10 +8,11 @@ command                           frame                      parameters
 ================================  =========================  ======================================
 MAV_CMD_NAV_TAKEOFF (22)          LOCAL_NED or LOCAL_ENU     z = altitude, m above the hall origin,
                                                              positive up (x, y ignored)
-MAV_CMD_NAV_FORMATION_ORBIT       LOCAL_NED or LOCAL_ENU     p1 semi-major a > 0 m, p2 semi-minor
-(42800)                                                      b > 0 m, p3 rotation rad (CCW from
-                                                             east), p4 speed m/s (0/NaN = FORM_U0),
-                                                             x/y centre (m * 1e4), z altitude m up
+MAV_CMD_NAV_FORMATION_ORBIT       LOCAL_NED or LOCAL_ENU     p1 semi-major a, p2 semi-minor b in
+(42800)                                                      [0.1, 10000] m, p3 rotation rad (CCW
+                                                             from east), p4 speed m/s (0/NaN =
+                                                             FORM_U0), x/y centre (m * 1e4, within
+                                                             10 km), z altitude m up
 MAV_CMD_DO_FORMATION_SLOT         MISSION                    p1 lane m, p2 arc slot m, p3 direction
 (42801)                                                      -1/+1, p4 failsafe action 0/1/2
 MAV_CMD_NAV_LAND (21)             LOCAL_NED or LOCAL_ENU     lands where the vehicle is (x, y, z
@@ -29,6 +30,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 
+from firmware_model.geometry import MAX_CENTRE_M, MAX_SEMI_AXIS_M, MIN_SEMI_AXIS_M
 from firmware_model.mavlink import MISSION_LOCAL_SCALE, dialect
 from firmware_model.params import CONTROL_PARAM_BY_NAME
 
@@ -44,7 +46,6 @@ FRAME_LOCAL_ENU = dialect.MAV_FRAME_LOCAL_ENU
 LOCAL_FRAMES = frozenset({FRAME_LOCAL_NED, FRAME_LOCAL_ENU})
 
 MAX_ALTITUDE_M = 500.0
-MAX_SEMI_AXIS_M = 10_000.0
 
 ACCEPTED = dialect.MAV_MISSION_ACCEPTED
 
@@ -257,10 +258,21 @@ def _check_orbit(item: MissionItem) -> ItemCheck:
         (dialect.MAV_MISSION_INVALID_PARAM1, "semi-major", item.param1),
         (dialect.MAV_MISSION_INVALID_PARAM2, "semi-minor", item.param2),
     ):
-        if not (math.isfinite(value) and 0.0 < value <= MAX_SEMI_AXIS_M):
-            return _bad(code, f"{name} axis {value} m must be in (0, {MAX_SEMI_AXIS_M:g}]")
+        if not (math.isfinite(value) and MIN_SEMI_AXIS_M <= value <= MAX_SEMI_AXIS_M):
+            return _bad(
+                code,
+                f"{name} axis {value} m must be in [{MIN_SEMI_AXIS_M:g}, {MAX_SEMI_AXIS_M:g}]",
+            )
     if not math.isfinite(item.param3):
         return _bad(dialect.MAV_MISSION_INVALID_PARAM3, "rotation must be finite")
+    for code, name, raw in (
+        (dialect.MAV_MISSION_INVALID_PARAM5_X, "x", item.x),
+        (dialect.MAV_MISSION_INVALID_PARAM6_Y, "y", item.y),
+    ):
+        if abs(raw) > MAX_CENTRE_M * MISSION_LOCAL_SCALE:
+            return _bad(
+                code, f"centre {name} {raw / MISSION_LOCAL_SCALE:g} m beyond {MAX_CENTRE_M:g} m"
+            )
     speed = item.param4
     if not (math.isnan(speed) or speed == 0.0):
         try:

@@ -12,11 +12,18 @@ Modes (HEARTBEAT.custom_mode, enum FORMATION_MODE of the dialect)::
     HOLD / TAKEOFF --StartMission / SetMode(FORMATION)--> FORMATION
     airborne --Land / SetMode(LAND)--> LAND --landed + disarm delay--> STANDBY (disarmed)
     airborne --ellipse or GCS heartbeat timeout--> FAILSAFE (action CONTINUE / HOLD / LAND)
+    airborne but LAND --navigation fault--> FAILSAFE (action HOLD / LAND; CONTINUE lands)
 
 The ellipse timeout applies in FORMATION only (no other mode uses the ellipse); the GCS
 heartbeat timeout applies in every airborne mode except LAND. A timeout <= 0 disables that
 failsafe. Timeouts count from the later of the last packet and the mode entry, so entering
 FORMATION gives the GCS one full timeout to deliver the first ellipse.
+
+A navigation fault (``NavigationFault``: the estimator DIVERGED, dead-reckoning too long,
+or a non-finite guidance output) is a cause like the timeouts, but the vehicle's state must
+not be flown on: with CONTINUE in effect the machine lands instead (also when it was already
+in a CONTINUE failsafe), and it refuses takeoff and (re)starting the formation until the
+fault clears.
 
 FAILSAFE with CONTINUE keeps the previous behaviour and returns to the previous mode by
 itself once every cause has cleared. HOLD and LAND stay in FAILSAFE until the operator
@@ -139,6 +146,9 @@ class ModeState:
     last_gcs_s: float = -math.inf
     landed_since_s: float | None = None
     """When LAND (or a landing FAILSAFE) first observed touchdown."""
+    navigation_fault: str = ""
+    """Why the vehicle's state must not be flown on ("" when it may), from NavigationFault;
+    cleared at disarm."""
 
     @property
     def armed(self) -> bool:
@@ -207,8 +217,25 @@ class GcsHeartbeat:
     pass
 
 
+@dataclass(frozen=True)
+class NavigationFault:
+    """The vehicle's navigation fault changed: ``reason`` ("" = cleared) is why its state
+    must not be flown on (estimator DIVERGED, dead reckoning too long, guidance not finite)."""
+
+    reason: str
+
+
 ModeEvent = (
-    Tick | Arm | Disarm | Takeoff | Land | StartMission | SetMode | EllipseReceived | GcsHeartbeat
+    Tick
+    | Arm
+    | Disarm
+    | Takeoff
+    | Land
+    | StartMission
+    | SetMode
+    | EllipseReceived
+    | GcsHeartbeat
+    | NavigationFault
 )
 
 
@@ -263,7 +290,19 @@ def _failsafe_causes(state: ModeState, config: ModeConfig, now_s: float) -> list
         state.last_gcs_s, since, config.gcs_timeout_s, now_s
     ):
         causes.append("GCS heartbeat lost")
+    if state.navigation_fault and mode in AIRBORNE_MODES - {FormationMode.LAND}:
+        causes.append(state.navigation_fault)
     return causes
+
+
+def _failsafe_action(state: ModeState, config: ModeConfig) -> FailsafeAction:
+    """The action for a failsafe now: the flight's, else FS_ACTION; never CONTINUE on a
+    navigation fault (the state must not be flown on: land)."""
+    action = state.flight_failsafe_action
+    action = config.failsafe_action if action is None else action
+    if action is FailsafeAction.CONTINUE and state.navigation_fault:
+        return FailsafeAction.LAND
+    return action
 
 
 _QUIET_MARGIN_S = 1e-6  # quiet_until_s stays this far clear of a timeout's rounding
@@ -288,9 +327,13 @@ def quiet_until_s(state: ModeState, config: ModeConfig, now_s: float) -> float:
     if mode is FormationMode.FAILSAFE:
         if state.failsafe_action is not FailsafeAction.CONTINUE:
             return math.inf
+        if state.navigation_fault:
+            return -math.inf  # the next Tick turns CONTINUE into LAND
         # CONTINUE resumes once no cause holds; a cause that holds keeps holding until an
         # event (a new state) refreshes its time stamp.
         return math.inf if _failsafe_causes(state, config, now_s) else -math.inf
+    if state.navigation_fault and mode in AIRBORNE_MODES:
+        return -math.inf  # the next Tick fails safe
     until = math.inf
     if mode is FormationMode.FORMATION and config.ellipse_timeout_s > 0:
         until = max(state.last_ellipse_s, state.entered_s) + config.ellipse_timeout_s
@@ -328,24 +371,26 @@ def _on_tick(state: ModeState, tick: Tick, config: ModeConfig, now_s: float) -> 
         if state.landed_since_s is None:
             return Outcome(_replace(state, landed_since_s=now_s))
         if now_s - state.landed_since_s >= config.disarm_delay_s:
-            return Outcome(_enter(state, FormationMode.STANDBY, now_s, flight_failsafe_action=None))
+            return Outcome(_standby(state, now_s))
         return Outcome(state)
     if mode is FormationMode.FAILSAFE:
-        if state.failsafe_action is FailsafeAction.CONTINUE and not _failsafe_causes(
-            state, config, now_s
-        ):
-            return Outcome(_enter(state, state.resume_mode, now_s, failsafe_reason=""))
+        if state.failsafe_action is FailsafeAction.CONTINUE:
+            if state.navigation_fault:  # flying on is no longer an option: land
+                reason = f"{state.failsafe_reason}, {state.navigation_fault}"
+                return Outcome(
+                    _replace(state, failsafe_action=FailsafeAction.LAND, failsafe_reason=reason)
+                )
+            if not _failsafe_causes(state, config, now_s):
+                return Outcome(_enter(state, state.resume_mode, now_s, failsafe_reason=""))
         return Outcome(state)
     causes = _failsafe_causes(state, config, now_s)
     if causes:
-        action = state.flight_failsafe_action
-        action = config.failsafe_action if action is None else action
         return Outcome(
             _enter(
                 state,
                 FormationMode.FAILSAFE,
                 now_s,
-                failsafe_action=action,
+                failsafe_action=_failsafe_action(state, config),
                 failsafe_reason=", ".join(causes),
                 resume_mode=mode,
             )
@@ -369,6 +414,8 @@ def _on_start(
         return _reject(state, "landing")
     if mode is FormationMode.FORMATION:
         return Outcome(state)
+    if state.navigation_fault:
+        return _reject(state, f"navigation fault: {state.navigation_fault}", temporary=True)
     if action is not None:
         state = _replace(state, flight_failsafe_action=action)
     if mode is FormationMode.ARMED:
@@ -398,6 +445,8 @@ def _on_takeoff(state: ModeState, altitude_m: float, now_s: float) -> Outcome:
         return _reject(state, "not armed")
     if state.mode is not FormationMode.ARMED:
         return _reject(state, "already airborne")
+    if state.navigation_fault:
+        return _reject(state, f"navigation fault: {state.navigation_fault}", temporary=True)
     if not altitude_m > 0:
         return _reject(state, "takeoff altitude must be positive")
     return Outcome(
@@ -452,7 +501,14 @@ def _on_disarm(state: ModeState, event: Disarm, now_s: float) -> Outcome:
         return Outcome(state)
     if state.airborne and not event.force:
         return _reject(state, "airborne: land first (or force with param2 = 21196)")
-    return Outcome(_enter(state, FormationMode.STANDBY, now_s, flight_failsafe_action=None))
+    return Outcome(_standby(state, now_s))
+
+
+def _standby(state: ModeState, now_s: float) -> ModeState:
+    """Disarmed: the flight's failsafe override and the navigation fault are forgotten."""
+    return _enter(
+        state, FormationMode.STANDBY, now_s, flight_failsafe_action=None, navigation_fault=""
+    )
 
 
 def transition(state: ModeState, event: ModeEvent, config: ModeConfig, now_s: float) -> Outcome:
@@ -463,6 +519,8 @@ def transition(state: ModeState, event: ModeEvent, config: ModeConfig, now_s: fl
         return Outcome(_replace(state, last_ellipse_s=now_s))
     if isinstance(event, GcsHeartbeat):
         return Outcome(_replace(state, last_gcs_s=now_s))
+    if isinstance(event, NavigationFault):
+        return Outcome(_replace(state, navigation_fault=event.reason))
     if isinstance(event, Arm):
         if state.mode is FormationMode.BOOT:
             return _reject(state, "still booting", temporary=True)

@@ -3,7 +3,8 @@
 The IMU and optical flow (``sitl.sensors``) sample the world's truth and feed the FC's
 ``OnboardEstimator`` (firmware) inside the fleet kernel (``sitl.fleet_physics``);
 ``Navigation`` owns the estimator and adds the vision fixes, either from
-MAVLink (VISION_POSITION_ESTIMATE / ODOMETRY from the ground station) or, with
+MAVLink (VISION_POSITION_ESTIMATE / ODOMETRY / ATT_POS_MOCAP from the ground station, inside
+their envelopes: ``firmware_model.mavlink.envelope``) or, with
 ``internal_vision``, from an emulated mocap path (40 Hz, 3 mm, 10 ms late) for runs
 without a ground station. Everything the FC knows of its own state comes out of
 ``estimate``.
@@ -17,7 +18,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from firmware_model.estimator import EstimatorConfig, EstimatorHealth, OnboardEstimator
+from firmware_model.estimator import (
+    EstimatorConfig,
+    EstimatorHealth,
+    OnboardEstimator,
+    VisionOutcome,
+)
 from firmware_model.mavlink import dialect, ned_to_world, yaw_ned_to_heading_world
 from sitl.fleet_physics import FleetPhysics
 from sitl.sensors import (
@@ -89,27 +95,27 @@ class Navigation:
             min(self._next_vision_s, pending[0].t_arrival_s) if pending else self._next_vision_s
         )
 
-    def on_vision_message(self, msg: dialect.MAVLink_message, now_s: float) -> None:
-        """A mocap fix from the ground station (timestamps on the shared sim/mocap clock)."""
+    def on_vision_message(self, msg: dialect.MAVLink_message, now_s: float) -> str:
+        """A mocap fix from the ground station (timestamps on the shared sim/mocap clock),
+        its fields inside their envelope; "" once the estimator has it (accepted, gated or
+        stale: its own counters), else why it could not take it."""
         kind = msg.get_type()
         if kind == "VISION_POSITION_ESTIMATE":
             north, east, down, yaw = msg.x, msg.y, msg.z, msg.yaw
-        elif kind == "ODOMETRY":
-            if msg.frame_id not in (dialect.MAV_FRAME_LOCAL_NED, dialect.MAV_FRAME_LOCAL_FRD):
-                return
+            t_meas = msg.usec * 1e-6
+        else:  # ODOMETRY (local NED/FRD: its envelope) or ATT_POS_MOCAP: attitude quaternion
             north, east, down = msg.x, msg.y, msg.z
             w, i, j, k = msg.q
             yaw = math.atan2(2.0 * (w * k + i * j), 1.0 - 2.0 * (j * j + k * k))
-        else:
-            return
+            t_meas = msg.time_usec * 1e-6
         x, y, z = ned_to_world(north, east, down)
-        t_meas = msg.usec * 1e-6 if kind == "VISION_POSITION_ESTIMATE" else msg.time_usec * 1e-6
         if not 0.0 <= now_s - t_meas <= 1.0:
             t_meas = now_s  # no shared time base: take it as fresh
         self.vision_messages += 1
-        self.estimator.update_vision(
+        outcome = self.estimator.update_vision(
             t_meas, float(x), float(y), float(z), float(yaw_ned_to_heading_world(yaw))
         )
+        return "no IMU sample yet" if outcome is VisionOutcome.INVALID else ""
 
     def estimate(self, now_s: float) -> NavEstimate:
         del now_s  # the estimate is at the last IMU sample (<= one tick old)
@@ -121,3 +127,7 @@ class Navigation:
     def health_bits(self, now_s: float) -> int:
         """FORMATION_ESTIMATOR_HEALTH bits (``health(now_s).bits``, cheaper)."""
         return self.estimator.health_bits(now_s)
+
+    def fault(self, now_s: float) -> str:
+        """Why the estimate must not be flown on ("" if it may): ``estimator.fault``."""
+        return self.estimator.fault(now_s)

@@ -398,6 +398,7 @@ class Sitl:
                     "messages_out": unit.endpoint.stats.messages_out,
                     "ellipse_packets": unit.endpoint.stats.ellipses,
                     "ellipse_rate_hz": unit.endpoint.stats.ellipse_rate_hz,
+                    "dropped": dict(unit.endpoint.stats.dropped),
                 }
                 for unit in self.fleet.units
             ],

@@ -5,6 +5,11 @@ The body is the world's unicycle plus an altitude; the FC sees it only through t
 onboard estimator (IMU, flow and vision fixes), never the truth. In FORMATION the
 guidance (``FormationGuidance``, the control core) steers at 100 Hz; in every other
 phase the vehicle holds its horizontal position and moves only vertically.
+
+The guidance is never flown on a non-finite state: a non-finite estimate skips the step and
+a non-finite command stops the vehicle (zero speed and turn rate) and latches a guidance
+fault until the formation phase is left. ``navigation_fault`` reports it, and the
+estimator's own (DIVERGED, dead reckoning too long), to the FC, which fails safe on it.
 """
 
 from __future__ import annotations
@@ -39,8 +44,7 @@ from sitl.navigation import Navigation
 from sitl.world import V_THETA, V_X, V_Y
 
 GUIDANCE_PERIOD_S = 0.01
-_S_IN = dialect.FORMATION_STATE_IN_FORMATION
-_S_IDLE = dialect.FORMATION_STATE_IDLE
+ELLIPSE_RESTART_S = 1.0
 Msg = dialect.MAVLink_message
 
 
@@ -86,6 +90,7 @@ class SimulatedVehicle:
         self._state_cache: tuple[float, VehicleState] | None = None
         self._ellipse_values: tuple[float, ...] = ()
         self._ellipse_direction = 0
+        self._guidance_fault = ""  # latched in formation when a command was not finite
         self.reset(0.0)
 
     # ------------------------------------------------------------------ lifecycle
@@ -118,6 +123,7 @@ class SimulatedVehicle:
     def _set_phase(self, phase: Phase) -> None:
         """Enter a phase: planar motion in formation only, and the vertical mode of the phase."""
         self.phase = phase
+        self._guidance_fault = ""
         i = self.index
         physics = self.physics
         physics.formation[i] = 1.0 if phase.name == "formation" else 0.0
@@ -140,11 +146,20 @@ class SimulatedVehicle:
             self._guide(t_s)
 
     def _guide(self, t_s: float) -> None:
+        command = self._command
         est = self.nav.estimate(t_s)
+        if self._guidance_fault or not math.isfinite(
+            est.x_m + est.y_m + est.heading_rad + est.vx_mps + est.vy_mps
+        ):
+            command[:] = 0.0  # stop: nothing finite to steer on (the FC fails safe)
+            return
         out = self.guidance.step(
             t_s, GUIDANCE_PERIOD_S, est.x_m, est.y_m, est.heading_rad, est.vx_mps, est.vy_mps
         )
-        command = self._command
+        if not math.isfinite(out.airspeed_mps + out.turn_rate_radps):
+            self._guidance_fault = "guidance command not finite"
+            command[:] = 0.0
+            return
         command[0] = out.airspeed_mps
         command[1] = out.turn_rate_radps
         self.last_output = out
@@ -191,7 +206,12 @@ class SimulatedVehicle:
             return None
         bits = self.nav.health_bits(now_s)
         est = self.nav.estimate(now_s)
-        in_formation = self.phase.name == "formation"
+        if self.phase.name != "formation":
+            state = dialect.FORMATION_STATE_IDLE
+        elif self._guidance_fault or bits & HEALTH_DIVERGED:
+            state = dialect.FORMATION_STATE_FAILSAFE  # never IN_FORMATION on a bad state
+        else:
+            state = dialect.FORMATION_STATE_IN_FORMATION
         age_ms = (now_s - self.ellipse_time_s) * 1000.0
         outputs = out.outputs.tolist()
         return FormationStatusData(
@@ -206,14 +226,15 @@ class SimulatedVehicle:
             broadcasts_received=sum(n.received for n in self.guidance.neighbours.values()),
             neighbour_est_error=self.guidance.own_prediction_error(now_s, est.x_m, est.y_m),
             estimator_health=int(bits),
-            formation_state=(
-                dialect.FORMATION_STATE_IN_FORMATION
-                if in_formation
-                else dialect.FORMATION_STATE_IDLE
-            ),
+            formation_state=state,
             ellipse_age_ms=int(min(age_ms, 0xFFFFFFFF)) if math.isfinite(age_ms) else 0xFFFFFFFF,
             ellipse_seq=self.ellipse_seq,
         )
+
+    def navigation_fault(self, now_s: float) -> str:
+        if self._guidance_fault:
+            return self._guidance_fault
+        return self.nav.fault(now_s)
 
     def request_arm(self, arm: bool, now_s: float) -> VehicleReply:
         if arm and not self.sensor_health(now_s).estimator_ok:
@@ -277,26 +298,28 @@ class SimulatedVehicle:
         out, self._outbound = self._outbound, []
         return out
 
-    def on_ellipse(self, msg: Msg, now_s: float) -> None:
+    def on_ellipse(self, msg: Msg, now_s: float) -> str:
+        """Fly a new ellipse (its values inside the envelope: the path model's limits).
+        Within ``ELLIPSE_RESTART_S`` of the last, a seq not above it is a duplicate or
+        reordered; after that a lower seq is a restarted ground station."""
+        if msg.seq <= self.ellipse_seq and now_s - self.ellipse_time_s < ELLIPSE_RESTART_S:
+            return "duplicate or reordered"
         values = (msg.center_x, msg.center_y, msg.semi_major, msg.semi_minor, msg.rotation)
-        if not all(math.isfinite(v) for v in values) or min(msg.semi_major, msg.semi_minor) <= 0:
-            return
-        if msg.seq <= self.ellipse_seq and now_s - self.ellipse_time_s < 1.0:
-            return  # duplicate or reordered
         self.ellipse_seq = int(msg.seq)
         self.ellipse_time_s = now_s
         direction = int(self.guidance.params.item(P_DIR))
         if values == self._ellipse_values and direction == self._ellipse_direction:
-            return  # the same ellipse again: nothing to recompute
+            return ""  # the same ellipse again: nothing to recompute
         self._ellipse_values = values
         self._ellipse_direction = direction
         self.guidance.set_path(make_path(*values, direction))
+        return ""
 
-    def on_vision_pose(self, msg: Msg, now_s: float) -> None:
-        self.nav.on_vision_message(msg, now_s)
+    def on_vision_pose(self, msg: Msg, now_s: float) -> str:
+        return self.nav.on_vision_message(msg, now_s)
 
-    def on_neighbour_state(self, msg: Msg, now_s: float) -> None:
-        self.guidance.on_neighbour_state(
+    def on_neighbour_state(self, msg: Msg, now_s: float) -> str:
+        return self.guidance.on_neighbour_state(
             msg.get_srcSystem(),
             msg.x,
             msg.y,
@@ -309,12 +332,15 @@ class SimulatedVehicle:
             msg.predictor,
             msg.reference_arc,
             msg.arc,
+            now_s=now_s,
         )
 
     def on_param_change(self, name: str, value: float) -> None:
         self.params[name] = value
         if name in CONTROL_PARAM_BY_NAME:
             self.guidance.set_param(name, value)
+        elif name == "FS_VIS_TIMEOUT":
+            self.nav.estimator.set_max_dead_reckoning(value)
 
 
 def _neighbour_message(b: Broadcast) -> Msg:

@@ -43,6 +43,8 @@ class FakeVehicle:
     vision: list[Msg] = field(default_factory=list)
     neighbours: list[Msg] = field(default_factory=list)
     reboots: int = 0
+    fault: str = ""
+    """What ``navigation_fault`` reports (a test sets it to make the FC fail safe)."""
 
     def _advance(self, now_s: float) -> None:
         dt = max(0.0, now_s - self.last_s)
@@ -123,14 +125,20 @@ class FakeVehicle:
         out, self.outbound = self.outbound, []
         return out
 
-    def on_ellipse(self, msg: Msg, now_s: float) -> None:
+    def on_ellipse(self, msg: Msg, now_s: float) -> str:
         self.ellipses.append(msg)
+        return ""
 
-    def on_vision_pose(self, msg: Msg, now_s: float) -> None:
+    def on_vision_pose(self, msg: Msg, now_s: float) -> str:
         self.vision.append(msg)
+        return ""
 
-    def on_neighbour_state(self, msg: Msg, now_s: float) -> None:
+    def on_neighbour_state(self, msg: Msg, now_s: float) -> str:
         self.neighbours.append(msg)
+        return ""
+
+    def navigation_fault(self, now_s: float) -> str:
+        return self.fault
 
     def on_param_change(self, name: str, value: float) -> None:
         self.params[name] = value

@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 
 from firmware_model.estimator import (
     A_BB,
+    A_P,
     A_PP,
     A_SIZE,
     C_GRAVITY,
@@ -522,3 +523,38 @@ def test_config_replace_keeps_validation() -> None:
     cfg = replace(EstimatorConfig(), history_s=1.0)
     est = OnboardEstimator(cfg)
     assert est._ring.shape[0] >= 200
+
+
+def test_row18_dead_reckoning_on_flow_alone_is_bounded_in_time() -> None:
+    """Row 18 of issue 12: on IMU and flow alone the position std stays far below its
+    bound for many seconds while the truth drifts away; no vision fix for
+    max_dead_reckoning_s must flag the estimate DIVERGED, with a reason, and a fix clears it."""
+    cfg = EstimatorConfig(max_dead_reckoning_s=2.0)
+    f = fly("lab", seed=12, duration_s=12.0, config=cfg, log_health=True,
+            vision_ok=lambda t: not 4.0 <= t < 10.0)  # fmt: skip
+    last_fix = max(t for t, o in f.outcomes if o == VisionOutcome.ACCEPTED and t < 4.0)
+    assert f.health_bits == [h.bits for h in f.health]  # the cheap path agrees
+    gap = [h for h in f.health if 4.0 <= h.now_s < 10.0]
+    ok = [h for h in gap if h.now_s <= last_fix + 2.0 - 0.01]
+    flagged = [h for h in gap if h.now_s >= last_fix + 2.0 + 0.01]
+    assert ok and all(h.flow_ok and not h.diverged for h in ok)
+    assert flagged and all(h.diverged and h.bits & HEALTH_DIVERGED for h in flagged)
+    assert all(h.pos_std_m < cfg.max_pos_std_m for h in flagged)  # the std would not tell
+    assert not f.health[-1].diverged and f.est.fault() == ""  # fixes again after the gap
+    in_gap = fly("lab", seed=12, duration_s=7.0, config=cfg, vision_ok=lambda t: t < 4.0)
+    assert in_gap.est.fault() == "no vision fix (dead reckoning)"
+    f.est.set_max_dead_reckoning(30.0)
+    assert f.est.config.max_dead_reckoning_s == 30.0
+    for bad in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match="max_dead_reckoning_s"):
+            f.est.set_max_dead_reckoning(bad)
+
+
+def test_fault_names_why_the_estimate_cannot_be_flown_on() -> None:
+    est = OnboardEstimator(EstimatorConfig())
+    assert est.fault(0.0) == "estimator not initialised"
+    f = fly("lab", seed=13, duration_s=2.0)
+    assert f.est.fault() == ""
+    assert f.est.fault(f.est.time_s + 1.0) == "IMU silent"
+    f.est.arrays[0][F_AX + A_P] = math.nan
+    assert f.est.fault() == "estimate not finite"

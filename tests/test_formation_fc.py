@@ -42,7 +42,7 @@ def test_per_fc_guidance_matches_the_batch_kernel() -> None:
         for i, v in enumerate(vehicles):
             vgx, vgy = ground_velocity(v, *mean_wind(inputs.wind, i, 0.0))
             slot = scenario.followers[i].slot_m
-            g.on_neighbour_state(i + 2, v[V_X], v[V_Y], vgx, vgy, 0.0, 0.0, -1, slot, 0)
+            g.on_neighbour_state(i + 2, v[V_X], v[V_Y], vgx, vgy, 0.0, 0.0, -1, slot, 0, now_s=0.0)
     dt = scenario.control_dt_s
     steps = int(round(scenario.duration_s / dt))
     every = int(round(1 / (20 * dt)))
@@ -69,6 +69,7 @@ def test_per_fc_guidance_matches_the_batch_kernel() -> None:
                         b.seq,
                         b.slot_m,
                         b.predictor,
+                        now_s=t,
                     )
         if step % every == 0:
             positions.append(vehicles[:, [V_X, V_Y]].copy())
@@ -126,12 +127,12 @@ def test_leader_fc_tracks_its_reference_and_broadcasts() -> None:
 
 def test_neighbour_table_rejects_stale_and_foreign_broadcasts() -> None:
     g = FormationGuidance(3, {2: 2.0}, 1.0)
-    assert g.on_neighbour_state(2, 1, 2, 3, 4, 0, 1.0, 5)
-    assert not g.on_neighbour_state(2, 1, 2, 3, 4, 0, 1.0, 5)  # duplicate
-    assert not g.on_neighbour_state(2, 1, 2, 3, 4, 0, 0.5, 4)  # reordered
-    assert not g.on_neighbour_state(4, 1, 2, 3, 4, 0, 2.0, 1)  # not a neighbour
-    assert not g.on_neighbour_state(2, float("nan"), 2, 3, 4, 0, 2.0, 6)
-    assert g.on_neighbour_state(1, 0, 0, 1, 0, 0, 2.0, 1)  # the leader
+    assert g.on_neighbour_state(2, 1, 2, 3, 4, 0, 1.0, 5, now_s=1.0) == ""
+    assert g.on_neighbour_state(2, 1, 2, 3, 4, 0, 1.0, 5, now_s=1.0) == "stale"  # duplicate
+    assert g.on_neighbour_state(2, 1, 2, 3, 4, 0, 0.5, 4, now_s=1.0) == "stale"  # reordered
+    assert g.on_neighbour_state(4, 1, 2, 3, 4, 0, 2.0, 1, now_s=2.0) == "not a neighbour"
+    assert g.on_neighbour_state(2, float("nan"), 2, 3, 4, 0, 2.0, 6, now_s=2.0) == "not finite"
+    assert g.on_neighbour_state(1, 0, 0, 1, 0, 0, 2.0, 1, now_s=2.0) == ""  # the leader
     with pytest.raises(ValueError, match="FORM_K1"):
         g.set_param("FORM_K1", -1)
     assert g.param_values()["FORM_K1"] == 0.03
@@ -150,8 +151,8 @@ def test_follower_anchors_the_leader_reference_by_position_on_its_own_ellipse() 
     leader_arc = arc_coordinate(leader_path, x, y)[0]
     assert g.on_neighbour_state(
         LEADER_SYSID, x, y, 0.0, 0.0, 0.0, 10.0, 1,
-        reference_arc_m=leader_arc + lead_m, arc_m=leader_arc,
-    )  # fmt: skip
+        reference_arc_m=leader_arc + lead_m, arc_m=leader_arc, now_s=10.0,
+    ) == ""  # fmt: skip
     arc0, t0 = g.virtual_leader
     assert t0 == 10.0
     assert arc0 == pytest.approx(arc_coordinate(fit_path, x, y)[0] + lead_m, abs=1e-9)
@@ -161,5 +162,10 @@ def test_follower_anchors_the_leader_reference_by_position_on_its_own_ellipse() 
     g.set_path(moved)
     assert g.virtual_leader[0] == pytest.approx(arc_coordinate(moved, x, y)[0] + lead_m)
     # without the leader's own arc, the reference number is taken as it is
-    assert g.on_neighbour_state(LEADER_SYSID, x, y, 0.0, 0.0, 0.0, 11.0, 2, reference_arc_m=5.0)
+    assert (
+        g.on_neighbour_state(
+            LEADER_SYSID, x, y, 0.0, 0.0, 0.0, 11.0, 2, reference_arc_m=5.0, now_s=11.0
+        )
+        == ""
+    )
     assert g.virtual_leader == (5.0, 11.0)

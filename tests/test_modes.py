@@ -22,6 +22,7 @@ from firmware_model.modes import (
     Land,
     LandedState,
     ModeConfig,
+    NavigationFault,
     SetMode,
     StartMission,
     Takeoff,
@@ -266,6 +267,7 @@ EVENTS = st.one_of(
     st.builds(SetMode, st.sampled_from(list(FormationMode)), st.floats(0.1, 3)),
     st.just(EllipseReceived()),
     st.just(GcsHeartbeat()),
+    st.builds(NavigationFault, st.sampled_from(["", "estimator diverged"])),
 )
 
 
@@ -289,6 +291,8 @@ def test_invariants_under_random_event_sequences(steps) -> None:
         if not state.airborne:
             assert modes.landed_state(state) is LandedState.ON_GROUND
         assert math.isfinite(state.entered_s)
+        if isinstance(event, Tick) and state.navigation_fault:  # never flown on
+            assert modes.behaviour(state) not in (Behaviour.FORMATION, Behaviour.CLIMB)
 
 
 # ---------------------------------------------------------------- quiet_until_s
@@ -308,6 +312,7 @@ def any_state(draw) -> modes.ModeState:
         last_ellipse_s=draw(stamps),
         last_gcs_s=draw(stamps),
         landed_since_s=draw(st.one_of(st.none(), st.floats(min_value=0.0, max_value=100.0))),
+        navigation_fault=draw(st.sampled_from(["", "estimator diverged"])),
     )
 
 
@@ -351,3 +356,81 @@ def test_quiet_until_is_the_failsafe_timeout_in_formation() -> None:
     assert modes.quiet_until_s(replace(state, mode=FormationMode.STANDBY), config, 20.0) == (
         math.inf
     )
+
+
+# ---------------------------------------------------------------- navigation faults
+
+
+def formation(cfg: ModeConfig = CFG, now: float = 3.0) -> modes.ModeState:
+    state, outcome = run(airborne_hold(now, cfg), StartMission(1.5), now, cfg)
+    assert outcome.accepted and state.mode is FormationMode.FORMATION
+    state, _ = run(state, EllipseReceived(), now, cfg)
+    return state
+
+
+@pytest.mark.parametrize(
+    ("action", "expected"),
+    [
+        (FailsafeAction.HOLD, FailsafeAction.HOLD),
+        (FailsafeAction.LAND, FailsafeAction.LAND),
+        (FailsafeAction.CONTINUE, FailsafeAction.LAND),  # never flown on: land
+    ],
+)
+def test_navigation_fault_fails_safe_and_never_continues(action, expected) -> None:
+    cfg = replace(CFG, failsafe_action=action)
+    state = formation(cfg)
+    state, _ = run(state, NavigationFault("no vision fix (dead reckoning)"), 3.1, cfg)
+    assert modes.quiet_until_s(state, cfg, 3.1) == -math.inf  # the next Tick must act
+    state, _ = run(state, Tick(1.5, False), 3.1, cfg)
+    assert state.mode is FormationMode.FAILSAFE and state.failsafe_action is expected
+    assert "dead reckoning" in state.failsafe_reason
+    assert modes.behaviour(state) is not Behaviour.FORMATION
+
+
+def test_navigation_fault_in_a_continue_failsafe_turns_it_into_landing() -> None:
+    """The ground station is gone: the ellipse is lost (CONTINUE flies on), then the
+    estimator has dead-reckoned too long: the vehicle must land."""
+    cfg = replace(CFG, failsafe_action=FailsafeAction.CONTINUE)
+    state = formation(cfg)
+    state, _ = run(state, Tick(1.5, False), 4.5, cfg)  # 1.5 s without an ellipse
+    assert state.mode is FormationMode.FAILSAFE
+    assert state.failsafe_action is FailsafeAction.CONTINUE
+    assert modes.behaviour(state) is Behaviour.FORMATION
+    state, _ = run(state, NavigationFault("no vision fix (dead reckoning)"), 5.0, cfg)
+    assert modes.quiet_until_s(state, cfg, 5.0) == -math.inf
+    state, _ = run(state, Tick(1.5, False), 5.0, cfg)
+    assert state.failsafe_action is FailsafeAction.LAND
+    assert modes.behaviour(state) is Behaviour.LAND
+    assert state.failsafe_reason == "ellipse lost, no vision fix (dead reckoning)"
+    state, _ = run(state, EllipseReceived(), 5.1, cfg)  # the cause clearing does not resume
+    state, _ = run(state, NavigationFault(""), 5.1, cfg)
+    state, _ = run(state, Tick(1.0, False), 5.2, cfg)
+    assert modes.behaviour(state) is Behaviour.LAND
+    state, _ = run(state, Tick(0.0, True), 6.0, cfg)
+    state, _ = run(state, Tick(0.0, True), 7.1, cfg)
+    assert state.mode is FormationMode.STANDBY
+
+
+def test_navigation_fault_refuses_takeoff_and_formation_until_cleared() -> None:
+    state = standby()
+    state, _ = run(state, GcsHeartbeat(), 1.0)
+    state, _ = run(state, Arm(estimator_healthy=True), 1.0)
+    state, _ = run(state, NavigationFault("estimator not initialised"), 1.1)
+    for event in (Takeoff(1.5), StartMission(1.5), SetMode(FormationMode.FORMATION, 1.5)):
+        _, outcome = run(state, event, 1.2)
+        assert not outcome.accepted and outcome.temporary and "navigation" in outcome.reason
+    state, _ = run(state, Disarm(), 1.3)  # disarming forgets it
+    assert state.mode is FormationMode.STANDBY and state.navigation_fault == ""
+    hold = airborne_hold()
+    hold, _ = run(hold, NavigationFault("guidance command not finite"), 3.0)
+    _, outcome = run(hold, StartMission(1.5), 3.0)
+    assert not outcome.accepted
+    cleared, _ = run(hold, NavigationFault(""), 3.1)
+    assert run(cleared, StartMission(1.5), 3.1)[1].accepted
+
+
+def test_land_goes_on_landing_through_a_navigation_fault() -> None:
+    state, _ = run(airborne_hold(), Land(), 3.0)
+    state, _ = run(state, NavigationFault("estimate not finite"), 3.1)
+    state, _ = run(state, Tick(1.0, False), 3.2)
+    assert state.mode is FormationMode.LAND

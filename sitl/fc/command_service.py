@@ -10,6 +10,11 @@ executing it again. COMMAND_INT has no confirmation field, so only the long-runn
 de-duplicates it: while a command runs, the same command is answered with IN_PROGRESS
 (different parameters: TEMPORARILY_REJECTED).
 
+Before a handler runs, the command's parameters are checked against its envelope
+(``firmware_model.mavlink.envelope.COMMAND_ENVELOPES``: the one range rule per command);
+a command outside it is DENIED with a STATUSTEXT naming the parameter, logged once per
+command and parameter, and never reaches its handler.
+
 ``FcCommands`` holds the flight controller's handlers; it drives the FC through the
 :class:`FlightControl` protocol (implemented by the endpoint).
 """
@@ -24,8 +29,10 @@ from typing import Protocol
 
 from firmware_model import modes
 from firmware_model.mavlink import dialect
+from firmware_model.mavlink.envelope import check_command
 from firmware_model.mission import MissionItem, slot_failsafe_action, takeoff_altitude
 from firmware_model.modes import FormationMode
+from firmware_model.warn_once import WarnOnce
 
 log = logging.getLogger(__name__)
 
@@ -130,6 +137,8 @@ class CommandService:
         self._ops: dict[int, _LongOp] = {}
         self.executed = 0
         """Handler invocations (retransmissions answered from the record are not counted)."""
+        self.out_of_envelope = WarnOnce(log)
+        """Commands DENIED for a parameter outside the envelope, by ``COMMAND.param<i>``."""
 
     @property
     def supported(self) -> frozenset[int]:
@@ -194,6 +203,12 @@ class CommandService:
         if handler is None:
             log.info("command %d unsupported", request.command)
             return CommandOutcome(R.MAV_RESULT_UNSUPPORTED)
+        violation = check_command(request.command, request.params)
+        if violation is not None:
+            self.out_of_envelope.warn(violation.cause, "command denied: %s", violation.detail)
+            return CommandOutcome(
+                R.MAV_RESULT_DENIED, violation.detail, follow_up=(statustext(violation.detail),)
+            )
         self.executed += 1
         try:
             return handler(request, now_s)
@@ -307,19 +322,17 @@ class FcCommands:
         return None if action is None else modes.FailsafeAction(action)
 
     def arm_disarm(self, req: CommandRequest, now_s: float) -> CommandOutcome:
-        if req.param(1) == 1.0:
+        if req.param(1) == 1.0:  # (the envelope: 0 or 1)
             event: modes.ModeEvent = modes.Arm(self._fc.estimator_healthy(now_s))
             what = "arming denied"
-        elif req.param(1) == 0.0:
+        else:
             event = modes.Disarm(force=req.param(2) == modes.FORCE_DISARM_MAGIC)
             what = "disarming denied"
-        else:
-            return _rejected(R.MAV_RESULT_DENIED, f"arm: param1 {req.param(1)} must be 0 or 1")
         return _from_mode(self._fc.apply_mode_event(event, now_s), what)
 
     def takeoff(self, req: CommandRequest, now_s: float) -> CommandOutcome:
         target = req.param(7)
-        if not _valid_alt(target):
+        if not target > 0:  # (the envelope: NaN or finite up to 500 m)
             target = self._fc.default_takeoff_alt_m()
         outcome = self._fc.apply_mode_event(modes.Takeoff(target), now_s)
         if not outcome.accepted:
@@ -363,8 +376,8 @@ class FcCommands:
 
     def mission_start(self, req: CommandRequest, now_s: float) -> CommandOutcome:
         items = self._fc.mission_items()
-        first = req.param(1)
-        if items and math.isfinite(first) and first != 0:
+        first = req.param(1)  # (the envelope: NaN or an item number)
+        if items and first > 0:
             if self._fc.set_mission_current(int(first), now_s) is None:
                 return _rejected(R.MAV_RESULT_DENIED, f"mission start: no item {int(first)}")
         elif items:
@@ -373,7 +386,7 @@ class FcCommands:
         return _from_mode(self._fc.apply_mode_event(event, now_s), "mission start denied")
 
     def set_mode(self, req: CommandRequest, now_s: float) -> CommandOutcome:
-        base = int(req.param(1)) if math.isfinite(req.param(1)) else 0
+        base = int(req.param(1))  # (the envelope: integers, base mode and custom mode)
         if not base & dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return _rejected(R.MAV_RESULT_DENIED, "set mode: base mode needs CUSTOM_MODE_ENABLED")
         try:
@@ -384,10 +397,10 @@ class FcCommands:
         return _from_mode(self._fc.apply_mode_event(event, now_s), f"mode {target.name} denied")
 
     def set_mission_current(self, req: CommandRequest, now_s: float) -> CommandOutcome:
-        seq = req.param(1)
+        seq = int(req.param(1))  # (the envelope: -1 or an item number)
         if seq == -1:
             return CommandOutcome(R.MAV_RESULT_ACCEPTED)
-        current = self._fc.set_mission_current(int(seq), now_s) if math.isfinite(seq) else None
+        current = self._fc.set_mission_current(seq, now_s)
         if current is None:
             return _rejected(R.MAV_RESULT_DENIED, f"set mission current: no item {seq}")
         return CommandOutcome(R.MAV_RESULT_ACCEPTED, follow_up=(current,))
@@ -414,20 +427,20 @@ class FcCommands:
         return handler
 
     def request_message(self, req: CommandRequest, now_s: float) -> CommandOutcome:
-        msg_id = int(req.param(1)) if math.isfinite(req.param(1)) else -1
-        msg = self._fc.build_message(msg_id, now_s) if msg_id >= 0 else None
+        msg_id = int(req.param(1))  # (the envelope: a message id)
+        msg = self._fc.build_message(msg_id, now_s)
         if msg is None:
             return CommandOutcome(R.MAV_RESULT_DENIED, f"message {msg_id} not available")
         return CommandOutcome(R.MAV_RESULT_ACCEPTED, follow_up=(msg,))
 
     def set_message_interval(self, req: CommandRequest, now_s: float) -> CommandOutcome:
-        msg_id = int(req.param(1)) if math.isfinite(req.param(1)) else -1
-        if msg_id < 0 or not self._fc.set_message_interval(msg_id, req.param(2), now_s):
+        msg_id = int(req.param(1))  # (the envelope: a message id, an int32 interval)
+        if not self._fc.set_message_interval(msg_id, req.param(2), now_s):
             return CommandOutcome(R.MAV_RESULT_DENIED, f"cannot stream message {msg_id}")
         return CommandOutcome(R.MAV_RESULT_ACCEPTED)
 
     def get_message_interval(self, req: CommandRequest, now_s: float) -> CommandOutcome:
-        msg_id = int(req.param(1)) if math.isfinite(req.param(1)) else 0
+        msg_id = int(req.param(1))  # (the envelope: a uint16 message id, as in the reply)
         reply = dialect.MAVLink_message_interval_message(
             msg_id, self._fc.message_interval_us(msg_id)
         )

@@ -12,21 +12,28 @@ Parsing never raises: CRC errors, malformed and truncated packets (a partial pac
 end of a datagram: the bridge writes whole datagrams, so the rest never comes) and unknown
 message ids are counted in ``stats`` and dropped. Messages whose ``target_system`` /
 ``target_component`` is neither 0 (broadcast) nor this FC's are ignored, as are echoes of
-this FC's own packets.
+this FC's own packets. A message with a field outside its envelope
+(``firmware_model.mavlink.envelope``), or one the vehicle finds implausible (a stale
+neighbour broadcast, a reordered ellipse), is dropped and counted by cause in
+``stats.dropped``, with one warning per cause. Nothing the FC sends can raise: a message
+that cannot be built or encoded is counted there too and left out.
 """
 
 from __future__ import annotations
 
 import logging
+from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Protocol
 
 from firmware_model import modes
 from firmware_model.mavlink import dialect, encode, make_mav, parse_datagram
+from firmware_model.mavlink.envelope import check_message
 from firmware_model.mission import MissionItem
 from firmware_model.modes import Behaviour, FailsafeAction, FormationMode
+from firmware_model.warn_once import WarnOnce
 from sitl.fc import telemetry as tm
 from sitl.fc.command_service import CommandRequest, CommandService, FcCommands, statustext
 from sitl.fc.fc_params import all_params
@@ -98,11 +105,25 @@ class VehicleInterface(Protocol):
         """Messages the vehicle sends itself (e.g. FORMATION_NEIGHBOUR_STATE broadcasts)."""
         ...
 
-    def on_ellipse(self, msg: Msg, now_s: float) -> None: ...
+    def on_ellipse(self, msg: Msg, now_s: float) -> str:
+        """Use a FORMATION_ELLIPSE (inside its envelope); "" if used, else why not (e.g.
+        reordered). Only a used one refreshes the ellipse-loss timer."""
+        ...
 
-    def on_vision_pose(self, msg: Msg, now_s: float) -> None: ...
+    def on_vision_pose(self, msg: Msg, now_s: float) -> str:
+        """A vision fix (inside its envelope) to the estimator; "" unless it is unusable."""
+        ...
 
-    def on_neighbour_state(self, msg: Msg, now_s: float) -> None: ...
+    def on_neighbour_state(self, msg: Msg, now_s: float) -> str:
+        """A neighbour's broadcast (inside its envelope); "" if stored, else why not (not a
+        neighbour, stale, outside the receiver's time window, slot beyond the path)."""
+        ...
+
+    def navigation_fault(self, now_s: float) -> str:
+        """Why the vehicle's state must not be flown on now ("" if it may): the estimator
+        diverged, not initialised or dead-reckoning too long, or the guidance output is
+        not finite. The FC fails safe on it while armed."""
+        ...
 
     def on_param_change(self, name: str, value: float) -> None:
         """Called for every parameter at boot and for each accepted change."""
@@ -164,6 +185,10 @@ class EndpointStats:
     own_echo: int = 0
     unhandled: int = 0
     handler_errors: int = 0
+    dropped: Counter[str] = field(default_factory=Counter)
+    """Messages dropped after parsing, by cause: ``"<MESSAGE>.<field>"`` outside its
+    envelope, ``"<MESSAGE>: <reason>"`` refused by the vehicle, ``"encode <MESSAGE>"`` /
+    ``"build <MESSAGE>"`` for output that could not be made (bounded: a cause per rule)."""
     messages_out: int = 0
     ellipses: int = 0
     """FORMATION_ELLIPSE packets received, first and last at these simulated times."""
@@ -182,6 +207,10 @@ class EndpointStats:
     def errors(self) -> int:
         return self.crc_errors + self.malformed + self.truncated
 
+    @property
+    def dropped_total(self) -> int:
+        return sum(self.dropped.values())
+
 
 _NO_TARGET_CHECK = frozenset({"HEARTBEAT"})
 _VISION = frozenset({"VISION_POSITION_ESTIMATE", "ODOMETRY", "ATT_POS_MOCAP"})
@@ -199,6 +228,8 @@ _MISSION = frozenset(
     }
 )
 _PARAM = frozenset({"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"})
+_BENIGN = frozenset({"duplicate or reordered", "stale", "no IMU sample yet"})
+"""Vehicle refusals a lossy link (or a start-up race) causes by itself: counted, not warned."""
 
 
 class FlightControllerEndpoint:
@@ -228,6 +259,7 @@ class FlightControllerEndpoint:
         self.vehicle = vehicle
         self.flash_dir = Path(flash_dir)
         self.stats = EndpointStats()
+        self._warn = WarnOnce(log)
         self.geodetic_origin = geodetic_origin or tm.GeodeticOrigin()
         self._param_table = all_params(param_defaults)
         self.timesync = TimeSync(timesync_period_s)
@@ -301,6 +333,7 @@ class FlightControllerEndpoint:
         self._quiet_until_s = 0.0  # ticks before this cannot change _quiet_for's state
         self._next_mode_check_s = now_s
         self._now_s = now_s
+        self._navigation_fault = ""  # the vehicle's, as last told to the mode machine
         self._home = self.vehicle.state(now_s).position_m
         for name, value in self.params.values.items():
             self._on_param_change(name, value)
@@ -381,21 +414,45 @@ class FlightControllerEndpoint:
         if not self._addressed_to_me(msg):
             self.stats.other_target += 1
             return []
-        handler = self._dispatch.get(msg.get_type())
+        kind = msg.get_type()
+        handler = self._dispatch.get(kind)
         if handler is None:
             self.stats.unhandled += 1
+            self._warn.warn(("unhandled", kind), "FC %d: no handler for %s", self.sysid, kind)
+            return []
+        violation = check_message(msg)
+        if violation is not None:
+            self._drop(violation.cause, violation.detail)
             return []
         try:
             return handler(msg, now_s)
-        except Exception:
+        except Exception as exc:
             self.stats.handler_errors += 1
-            log.exception("FC %d: handler for %s failed", self.sysid, msg.get_type())
+            self._warn.warn(
+                ("handler", kind), "FC %d: handler for %s failed: %r", self.sysid, kind, exc
+            )
+            log.debug("FC %d: handler for %s failed", self.sysid, kind, exc_info=True)
             return []
 
+    def _drop(self, cause: str, detail: str, *, warn: bool = True) -> None:
+        """Count a dropped message (or output) by cause; warn once per cause (``warn``:
+        not for what a lossy link does by itself, duplicates and reordering)."""
+        self.stats.dropped[cause] += 1
+        if warn:
+            self._warn.warn(cause, "FC %d: dropped %s", self.sysid, detail)
+        else:
+            log.debug("FC %d: dropped %s", self.sysid, detail)
+
     def _encode(self, messages: Sequence[Msg]) -> list[bytes]:
+        """The packets of ``messages``; one that cannot be encoded is counted and left out."""
         packets = []
         for msg in messages:
-            packets.append(encode(msg, self._mav))
+            try:
+                packet = encode(msg, self._mav)
+            except Exception as exc:  # a value its field cannot hold: never out of the loop
+                self._drop(f"encode {msg.get_type()}", f"{msg.get_type()}, unencodable: {exc}")
+                continue
+            packets.append(packet)
             self._mav.seq = (self._mav.seq + 1) % 256
         self.stats.messages_out += len(packets)
         return packets
@@ -450,19 +507,32 @@ class FlightControllerEndpoint:
         if stats.ellipse_first_s is None:
             stats.ellipse_first_s = now_s
         stats.ellipse_last_s = now_s
-        self.vehicle.on_ellipse(msg, now_s)
+        reason = self.vehicle.on_ellipse(msg, now_s)
+        if reason:  # only an ellipse in use refreshes the loss timer
+            detail = f"FORMATION_ELLIPSE seq {msg.seq}: {reason}"
+            self._drop(f"FORMATION_ELLIPSE: {reason}", detail, warn=reason not in _BENIGN)
+            return []
         self._mode = modes.transition(
             self._mode, modes.EllipseReceived(), self._mode_config, now_s
         ).state
         return []
 
     def _on_vision(self, msg: Msg, now_s: float) -> list[Msg]:
-        self.vehicle.on_vision_pose(msg, now_s)
+        reason = self.vehicle.on_vision_pose(msg, now_s)
+        if reason:
+            cause = f"{msg.get_type()}: {reason}"
+            self._drop(cause, cause, warn=reason not in _BENIGN)
         return []
 
     def _on_neighbour(self, msg: Msg, now_s: float) -> list[Msg]:
         if msg.get_srcSystem() != self.sysid:
-            self.vehicle.on_neighbour_state(msg, now_s)
+            reason = self.vehicle.on_neighbour_state(msg, now_s)
+            if reason:
+                self._drop(
+                    f"FORMATION_NEIGHBOUR_STATE: {reason}",
+                    f"FORMATION_NEIGHBOUR_STATE from {msg.get_srcSystem()}: {reason}",
+                    warn=reason not in _BENIGN,
+                )
         return []
 
     # ---------------------------------------------------------------- parameters
@@ -551,28 +621,48 @@ class FlightControllerEndpoint:
         if now_s < self._next_mode_check_s:
             return []
         self._next_mode_check_s = now_s + MODE_CHECK_PERIOD_S
+        out = self._check_navigation(now_s)
         state, config = self._mode, self._mode_config
         judged_state, judged_config = self._quiet_for
         if state is not judged_state or config is not judged_config:  # changed: ask again
             self._quiet_for = (state, config)
             self._quiet_until_s = modes.quiet_until_s(state, config, now_s)
         if now_s < self._quiet_until_s:
-            return []  # no Tick can change the mode yet (time-driven transitions only)
+            return out  # no Tick can change the mode yet (time-driven transitions only)
         vehicle = self.vehicle.state(now_s)
         event = modes.Tick(altitude_m=vehicle.position_m[2], landed=vehicle.landed)
         old = self._mode
         new = modes.transition(old, event, self._mode_config, now_s).state
         if new == old:
-            return []
+            return out
         reply = self._enact(old, new, now_s)
         if not reply.accepted:
             log.warning("FC %d: vehicle refused %s: %s", self.sysid, new.mode.name, reply.reason)
         self._commit(new, now_s)
-        if new.mode is FormationMode.FAILSAFE and old.mode is not FormationMode.FAILSAFE:
+        if new.mode is FormationMode.FAILSAFE and (
+            old.mode is not FormationMode.FAILSAFE or new.failsafe_action is not old.failsafe_action
+        ):
             text = f"Failsafe: {new.failsafe_reason} -> {new.failsafe_action.name}"
             log.warning("FC %d: %s", self.sysid, text)
-            return [statustext(text, dialect.MAV_SEVERITY_CRITICAL)]
-        return []
+            out.append(statustext(text, dialect.MAV_SEVERITY_CRITICAL))
+        return out
+
+    def _check_navigation(self, now_s: float) -> list[Msg]:
+        """While armed, hand a change of the vehicle's navigation fault to the mode machine
+        (a failsafe cause, modes.NavigationFault) and announce it; [] or one STATUSTEXT."""
+        if not self._mode.armed:
+            return []
+        fault = self.vehicle.navigation_fault(now_s)
+        previous = self._mode.navigation_fault
+        if fault == previous:
+            return []
+        event = modes.NavigationFault(fault)
+        self._mode = modes.transition(self._mode, event, self._mode_config, now_s).state
+        if fault:
+            log.warning("FC %d: navigation fault: %s", self.sysid, fault)
+            return [statustext(f"Navigation: {fault}", dialect.MAV_SEVERITY_CRITICAL)]
+        log.info("FC %d: navigation fault cleared (%s)", self.sysid, previous)
+        return [statustext(f"Navigation OK: {previous} cleared", dialect.MAV_SEVERITY_NOTICE)]
 
     def _on_mission_changed(self) -> None:
         if modes.behaviour(self._mode) is Behaviour.FORMATION and self.missions.items:
@@ -605,8 +695,18 @@ class FlightControllerEndpoint:
         return self.missions.mission_current()
 
     def build_message(self, msg_id: int, now_s: float) -> Msg | None:
+        """The message ``msg_id`` now; None if the FC has none (or it could not be built,
+        which is counted: a builder must never take the FC's loop down)."""
         builder = self._builders.get(msg_id)
-        return builder(now_s) if builder else None
+        if builder is None:
+            return None
+        try:
+            return builder(now_s)
+        except Exception as exc:
+            msgtype = dialect.mavlink_map.get(msg_id)
+            name = msgtype.msgname if msgtype is not None else str(msg_id)
+            self._drop(f"build {name}", f"{name}, not built: {exc!r}")
+            return None
 
     def set_message_interval(self, msg_id: int, interval_us: float, now_s: float) -> bool:
         return self.telemetry.set_message_interval(msg_id, interval_us, now_s)
@@ -636,4 +736,8 @@ class FlightControllerEndpoint:
 
     def _formation_status(self, now_s: float) -> Msg | None:
         data = self.vehicle.formation_status(now_s)
-        return None if data is None else tm.formation_status(data, self._boot_ms(now_s))
+        if data is None:
+            return None
+        if self._mode.mode is FormationMode.FAILSAFE:  # whatever the vehicle is flying
+            data = data._replace(formation_state=dialect.FORMATION_STATE_FAILSAFE)
+        return tm.formation_status(data, self._boot_ms(now_s))

@@ -22,6 +22,9 @@ FC_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("VIS_TIMEOUT", 0.5, 0.05, 10.0, "s", "vision fix considered lost after this age"),
     ParamDef("SR_STATUS_HZ", 10.0, 0.0, 50.0, "Hz", "default FORMATION_STATUS rate (0 = off)"),
     ParamDef("SR_POS_HZ", 10.0, 0.0, 50.0, "Hz", "default ATTITUDE/LOCAL_POSITION_NED rate"),
+    ParamDef(
+        "FS_VIS_TIMEOUT", 2.0, 0.2, 30.0, "s", "dead reckoning without vision -> DIVERGED, failsafe"
+    ),
 )
 
 FC_PARAM_BY_NAME: dict[str, ParamDef] = {p.name: p for p in FC_PARAMS}

@@ -6,6 +6,10 @@ z = -world z, and ATTITUDE yaw = wrap(pi/2 - heading), yawspeed = -heading rate.
 pitch are given in the aviation convention (right wing down, nose up positive) and pass
 through unchanged. FC timestamps (time_boot_ms, time_usec) count from the FC's boot.
 
+Every number that comes from the vehicle's models is clamped to its wire type here
+(``_f32``: finite values beyond float32 become +-FLT_MAX; integer fields saturate), so no
+state, however absurd, makes a message the encoder cannot pack.
+
 The scheduler streams each message at its own interval in simulated time (default rates in
 ``DEFAULT_RATES_HZ``, changed by SET_MESSAGE_INTERVAL or REQUEST_DATA_STREAM), plus
 one-shot requests (REQUEST_MESSAGE). A message is sent at most once per ``due`` call, so
@@ -124,6 +128,33 @@ class FormationStatusData(NamedTuple):
     ellipse_seq: int = 0
 
 
+# ---------------------------------------------------------------- wire clamps
+
+FLT_MAX = 3.4028234663852886e38
+UINT32_MAX = 0xFFFFFFFF
+INT32_MAX = 2**31 - 1
+
+
+def _f32(value: float) -> float:
+    """``value`` as a float32 field can hold it: NaN and inf pass, larger finite saturate."""
+    if -FLT_MAX <= value <= FLT_MAX or value != value or math.isinf(value):
+        return value
+    return math.copysign(FLT_MAX, value)
+
+
+def _f32s(values: Iterable[float]) -> tuple[float, ...]:
+    return tuple(_f32(v) for v in values)
+
+
+def _clamp_int(value: float, lo: int, hi: int) -> int:
+    """An integer field's value: rounded, saturated to [lo, hi]; NaN -> 0 (or the bound)."""
+    if value != value:
+        return max(lo, min(0, hi))
+    if value <= lo:
+        return lo
+    return hi if value >= hi else round(value)
+
+
 # ---------------------------------------------------------------- builders
 
 _S = dialect
@@ -201,21 +232,28 @@ def extended_sys_state(state: modes.ModeState) -> Msg:
 
 
 def attitude(vehicle: VehicleState, time_boot_ms: int) -> Msg:
+    heading = vehicle.heading_rad
     return _S.MAVLink_attitude_message(
         time_boot_ms,
-        vehicle.roll_rad,
-        vehicle.pitch_rad,
-        heading_world_to_yaw_ned(vehicle.heading_rad),
-        vehicle.roll_rate_rps,
-        vehicle.pitch_rate_rps,
-        -vehicle.heading_rate_rps,
+        *_f32s(
+            (
+                vehicle.roll_rad,
+                vehicle.pitch_rad,
+                heading_world_to_yaw_ned(heading) if math.isfinite(heading) else math.nan,
+                vehicle.roll_rate_rps,
+                vehicle.pitch_rate_rps,
+                -vehicle.heading_rate_rps,
+            )
+        ),
     )
 
 
 def local_position_ned(vehicle: VehicleState, time_boot_ms: int) -> Msg:
     north, east, down = world_to_ned(*vehicle.position_m)
     vn, ve, vd = world_to_ned(*vehicle.velocity_mps)
-    return _S.MAVLink_local_position_ned_message(time_boot_ms, north, east, down, vn, ve, vd)
+    return _S.MAVLink_local_position_ned_message(
+        time_boot_ms, *_f32s((north, east, down, vn, ve, vd))
+    )
 
 
 EARTH_RADIUS_M = 6_378_137.0
@@ -230,18 +268,23 @@ class GeodeticOrigin:
     altitude_m: float = 0.0
 
     def to_geodetic(self, x_east: float, y_north: float, z_up: float) -> tuple[int, int, int]:
-        """World point -> (lat degE7, lon degE7, altitude mm), flat-earth approximation."""
+        """World point -> (lat degE7, lon degE7, altitude mm), flat-earth approximation;
+        saturated to the int32 fields (latitude to +-90, longitude to +-180 degrees)."""
         lat = self.latitude_deg + math.degrees(y_north / EARTH_RADIUS_M)
         cos_lat = max(1e-9, math.cos(math.radians(self.latitude_deg)))
         lon = self.longitude_deg + math.degrees(x_east / (EARTH_RADIUS_M * cos_lat))
-        return round(lat * 1e7), round(lon * 1e7), round((self.altitude_m + z_up) * 1000)
+        return (
+            _clamp_int(lat * 1e7, -900_000_000, 900_000_000),
+            _clamp_int(lon * 1e7, -1_800_000_000, 1_800_000_000),
+            _clamp_int((self.altitude_m + z_up) * 1000, -INT32_MAX - 1, INT32_MAX),
+        )
 
 
 def home_position(
     home_world: tuple[float, float, float], time_usec: int, origin: GeodeticOrigin
 ) -> Msg:
     """HOME_POSITION: local NED x/y/z, and lat/lon/alt from the configured hall origin."""
-    north, east, down = world_to_ned(*home_world)
+    north, east, down = _f32s(world_to_ned(*home_world))
     lat, lon, alt = origin.to_geodetic(*home_world)
     return _S.MAVLink_home_position_message(
         lat, lon, alt, north, east, down, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, time_usec
@@ -251,20 +294,24 @@ def home_position(
 def formation_status(data: FormationStatusData, time_boot_ms: int) -> Msg:
     return _S.MAVLink_formation_status_message(
         time_boot_ms,
-        data.path_error,
-        data.heading_error,
-        data.arc_error,
-        data.usde_heading,
-        data.usde_speed,
-        data.speed_cmd,
-        data.turn_rate_cmd,
-        data.trigger_count,
-        data.broadcasts_received,
-        data.neighbour_est_error,
-        data.estimator_health,
-        data.formation_state,
-        data.ellipse_age_ms,
-        data.ellipse_seq,
+        *_f32s(
+            (
+                data.path_error,
+                data.heading_error,
+                data.arc_error,
+                data.usde_heading,
+                data.usde_speed,
+                data.speed_cmd,
+                data.turn_rate_cmd,
+            )
+        ),
+        _clamp_int(data.trigger_count, 0, UINT32_MAX),
+        _clamp_int(data.broadcasts_received, 0, UINT32_MAX),
+        _f32(data.neighbour_est_error),
+        _clamp_int(data.estimator_health, 0, 255),
+        _clamp_int(data.formation_state, 0, 255),
+        _clamp_int(data.ellipse_age_ms, 0, UINT32_MAX),
+        _clamp_int(data.ellipse_seq, 0, UINT32_MAX),
     )
 
 
@@ -391,7 +438,7 @@ class TelemetryScheduler:
         if msg_id not in self._available:
             return 0
         interval = self.interval_s(msg_id)
-        return -1 if math.isinf(interval) else max(1, round(interval * 1e6))
+        return -1 if math.isinf(interval) else _clamp_int(interval * 1e6, 1, INT32_MAX)
 
     def request_once(self, msg_id: int) -> bool:
         """REQUEST_MESSAGE: send ``msg_id`` once at the next ``due``."""
