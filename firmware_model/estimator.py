@@ -74,6 +74,7 @@ _STD_SLOTS = np.array(
     [F_AX + A_PP, F_AY + A_PP, F_AZ + A_PP, F_AX + A_VV, F_AY + A_VV, F_AZ + A_VV, F_YPP]
 )  # the variances std() takes the roots of
 _horizontal_variances = operator.itemgetter(F_AX + A_PP, F_AY + A_PP, F_AX + A_VV, F_AY + A_VV)
+_positions = operator.itemgetter(F_AX + A_P, F_AY + A_P, F_AZ + A_P)
 _NO_OVERFLOW = 1e308  # values whose magnitudes sum to this sum to a finite float in any order
 
 # ring row: the snapshot ``f`` after the step, then that step's inputs
@@ -526,6 +527,9 @@ class EstimatorConfig:
     """Diverged when the horizontal velocity std exceeds this."""
     reject_diverged_s: float = 0.2
     """Diverged when every vision fix of this long has been rejected."""
+    max_position_m: float = 10_000.0
+    """Diverged when |x|, |y| or |z| of the estimate exceeds this: no fix outside it gets in
+    (the FC's inbound envelope, ``firmware_model.mavlink.envelope.MAX_COORDINATE_M``)."""
     max_dead_reckoning_s: float = 2.0
     """Diverged when no vision fix has been accepted for this long (measurement time):
     IMU and flow alone bound the velocity, not the position (FC parameter FS_VIS_TIMEOUT)."""
@@ -547,6 +551,7 @@ class EstimatorConfig:
             "flow_timeout_s",
             "imu_timeout_s",
             "max_dead_reckoning_s",
+            "max_position_m",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
@@ -996,8 +1001,9 @@ class OnboardEstimator:
         return bool(self._divergence(now_s))
 
     def _divergence(self, now_s: float) -> str:
-        """Why the initialised estimate is untrustworthy ("" if it is not): non-finite, std
-        too large, every fix rejected too long, or dead-reckoning too long."""
+        """Why the initialised estimate is untrustworthy ("" if it is not): non-finite,
+        outside the envelope, std too large, every fix rejected too long, or dead-reckoning
+        too long."""
         cfg = self.config
         f = self._f.tolist()  # (Python floats: several times cheaper than numpy calls here)
         # Non-finite: numpy's sum of the state is (a NaN or inf anywhere propagates). Values
@@ -1005,6 +1011,8 @@ class OnboardEstimator:
         # too; otherwise (NaN, inf or huge values) ask numpy's sum itself.
         if not sum(map(abs, f)) <= _NO_OVERFLOW and not math.isfinite(float(self._f.sum())):
             return "estimate not finite"
+        if max(map(abs, _positions(f))) > cfg.max_position_m:
+            return "estimate outside the envelope"
         var_x, var_y, var_vx, var_vy = _horizontal_variances(f)
         if max(var_x, var_y) > cfg.max_pos_std_m**2:
             return "position std too large"

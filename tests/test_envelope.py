@@ -106,6 +106,8 @@ def test_vision_envelopes() -> None:
     assert check_message(odometry).cause == "ODOMETRY.frame_id"
     mocap = D.MAVLink_att_pos_mocap_message(1, [1.0, 0.0, math.nan, 0.0], 0.0, 0.0, 0.0)
     assert check_message(mocap).cause == "ATT_POS_MOCAP.q"
+    stream = D.MAVLink_request_data_stream_message(1, 1, 0, 10, 2)
+    assert check_message(stream).cause == "REQUEST_DATA_STREAM.start_stop"
 
 
 def test_command_envelopes() -> None:

@@ -556,5 +556,8 @@ def test_fault_names_why_the_estimate_cannot_be_flown_on() -> None:
     f = fly("lab", seed=13, duration_s=2.0)
     assert f.est.fault() == ""
     assert f.est.fault(f.est.time_s + 1.0) == "IMU silent"
+    f.est.arrays[0][F_AX + A_P] = 1e5
+    assert f.est.fault() == "estimate outside the envelope"
+    assert f.est.health().diverged
     f.est.arrays[0][F_AX + A_P] = math.nan
     assert f.est.fault() == "estimate not finite"

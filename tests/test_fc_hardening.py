@@ -17,12 +17,15 @@ import pytest
 from fc_harness import Gcs, booted, of_type
 from sitl_harness import free_port_block
 
+from firmware_model import mission as fm
 from firmware_model.estimator import HEALTH_DIVERGED
 from firmware_model.formation import NEIGHBOUR_MAX_LEAD_S
+from firmware_model.geometry import make_path
 from firmware_model.mavlink import dialect, encode, heading_world_to_yaw_ned, make_mav
 from firmware_model.modes import FailsafeAction, FormationMode
 from firmware_model.slots import B_SEQ, B_T
 from sitl.fc import telemetry as tm
+from sitl.fc.endpoint import NAVIGATION_CHECK_PERIOD_S
 from sitl.fc.fc_params import all_params
 from sitl.fc.flash import ParamFlash, param_file
 from sitl.runtime import PortConfig, Sitl, SitlConfig
@@ -142,6 +145,23 @@ def test_row2_telemetry_saturates_absurd_model_values(tmp_path: Path) -> None:
     assert abs(back.latitude) <= 900_000_000 and abs(back.longitude) <= 1_800_000_000
 
 
+@pytest.mark.parametrize(
+    ("item", "code"),
+    [
+        (fm.orbit_item(2, 0.0, 0.0, 3.0, 1e-30, 0.0, 0.0, 1.5), D.MAV_MISSION_INVALID_PARAM2),
+        (fm.orbit_item(2, 0.0, 0.0, 0.05, 2.0, 0.0, 0.0, 1.5), D.MAV_MISSION_INVALID_PARAM1),
+        (fm.orbit_item(2, 2e4, 0.0, 3.0, 2.0, 0.0, 0.0, 1.5), D.MAV_MISSION_INVALID_PARAM6_Y),
+        (fm.orbit_item(2, 0.0, -2e5, 3.0, 2.0, 0.0, 0.0, 1.5), D.MAV_MISSION_INVALID_PARAM5_X),
+    ],
+)
+def test_mission_orbit_outside_the_path_model_is_refused(item, code) -> None:
+    """The mission's ellipse has the path model's limits too: a 1e-30 m axis made
+    make_path overflow when the formation started (inside the FC's tick)."""
+    assert fm.validate_item(item).result == code
+    with pytest.raises(ValueError):
+        make_path(*item.world_xy(), item.param1, item.param2, item.param3, -1)
+
+
 def test_row8_invalid_ellipses_never_refresh_the_loss_timer(tmp_path: Path) -> None:
     """NaN / zero / negative axes at 20 Hz after the last valid ellipse, then silence: the
     ellipse-loss failsafe fires FS_ELL_TIMEOUT after the last valid one."""
@@ -188,7 +208,7 @@ def test_navigation_fault_fails_safe_and_is_announced(tmp_path: Path) -> None:
     gcs.send(D.MAVLink_param_set_message(1, 1, b"FS_ACTION", 0, D.MAV_PARAM_TYPE_INT32))
     vehicle.status = tm.FormationStatusData(formation_state=D.FORMATION_STATE_IN_FORMATION)
     vehicle.fault = "no vision fix (dead reckoning)"
-    out = gcs.run(gcs.now + 0.05, ellipse=True)
+    out = gcs.run(gcs.now + NAVIGATION_CHECK_PERIOD_S + 0.02, ellipse=True)
     assert fc.mode_state.mode is FormationMode.FAILSAFE
     assert fc.mode_state.failsafe_action is FailsafeAction.LAND
     assert vehicle.behaviour == "land"
@@ -198,7 +218,7 @@ def test_navigation_fault_fails_safe_and_is_announced(tmp_path: Path) -> None:
     status = fc.build_message(D.MAVLINK_MSG_ID_FORMATION_STATUS, gcs.now)
     assert status.formation_state == D.FORMATION_STATE_FAILSAFE
     vehicle.fault = ""
-    out = gcs.run(gcs.now + 0.05, ellipse=True)
+    out = gcs.run(gcs.now + NAVIGATION_CHECK_PERIOD_S + 0.02, ellipse=True)
     assert any(m.text.startswith("Navigation OK") for m in of_type(out, "STATUSTEXT"))
     assert fc.mode_state.failsafe_action is FailsafeAction.LAND  # landing goes on
 
@@ -377,11 +397,11 @@ def test_row4_neighbour_state_with_nan_slot_is_dropped(lab: Lab) -> None:
 
 def test_row4_a_non_finite_guidance_command_is_never_flown(lab: Lab) -> None:
     """Second line: should the guidance compute NaN anyway (here a NaN put into its slot
-    table by hand), the vehicle stops and the FC fails safe within one mode check."""
+    table by hand), the vehicle stops at once and the FC fails safe at its next check."""
     lab.in_formation()
     fc3 = lab.unit(3)
     fc3.vehicle.guidance._nb_slot[:] = math.nan
-    lab.run_until(lab.now + 0.05, finite_flight(lab, 3))
+    lab.run_until(lab.now + NAVIGATION_CHECK_PERIOD_S + 0.02, finite_flight(lab, 3))
     assert fc3.endpoint.mode_state.mode is FormationMode.FAILSAFE
     assert "guidance command not finite" in fc3.endpoint.mode_state.failsafe_reason
     assert fc3.vehicle.phase.name == "hold"
@@ -464,7 +484,8 @@ def test_row18_gcs_gone_with_continue_lands_after_the_dead_reckoning_limit(tmp_p
         assert limit == 2.0  # FS_VIS_TIMEOUT's default reached the estimator
         for unit in units:
             sysid = unit.endpoint.sysid
-            assert last_fix_s + limit < landing_s[sysid] <= last_fix_s + limit + 0.03, sysid
+            late = NAVIGATION_CHECK_PERIOD_S + 0.03
+            assert last_fix_s + limit < landing_s[sysid] <= last_fix_s + limit + late, sysid
             assert errors[sysid] < 0.05  # (0.99 m after 22 s when nothing stopped it)
             assert unit.endpoint.mode_state.mode is FormationMode.STANDBY  # landed, disarmed
             assert "no vision fix" in unit.endpoint.mode_state.failsafe_reason

@@ -153,13 +153,32 @@ def _field_violation(kind: str, name: str, value: object, rule: Range) -> Violat
     return None
 
 
+_Rule = tuple[str, float, float, bool, Range]
+
+
+def _compile(name: str, rules: Mapping[str, Range]) -> tuple[_Rule, ...]:
+    """(field, lo, hi, plain, rule) per field; ``plain``: a scalar that only needs lo <= v <= hi."""
+    msgtype = next(t for t in dialect.mavlink_map.values() if t.msgname == name)
+    arrays = dict(zip(msgtype.ordered_fieldnames, msgtype.array_lengths, strict=True))
+    return tuple(
+        (field, rule.lo, rule.hi, not (arrays[field] or rule.integer or rule.choices), rule)
+        for field, rule in rules.items()
+    )
+
+
+_COMPILED = {name: _compile(name, rules) for name, rules in MESSAGE_ENVELOPES.items()}
+
+
 def check_message(msg: dialect.MAVLink_message) -> Violation | None:
     """The first field of ``msg`` outside its envelope, or None."""
-    rules = MESSAGE_ENVELOPES.get(msg.get_type())
+    rules = _COMPILED.get(msg.get_type())
     if rules is None:
         return None
-    for name, rule in rules.items():
-        violation = _field_violation(msg.get_type(), name, getattr(msg, name), rule)
+    for name, lo, hi, plain, rule in rules:
+        value = getattr(msg, name)
+        if plain and lo <= value <= hi:  # (the common case, without a call)
+            continue
+        violation = _field_violation(msg.get_type(), name, value, rule)
         if violation is not None:
             return violation
     return None

@@ -139,6 +139,8 @@ class CommandService:
         """Handler invocations (retransmissions answered from the record are not counted)."""
         self.out_of_envelope = WarnOnce(log)
         """Commands DENIED for a parameter outside the envelope, by ``COMMAND.param<i>``."""
+        self.handler_errors = WarnOnce(log)
+        """Handlers that raised (ACK FAILED), by command id."""
 
     @property
     def supported(self) -> frozenset[int]:
@@ -212,8 +214,9 @@ class CommandService:
         self.executed += 1
         try:
             return handler(request, now_s)
-        except Exception:
-            log.exception("command %d handler failed", request.command)
+        except Exception as exc:  # logged once per command (the traceback at DEBUG)
+            self.handler_errors.warn(request.command, "command %d failed: %r", request.command, exc)
+            log.debug("command %d handler failed", request.command, exc_info=True)
             return CommandOutcome(R.MAV_RESULT_FAILED, "internal error")
 
     def _prune(self, now_s: float) -> None:

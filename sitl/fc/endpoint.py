@@ -59,6 +59,9 @@ Msg = dialect.MAVLink_message
 
 MODE_CHECK_PERIOD_S = 0.02
 """The mode machine's own checks (altitude reached, landed, timeouts) run at 50 Hz."""
+NAVIGATION_CHECK_PERIOD_S = 0.1
+"""The vehicle's navigation fault is asked for at 10 Hz while armed (it costs an estimator
+health evaluation; the vehicle itself stops steering at once on a non-finite state)."""
 
 
 @dataclass(frozen=True)
@@ -332,8 +335,8 @@ class FlightControllerEndpoint:
         self._quiet_for: tuple[modes.ModeState | None, modes.ModeConfig | None] = (None, None)
         self._quiet_until_s = 0.0  # ticks before this cannot change _quiet_for's state
         self._next_mode_check_s = now_s
+        self._next_navigation_check_s = now_s
         self._now_s = now_s
-        self._navigation_fault = ""  # the vehicle's, as last told to the mode machine
         self._home = self.vehicle.state(now_s).position_m
         for name, value in self.params.values.items():
             self._on_param_change(name, value)
@@ -650,8 +653,9 @@ class FlightControllerEndpoint:
     def _check_navigation(self, now_s: float) -> list[Msg]:
         """While armed, hand a change of the vehicle's navigation fault to the mode machine
         (a failsafe cause, modes.NavigationFault) and announce it; [] or one STATUSTEXT."""
-        if not self._mode.armed:
+        if not self._mode.armed or now_s + 1e-9 < self._next_navigation_check_s:
             return []
+        self._next_navigation_check_s = now_s + NAVIGATION_CHECK_PERIOD_S
         fault = self.vehicle.navigation_fault(now_s)
         previous = self._mode.navigation_fault
         if fault == previous:

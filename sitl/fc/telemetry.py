@@ -142,7 +142,11 @@ def _f32(value: float) -> float:
     return math.copysign(FLT_MAX, value)
 
 
-def _f32s(values: Iterable[float]) -> tuple[float, ...]:
+def _f32s(values: tuple[float, ...]) -> tuple[float, ...]:
+    """``_f32`` of each; the values themselves when all fit (the cheap common case: the
+    max of the magnitudes is NaN or the largest one, so nothing too large slips by)."""
+    if max(map(abs, values)) <= FLT_MAX:
+        return values
     return tuple(_f32(v) for v in values)
 
 
@@ -295,7 +299,7 @@ def formation_status(data: FormationStatusData, time_boot_ms: int) -> Msg:
     return _S.MAVLink_formation_status_message(
         time_boot_ms,
         *_f32s(
-            (
+            (  # (NaN and inf pack as they are)
                 data.path_error,
                 data.heading_error,
                 data.arc_error,
@@ -305,13 +309,13 @@ def formation_status(data: FormationStatusData, time_boot_ms: int) -> Msg:
                 data.turn_rate_cmd,
             )
         ),
-        _clamp_int(data.trigger_count, 0, UINT32_MAX),
-        _clamp_int(data.broadcasts_received, 0, UINT32_MAX),
+        min(data.trigger_count, UINT32_MAX),  # (counters: the rest are enums and uint32s)
+        min(data.broadcasts_received, UINT32_MAX),
         _f32(data.neighbour_est_error),
-        _clamp_int(data.estimator_health, 0, 255),
-        _clamp_int(data.formation_state, 0, 255),
-        _clamp_int(data.ellipse_age_ms, 0, UINT32_MAX),
-        _clamp_int(data.ellipse_seq, 0, UINT32_MAX),
+        data.estimator_health,
+        data.formation_state,
+        data.ellipse_age_ms,
+        data.ellipse_seq,
     )
 
 
