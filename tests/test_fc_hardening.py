@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 from pathlib import Path
 
 import numpy as np
 import pytest
 from fc_harness import Gcs, booted, of_type
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from sitl_harness import free_port_block
 
 from firmware_model import mission as fm
@@ -25,6 +28,7 @@ from firmware_model.mavlink import dialect, encode, heading_world_to_yaw_ned, ma
 from firmware_model.modes import FailsafeAction, FormationMode
 from firmware_model.slots import B_SEQ, B_T
 from sitl.fc import telemetry as tm
+from sitl.fc.command_service import FcCommands
 from sitl.fc.endpoint import NAVIGATION_CHECK_PERIOD_S
 from sitl.fc.fc_params import all_params
 from sitl.fc.flash import ParamFlash, param_file
@@ -501,3 +505,65 @@ def test_fs_vis_timeout_parameter_sets_the_dead_reckoning_limit(lab: Lab) -> Non
     assert lab.unit(2).vehicle.nav.estimator.config.max_dead_reckoning_s == 5.0
     out = gcs.send(D.MAVLink_param_set_message(2, 1, b"FS_VIS_TIMEOUT", 0.0, 9))  # no "off"
     assert of_type(out, "PARAM_VALUE")[0].param_value == 5.0
+
+
+# ---------------------------------------------------------------- valid-CRC absurd packets
+
+HANDLED = sorted(
+    msg_id
+    for msg_id, msgtype in D.mavlink_map.items()
+    if msgtype.msgname
+    in {
+        "HEARTBEAT", "TIMESYNC", "COMMAND_LONG", "COMMAND_INT", "REQUEST_DATA_STREAM",
+        "SET_MODE", "FORMATION_ELLIPSE", "FORMATION_NEIGHBOUR_STATE",
+        "VISION_POSITION_ESTIMATE", "ODOMETRY", "ATT_POS_MOCAP", "PARAM_REQUEST_LIST",
+        "PARAM_REQUEST_READ", "PARAM_SET", "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM",
+        "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK",
+        "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT",
+    }
+)  # fmt: skip
+
+
+def absurd_packet(mav, msg_id: int, payload: bytes, command: int | None) -> bytes:
+    """A valid-CRC packet of ``msg_id`` whose fields are ``payload``'s bytes (any float bit
+    pattern: NaN, inf, +-3.4e38, denormals; integers over their whole range), addressed
+    to FC 1 (and, for commands, carrying ``command``)."""
+    msgtype = D.mavlink_map[msg_id]
+    body = payload[: msgtype.unpacker.size].ljust(msgtype.unpacker.size, b"\0")
+    header = struct.pack("<BBBBBBBHB", 0xFD, len(body), 0, 0, 0, 255, 190, msg_id & 0xFFFF, 0)
+    crc = D.x25crc(header[1:] + body)
+    crc.accumulate(bytes([msgtype.crc_extra]))
+    msg = mav.decode(bytearray(header + body + struct.pack("<H", crc.crc)))
+    for name in ("target_system", "target_component"):
+        if hasattr(msg, name):
+            setattr(msg, name, 1)
+    if command is not None and hasattr(msg, "command"):
+        msg.command = command
+    return msg.pack(mav)
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.lists(
+        st.tuples(
+            st.sampled_from(HANDLED),
+            st.binary(min_size=0, max_size=255),
+            st.sampled_from([None, *sorted(FcCommands(None).table())]),
+        ),
+        min_size=1,
+        max_size=12,
+    )
+)
+def test_valid_crc_absurd_packets_never_raise_and_replies_always_encode(
+    tmp_path_factory, packets
+) -> None:
+    fc, _, gcs = flying(tmp_path_factory.mktemp("fuzz"))
+    mav = make_mav(255, 190)
+    for msg_id, payload, command in packets:
+        data = absurd_packet(mav, msg_id, payload, command)
+        decodable(fc, fc.handle_datagram(data, gcs.now))
+        gcs.now += 0.01
+        decodable(fc, fc.tick(gcs.now))
+    assert fc.stats.handler_errors == 0
+    assert not fc.commands.handler_errors.counts
+    assert not [c for c in fc.stats.dropped if c.startswith(("encode", "build"))]
