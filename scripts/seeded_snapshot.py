@@ -57,8 +57,7 @@ def sim_digest(scenario: str) -> str:
             capture_output=True,
         )
         report = json.loads(out.read_text())
-    report.pop("elapsed_s", None)
-    report.pop("wall_s", None)
+    report.pop("wall_time_s", None)
     return _json_sha(report)
 
 
