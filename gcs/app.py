@@ -119,6 +119,9 @@ class GcsConfig:
     leader_stale_s: float = 0.5
     """GCS time without a leader pose after which packets carry MOCAP_STALE."""
     link_timeout_s: float = 3.0
+    max_other_vehicles: int = 16
+    """Vehicles outside the configured ones (body map and targets) the registry lists; they
+    get nothing from the GCS (docs/gcs.md, "Vehicle registry")."""
     fit_leader_modes: tuple[int, ...] | None = (FORMATION_MODE,)
     """Leader custom modes in which its poses feed the fit; None = always (no MAVLink)."""
     fit_max_leader_path_error_m: float | None = 0.05
@@ -163,6 +166,9 @@ class GcsConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
                 raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
+        others = self.max_other_vehicles
+        if isinstance(others, bool) or not isinstance(others, int) or not 0 <= others <= 1024:
+            raise ValueError(f"max_other_vehicles must be an integer 0-1024, got {others!r}")
         if not 0 < self.fit_cpu_share <= 1:
             raise ValueError(f"fit_cpu_share must be in (0, 1], got {self.fit_cpu_share}")
         gate = self.fit_max_leader_path_error_m
@@ -177,6 +183,11 @@ class GcsConfig:
     def target_sysids(self) -> tuple[int, ...]:
         """The FCs the uplink serves."""
         return self.targets if self.targets is not None else tuple(sorted(self.bodies.values()))
+
+    @property
+    def configured_sysids(self) -> tuple[int, ...]:
+        """The vehicles this GCS knows of: every body's and every target's system id."""
+        return tuple(sorted(set(self.bodies.values()) | set(self.target_sysids)))
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], **overrides: Any) -> GcsConfig:
@@ -227,7 +238,13 @@ class GroundStation:
         self.config = cfg = config if config is not None else GcsConfig()
         self._wall = wall if wall is not None else time.monotonic
         self.timebase = TimeBase(self._wall(), cfg.mocap_timeout_wall_s, 1.0 / cfg.mocap_rate_hz)
-        self.registry = VehicleRegistry(cfg.sysid, self._formation_clock_ns, cfg.link_timeout_s)
+        self.registry = VehicleRegistry(
+            cfg.sysid,
+            self._formation_clock_ns,
+            cfg.link_timeout_s,
+            expected=[(s, cfg.target_compid) for s in cfg.configured_sysids],
+            max_other_vehicles=cfg.max_other_vehicles,
+        )
         mission = cfg.mission.params() if cfg.mission is not None else None
         self.fitter = SlidingEllipseFitter(cfg.fitter, mission)
         self.uplink = EllipseUplink(
@@ -299,13 +316,14 @@ class GroundStation:
         return self.link is not None and self.link.send(msg, addr)
 
     def _send_heartbeat(self) -> None:
+        """The GCS HEARTBEAT to the configured vehicles (never to unconfigured ones)."""
         if self.link is None:
             return
         hb = dialect.MAVLink_heartbeat_message(
             dialect.MAV_TYPE_GCS, dialect.MAV_AUTOPILOT_INVALID, 0, 0, dialect.MAV_STATE_ACTIVE, 3
         )
         packet = self.link.encode(hb)
-        for addr in self.registry.addresses():
+        for addr in self.registry.addresses(expected_only=True):
             self.link.send_bytes(packet, addr)
         self.heartbeats_sent += 1
 
@@ -375,6 +393,7 @@ class GroundStation:
             self.poses.forward(now, self.config.target_sysids, self._send_pose_to)
         if self._heartbeat_task.due(now):
             self._send_heartbeat()
+            self.registry.prune(now)
         if ellipse_due:  # the fit for the next cycle, on the newest window, when idle
             if self._fit_request_s is not None:
                 self.uplink.stats.fits_coalesced += 1
@@ -519,6 +538,11 @@ class GroundStation:
                 "unknown_ids": rx_stats.unknown_ids,
                 "before_heartbeat": rx_stats.before_heartbeat,
                 "other_gcs": rx_stats.other_gcs,
+                "wrong_source": rx_stats.wrong_source,
+                "vehicles_refused": rx_stats.vehicles_refused,
+                "vehicles_forgotten": rx_stats.vehicles_forgotten,
+                "parsers": len(self.registry.parsers),
+                "parsers_evicted": self.registry.parsers.evicted,
                 "unhandled": dict(rx_stats.unhandled),
                 "bad_by_peer": dict(self.registry.peer_bad),
                 "sent": None if link is None else vars(link),

@@ -8,9 +8,19 @@ accepted (Tracker may pad datagrams to its buffer size); any other trailing byte
 :class:`ViconReceiver` is the socket-free core of the receive loop: ``feed`` decodes a
 datagram, counts and drops malformed ones (it never raises), maps body names to system ids
 and hands the poses to one :class:`~gcs.tracking.PoseTracker` per vehicle. A frame may be
-split over several datagrams with the same frame number; older frame numbers are dropped,
-unless they keep coming (``resync_after_stale`` in a row: Tracker or the SITL restarted its
-numbering), in which case the receiver restarts: new trackers, the new numbering accepted.
+split over several datagrams with the same frame number.
+
+Frame numbering (docs/gcs.md, "Frame numbers"): a datagram is *in sequence* if its frame is
+the newest one or at most ``max_frame_jump`` frames (0.1 s at 120 Hz) ahead of it; only
+those are used. Any other (older, or further ahead: a restarted numbering, a long outage, a
+forged frame) is dropped and counted, and feeds a *candidate* numbering: the datagrams out
+of sequence in a row that continue one another. The candidate takes over only once it has
+``resync_after`` datagrams (12) *and* the current numbering has been silent for
+``resync_quiet_s`` (0.25 s of arrival time): ahead of the old numbering it is accepted as a
+gap, behind it as a restart (new trackers, the frame clock restarted). One datagram, or a
+burst while the real stream still arrives, therefore never moves the numbering: a forged
+frame far ahead costs nothing, one just ahead (within ``max_frame_jump``) at most the
+genuine frames up to it.
 
 Capture times: with a ``frame_clock`` (e.g. :class:`gcs.scheduler.MocapClock`) a pose's
 ``t_meas_s`` is its frame's time on the mocap clock; without one it is the arrival time
@@ -29,6 +39,7 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
+from firmware_model.warn_once import WarnOnce
 from gcs.tracking import PoseTracker, TrackerConfig, yaw_from_euler_xyz
 
 log = logging.getLogger(__name__)
@@ -165,7 +176,9 @@ class ViconStats:
     malformed: Counter[str] = field(default_factory=Counter)
     """Dropped datagrams by ViconDecodeError reason."""
     stale_datagrams: int = 0
-    """Datagrams of a frame older than the newest one seen."""
+    """Datagrams of a frame older than the newest one (dropped)."""
+    jumped_datagrams: int = 0
+    """Datagrams more than ``max_frame_jump`` frames ahead of the newest one (dropped)."""
     frames: int = 0
     missed_frames: int = 0
     """Frame-number gaps (frames Tracker never delivered)."""
@@ -175,7 +188,9 @@ class ViconStats:
     unknown_bodies: Counter[str] = field(default_factory=Counter)
     rejected_by_tracker: int = 0
     resyncs: int = 0
-    """Frame-numbering restarts accepted (see ``resync_after_stale``)."""
+    """Frame-numbering restarts accepted (an older numbering took over; module docstring)."""
+    jumps: int = 0
+    """Numberings ahead of the old one accepted (after an outage; module docstring)."""
 
     @property
     def malformed_total(self) -> int:
@@ -190,9 +205,22 @@ class ViconReceiverConfig:
     latency_s: float = 0.0075
     """Known Vicon latency: a pose arriving at t was captured at t - latency_s."""
     tracker: TrackerConfig = field(default_factory=TrackerConfig)
-    resync_after_stale: int = 240
-    """Consecutive older-frame datagrams (2 s at 120 Hz) after which the numbering is taken
-    to have restarted; 0 never resyncs."""
+    max_frame_jump: int = 12
+    """A newer frame at most this many frames ahead of the newest is in sequence."""
+    resync_after: int = 12
+    """Datagrams out of sequence, in a row and continuing one another, after which that
+    numbering may take over (if ``resync_quiet_s`` holds too); 0 never."""
+    resync_quiet_s: float = 0.25
+    """Arrival time without an in-sequence datagram before another numbering may take over."""
+
+    def __post_init__(self) -> None:
+        for name in ("max_frame_jump", "resync_after"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"vicon.{name} must be an integer >= 0, got {value!r}")
+        quiet = self.resync_quiet_s
+        if not (isinstance(quiet, (int, float)) and math.isfinite(quiet) and quiet >= 0):
+            raise ValueError(f"vicon.resync_quiet_s must be seconds >= 0, got {quiet!r}")
 
 
 class FrameClock(Protocol):
@@ -243,7 +271,10 @@ class ViconReceiver:
         self.last_frame_time_s: float | None = None
         """Capture time of the newest frame on the ``frame_clock`` (None without one)."""
         self._bodies_in_frame: set[str] = set()
-        self._stale_streak = 0
+        self._in_sequence_arrival_s = -math.inf
+        self._candidate: tuple[int, int] | None = None
+        """(newest frame, datagrams in a row) of the numbering that may take over."""
+        self.dropped = WarnOnce(log)
 
     def _new_trackers(self) -> None:
         self.trackers = {
@@ -258,19 +289,58 @@ class ViconReceiver:
         )
         self.stats.resyncs += 1
         self.last_frame_number = None
-        self._stale_streak = 0
         self._new_trackers()
         if self.frame_clock is not None:
             self.frame_clock.restart()
 
     def _frame_order(self, frame_number: int) -> int:
-        """-1 older, 0 same, +1 newer than the newest frame (uint32 wrap-around aware)."""
+        """0 the newest frame, +1 a newer one in sequence, -1 out of sequence (module
+        docstring; uint32 wrap-around aware)."""
         if self.last_frame_number is None:
             return 1
         diff = (frame_number - self.last_frame_number) % 2**32
         if diff == 0:
             return 0
-        return 1 if diff < 2**31 else -1
+        return 1 if diff <= self.config.max_frame_jump else -1
+
+    def _out_of_sequence(self, frame_number: int, arrival_time_s: float) -> bool:
+        """Count a datagram out of sequence into the candidate numbering; True if that
+        numbering takes over with it (it is then the newest frame)."""
+        cfg = self.config
+        ahead = (frame_number - self.last_frame_number) % 2**32 < 2**31
+        cand = self._candidate
+        if cand is not None and (frame_number - cand[0]) % 2**32 <= cfg.max_frame_jump:
+            cand = (frame_number, cand[1] + 1)
+        else:
+            cand = (frame_number, 1)
+        self._candidate = cand
+        quiet = arrival_time_s - self._in_sequence_arrival_s >= cfg.resync_quiet_s
+        if cfg.resync_after > 0 and cand[1] >= cfg.resync_after and quiet:
+            self._candidate = None
+            if ahead:
+                log.warning(
+                    "Vicon frame numbering jumped from %d to %d after %.2f s of silence",
+                    self.last_frame_number,
+                    frame_number,
+                    arrival_time_s - self._in_sequence_arrival_s,
+                )
+                self.stats.jumps += 1
+            else:
+                self._restart(frame_number)
+            return True
+        if ahead:
+            self.stats.jumped_datagrams += 1
+        else:
+            self.stats.stale_datagrams += 1
+        self.dropped.warn(
+            "ahead" if ahead else "older",
+            "dropped Vicon frame %d: %s the newest frame %d (in sequence: up to %d ahead)",
+            frame_number,
+            "too far ahead of" if ahead else "older than",
+            self.last_frame_number,
+            cfg.max_frame_jump,
+        )
+        return False
 
     def feed(self, datagram: bytes, arrival_time_s: float) -> list[PoseSample]:
         """Process one datagram received at ``arrival_time_s``; returns the poses handed on."""
@@ -279,20 +349,16 @@ class ViconReceiver:
             packet = decode_object_stream(datagram)
         except ViconDecodeError as exc:
             self.stats.malformed[exc.reason] += 1
-            log.debug("dropped malformed Vicon datagram: %s", exc)
+            self.dropped.warn(exc.reason, "dropped a malformed Vicon datagram: %s", exc)
             return []
         self.stats.decoded += 1
         order = self._frame_order(packet.frame_number)
         if order < 0:
-            self._stale_streak += 1
-            limit = self.config.resync_after_stale
-            if not (limit > 0 and self._stale_streak >= limit):
-                self.stats.stale_datagrams += 1
+            if not self._out_of_sequence(packet.frame_number, arrival_time_s):
                 return []
-            self._restart(packet.frame_number)
             order = 1
-        else:
-            self._stale_streak = 0
+        self._candidate = None
+        self._in_sequence_arrival_s = arrival_time_s
         if order > 0:
             if self.last_frame_number is not None:
                 gap = (packet.frame_number - self.last_frame_number) % 2**32 - 1

@@ -24,8 +24,13 @@ cmd                arguments                                  effect
 
 A command applies at the simulated time at which the SITL loop reads it (between ticks), so
 runs with control commands are not reproducible tick for tick. Bad requests (not JSON, not
-an object, unknown command, missing or bad argument) get ``ok: false`` with the reason and
-change nothing; nothing here raises into the SITL loop.
+an object, NaN/Infinity or a number outside the float range anywhere in it, an ``id`` that is
+not null, a bool, a finite number or a string of at most ``MAX_ID_CHARS``, unknown command,
+missing or bad argument) get ``ok: false`` with the reason (and ``id`` null if the id was the
+problem) and change nothing. Every reply is encoded inside the same protection: one that
+cannot be encoded as strict JSON becomes an error reply. Each kind of refusal is logged once
+(``WarnOnce``); nothing here raises into the SITL loop, and one :meth:`SitlControl.handle`
+serves at most ``MAX_REQUESTS_PER_CALL`` requests, so a flood cannot hold the loop.
 """
 
 from __future__ import annotations
@@ -40,17 +45,58 @@ from typing import Any
 
 import numpy as np
 
+from firmware_model.warn_once import WarnOnce
 from sitl.link_model import Direction, Link, duplex_links, load_profile
 from sitl.world import W_SCALE
 
 log = logging.getLogger(__name__)
 
 MAX_REQUEST_BYTES = 4096
+MAX_REQUESTS_PER_CALL = 64
+"""Requests one :meth:`SitlControl.handle` serves; the rest wait for the next wake-up."""
+MAX_ID_CHARS = 128
+MAX_WIND_SCALE = 10.0
+"""The paper wind peaks near 3 m/s: x 10 is already beyond any hall's fans."""
 SWITCH_SEED_TAG = 0x53574348  # "SWCH": the random streams of links restarted on a profile
 
 
 class ControlError(ValueError):
     """A request the SITL refuses (the message goes into the reply)."""
+
+
+def _no_constant(name: str) -> float:
+    raise ControlError(f"{name} is not a number this channel accepts (finite numbers only)")
+
+
+def _finite_float(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise ControlError(f"number {text[:40]} is outside the float range")
+    return value
+
+
+def decode_request(data: bytes) -> dict:
+    """One request datagram as a dict of finite JSON values; raises :class:`ControlError`."""
+    try:
+        req = json.loads(
+            data.decode("utf-8"), parse_constant=_no_constant, parse_float=_finite_float
+        )
+    except ControlError:
+        raise
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:  # (JSONDecodeError too)
+        raise ControlError(f"not a JSON request: {str(exc)[:120]}") from None
+    if not isinstance(req, dict):
+        raise ControlError("a request must be a JSON object")
+    req_id = req.get("id")
+    if not (
+        req_id is None
+        or isinstance(req_id, (bool, int, float))
+        or (isinstance(req_id, str) and len(req_id) <= MAX_ID_CHARS)
+    ):
+        raise ControlError(
+            f"id must be null, a bool, a number or a string of <= {MAX_ID_CHARS} chars"
+        )
+    return req
 
 
 class SitlControl:
@@ -67,6 +113,7 @@ class SitlControl:
         self.sock.setblocking(False)
         self.requests = 0
         self.errors = 0
+        self.refusals = WarnOnce(log)
         self._switches = 0
         self._down: set[int] = set()
         self.handlers: dict[str, Callable[[dict], dict]] = {
@@ -86,43 +133,56 @@ class SitlControl:
         return self.sock.fileno()
 
     def handle(self) -> int:
-        """Answer every request waiting on the socket; returns how many."""
+        """Answer the requests waiting on the socket (at most ``MAX_REQUESTS_PER_CALL``);
+        returns how many."""
         served = 0
-        while True:
+        while served < MAX_REQUESTS_PER_CALL:
             try:
                 data, addr = self.sock.recvfrom(MAX_REQUEST_BYTES)
-            except (BlockingIOError, InterruptedError):
-                return served
-            except OSError:
+            except OSError:  # (BlockingIOError: nothing waiting)
                 return served
             served += 1
-            reply = self.reply_to(data)
+            reply = self.reply_bytes(data)
             with contextlib.suppress(OSError):
-                self.sock.sendto(json.dumps(reply, allow_nan=False).encode(), addr)
+                self.sock.sendto(reply, addr)
+        return served
+
+    def reply_bytes(self, data: bytes) -> bytes:
+        """The encoded reply to one request datagram (never raises)."""
+        reply = self.reply_to(data)
+        try:
+            return json.dumps(reply, allow_nan=False).encode()
+        except (ValueError, TypeError, OverflowError, RecursionError) as exc:
+            self.errors += 1
+            self.refusals.warn("unencodable", "control: a reply was not strict JSON: %s", exc)
+            error = f"internal error: the reply was not strict JSON ({exc})"
+            return json.dumps({"id": None, "ok": False, "error": error}).encode()
 
     def reply_to(self, data: bytes) -> dict:
-        """The reply to one request datagram."""
+        """The reply to one request datagram (a dict that may still hold any value)."""
         self.requests += 1
         req_id: Any = None
+        cmd: Any = None
         try:
-            try:
-                req = json.loads(data.decode("utf-8"))
-            except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-                raise ControlError(f"not a JSON request: {exc}") from None
-            if not isinstance(req, dict):
-                raise ControlError("a request must be a JSON object")
+            req = decode_request(data)
             req_id = req.get("id")
             cmd = req.get("cmd")
             handler = self.handlers.get(cmd) if isinstance(cmd, str) else None
             if handler is None:
-                raise ControlError(f"unknown cmd {cmd!r} (known: {', '.join(self.handlers)})")
+                raise ControlError(
+                    f"unknown cmd {str(cmd)[:40]!r} (known: {', '.join(self.handlers)})"
+                )
             result = handler(req)
         except ControlError as exc:
             self.errors += 1
+            kind = cmd if isinstance(cmd, str) and cmd in self.handlers else "request"
+            self.refusals.warn(("refused", kind), "control: refused a %s: %s", kind, exc)
             return {"id": req_id, "ok": False, "error": str(exc)}
         except Exception as exc:  # never into the SITL loop
             self.errors += 1
-            log.exception("control request failed")
+            self.refusals.warn(
+                ("internal", type(exc).__name__), "control: %s failed: %r", req_id, exc
+            )
             return {"id": req_id, "ok": False, "error": f"internal error: {exc}"}
         log.info("control: %s -> %s", req.get("cmd"), result)
         return {"id": req_id, "ok": True, "result": result}
@@ -157,8 +217,8 @@ class SitlControl:
     def _wind(self, req: dict) -> dict:
         scale = req.get("scale")
         ok = isinstance(scale, (int, float)) and not isinstance(scale, bool)
-        if not ok or not math.isfinite(scale) or scale < 0:
-            raise ControlError(f"scale must be a number >= 0, got {scale!r}")
+        if not ok or not 0 <= scale <= MAX_WIND_SCALE:
+            raise ControlError(f"scale must be a number in [0, {MAX_WIND_SCALE:g}], got {scale!r}")
         wind = self.sitl.fleet.physics.wind
         old = float(wind[W_SCALE])
         wind[W_SCALE] = float(scale)

@@ -121,6 +121,10 @@ class SitlConfig:
         return self.fleet_vehicles if self.fleet_vehicles is not None else self.vehicles
 
 
+def _is_loopback(host: str) -> bool:
+    return host == "localhost" or host.startswith("127.")
+
+
 def message_id(packet: bytes) -> int:
     """The message id of one MAVLink 2 packet (-1 for anything else)."""
     if len(packet) >= 10 and packet[0] == 0xFD:
@@ -140,6 +144,15 @@ class Sitl:
             )
         if config.vicon_port is not None and not 1 <= config.vicon_port <= 65535:
             raise ValueError(f"vicon_port must be a UDP port 1-65535, got {config.vicon_port}")
+        if (
+            config.vicon_port is not None
+            and _is_loopback(config.ports.host)
+            and not _is_loopback(config.vicon_host)
+        ):
+            raise ValueError(
+                f"vicon_host {config.vicon_host} is not on loopback, but the Vicon sender binds "
+                f"the SITL's host {config.ports.host}: pass --host with an address that reaches it"
+            )
         self.config = config
         warm_up_compiled_code(config.scenario)
         self.fleet: Fleet = build_fleet(
@@ -195,6 +208,7 @@ class Sitl:
                     config.vicon_port,
                     np.random.default_rng([VICON_SEED_TAG, config.seed]),
                     vicon_config(config.scenario.vicon),
+                    bind_host=ports.host,
                 )
             for index in range(config.vehicles):
                 slot = config.first_vehicle + index  # the port scheme is the whole fleet's

@@ -11,6 +11,9 @@ therefore the emulated 5-10 ms plus the tick quantisation (0-5 ms at 200 Hz tick
 
 Frame numbers are ``round(t * rate_hz) + first_frame_number``: with the default first
 frame 0, frame k / 120 s is the simulated time, which is the mocap clock of the GCS.
+
+The sending socket is bound explicitly to ``bind_host`` (the SITL's ``--host``, 127.0.0.1 by
+default) on an ephemeral port, like every other SITL socket: nothing listens on 0.0.0.0.
 """
 
 from __future__ import annotations
@@ -97,6 +100,7 @@ class ViconStreamer:
         *,
         max_datagram_bytes: int = DEFAULT_MAX_DATAGRAM_BYTES,
         pad: bool = False,
+        bind_host: str = "127.0.0.1",
     ) -> None:
         self.address = (host, port)
         self.rng = rng if rng is not None else np.random.default_rng(0)
@@ -106,6 +110,13 @@ class ViconStreamer:
         self.pad = pad
         self.stats = StreamerStats()
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((bind_host, 0))
+        except OSError as exc:
+            self.sock.close()
+            raise OSError(
+                exc.errno, f"Vicon sender: cannot bind {bind_host}: {exc.strerror}"
+            ) from None
         self.sock.setblocking(False)
         self._queue: deque[tuple[float, float, list[bytes]]] = deque()
         self._next_k: int | None = None

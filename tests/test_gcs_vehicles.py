@@ -43,7 +43,7 @@ def test_discovery_mode_armed_and_telemetry() -> None:
     assert reg.address_of(1) == A1 and reg.address_of(2) == A2
     reg.handle_datagram(lpn(3.0, 4.0, -1.0).pack(fc1), A1, 1.2, 1.2)
     bridge = make_mav(1, dialect.MAV_COMP_ID_UDP_BRIDGE)
-    reg.handle_datagram(link_stats().pack(bridge), ("127.0.0.1", 9999), 1.3, 1.3)
+    reg.handle_datagram(link_stats().pack(bridge), A1, 1.3, 1.3)  # the bridge is the FC's link
     summary = {s["sysid"]: s for s in reg.summary(1.5)}
     assert summary[1]["position_world_m"] == [4.0, 3.0, 1.0]  # NED -> world (east, north, up)
     assert summary[1]["link_stats"][0]["sent"] == 10
@@ -83,7 +83,7 @@ def test_one_parser_per_peer_and_malformed_packets_counted() -> None:
     assert len(reg.parsers) == 2
 
 
-def test_sequence_gaps_and_address_changes() -> None:
+def test_sequence_gaps() -> None:
     reg = VehicleRegistry()
     fc1 = make_mav(1, 1)
     packets = []
@@ -92,10 +92,8 @@ def test_sequence_gaps_and_address_changes() -> None:
         fc1.seq = (fc1.seq + 1) % 256
     for i in (0, 1, 2, 6, 7):  # 3, 4, 5 lost
         reg.handle_datagram(packets[i], A1, i * 0.1, i * 0.1)
-    reg.handle_datagram(packets[8], A2, 0.9, 0.9)
     v = reg.vehicle(1)
-    assert v is not None and v.link.seq_lost == 3
-    assert v.link.address == A2 and v.link.address_changes == 1
+    assert v is not None and v.link.seq_lost == 3 and v.link.address_changes == 0
 
 
 def test_timesync_requests_are_answered_with_the_gcs_clock() -> None:

@@ -84,8 +84,9 @@ def test_wind_scale_is_set_and_bad_values_are_refused(sitl) -> None:
     _, client, _, _ = sitl
     assert client.set_wind(0.1) == {"old_scale": pytest.approx(0.025), "scale": 0.1}
     assert client.status()["wind_scale"] == pytest.approx(0.1)
-    with pytest.raises(SitlControlError, match="scale must be a number >= 0"):
-        client.set_wind(-1.0)
+    for bad in (-1.0, 1e30):
+        with pytest.raises(SitlControlError, match=r"scale must be a number in \[0, 10\]"):
+            client.set_wind(bad)
     assert client.status()["wind_scale"] == pytest.approx(0.1)  # unchanged
     client.set_wind(0.025)
 

@@ -9,7 +9,8 @@ SITL); against real ESP32 bridges pass their addresses.
 * Outbound messages are encoded as system 255, component 190 (MAV_COMP_ID_MISSIONPLANNER)
   with one sequence counter; a GCS HEARTBEAT goes to every vehicle at 1 Hz while connected
   (it also keeps the FCs' GCS-loss failsafe quiet).
-* Inbound datagrams are parsed with the sending address's own pymavlink parser; every
+* Inbound datagrams are parsed with the sending address's own pymavlink parser (at most
+  256 addresses, :class:`gcs.vehicles.ParserTable`); every
   message from system ``k`` is offered to the subscriptions on ``k``
   (:meth:`OperatorConnection.subscribe`), which the protocol clients await with timeouts.
   Every datagram also updates a :class:`gcs.vehicles.VehicleRegistry` (modes, armed state,
@@ -27,9 +28,9 @@ import time
 from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 
-from firmware_model.mavlink import dialect, make_mav, parse_datagram
+from firmware_model.mavlink import dialect, make_mav
 from gcs.operator.tlog import TlogWriter
-from gcs.vehicles import VehicleRegistry
+from gcs.vehicles import ParserTable, VehicleRegistry
 
 log = logging.getLogger(__name__)
 
@@ -149,9 +150,11 @@ class OperatorConnection:
         self.tlog = tlog
         self.heartbeat_period_s = heartbeat_period_s
         self.mav = make_mav(sysid, compid)
-        self.registry = VehicleRegistry(sysid)
+        self.registry = VehicleRegistry(
+            sysid, expected=[(k, VEHICLE_COMPID) for k in self.vehicles]
+        )
         self.stats = ConnectionStats()
-        self._parsers: dict[Address, dialect.MAVLink] = {}
+        self._parsers = ParserTable(sysid, keep=lambda: frozenset(self.vehicles.values()))
         self._subs: dict[int, list[Subscription]] = {}
         self._transport: asyncio.DatagramTransport | None = None
         self._heartbeat_task: asyncio.Task | None = None
@@ -283,10 +286,7 @@ class OperatorConnection:
             self.tlog.write_datagram(data)
         now = self.now_s()
         self.registry.handle_datagram(data, addr, now, time.time())
-        parser = self._parsers.get(addr)
-        if parser is None:
-            parser = self._parsers[addr] = make_mav(self.sysid, 0)
-        messages, faults = parse_datagram(parser, data)
+        messages, faults = self._parsers.parse(data, addr)
         self.stats.bad_packets += faults.bad
         for msg in messages:
             self.stats.messages_in += 1
