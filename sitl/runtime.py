@@ -369,6 +369,8 @@ class Sitl:
 
     def close(self) -> None:
         """Close every socket (nothing stays bound) and write the metrics if asked."""
+        write = self.config.metrics_path is not None and hasattr(self, "clock")  # (set-up ok)
+        report = self.report() if write else None
         for api, gcs in self.links:
             for link in (api, gcs):
                 with contextlib.suppress(KeyError, ValueError):
@@ -382,9 +384,9 @@ class Sitl:
         self.selector.close()
         if self.vicon is not None:
             self.vicon.close()
-        if self.config.metrics_path is not None and hasattr(self, "clock"):  # not if set-up failed
+        if report is not None:
             self.config.metrics_path.parent.mkdir(parents=True, exist_ok=True)
-            self.config.metrics_path.write_text(json.dumps(self.report(), indent=2))
+            self.config.metrics_path.write_text(json.dumps(report, indent=2))
 
     def report(self) -> dict:
         """Truth metrics of the formation plus the loop's timing and link counters."""
@@ -421,6 +423,19 @@ class Sitl:
                 seed_offset=self.config.scenario.links.seed_offset,
             ),
             "vicon": self.vicon.report() if self.vicon is not None else None,
+            "api_ports": [
+                {
+                    "sysid": self.config.first_sysid + index,
+                    "peers": len(api.peers),
+                    "not_mavlink": api.counters.not_mavlink,
+                    "peers_replaced": api.counters.peers_replaced,
+                    "peers_expired": api.counters.peers_expired,
+                }
+                for index, (api, _) in enumerate(self.links)
+            ],
+            "control": None
+            if self.control is None
+            else {"requests": self.control.requests, "errors": self.control.errors},
         }
         if self._from_fleet is not None:
             report["followers_from"] = {

@@ -264,6 +264,8 @@ def merge_reports(reports: list[dict]) -> dict:
             "seed_offset": links[0]["seed_offset"],
         },
         "vicon": None,
+        "api_ports": [row for r in reports for row in r["api_ports"]],
+        "control": None,
     }
     if "followers_from" in first:
         merged["followers_from"] = {

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 
 import pytest
@@ -120,3 +121,108 @@ def test_never_raises_on_junk(data: bytes) -> None:
     reg = VehicleRegistry()
     reg.handle_datagram(data, A1, 0.0, 0.0)
     assert reg.stats.datagrams == 1
+
+
+# ------------------------------------------------------------------ address rule and bounds
+
+ATTACKER = ("127.0.0.1", 40000)
+
+
+def hb_packets(mav, n: int) -> list[bytes]:
+    out = []
+    for _ in range(n):
+        out.append(hb().pack(mav))
+        mav.seq = (mav.seq + 1) % 256
+    return out
+
+
+def test_row7_a_vehicle_address_is_pinned_to_its_first_source(caplog) -> None:
+    reg = VehicleRegistry()
+    fc3, forger = make_mav(3, 1), make_mav(3, 1)
+    reg.handle_datagram(hb().pack(fc3), A1, 0.0, 0.0)
+    with caplog.at_level(logging.WARNING, logger="gcs.vehicles"):
+        for i, packet in enumerate(hb_packets(forger, 50)):  # the real FC keeps talking
+            reg.handle_datagram(packet, ATTACKER, 0.1 * i, 0.1 * i)
+            reg.handle_datagram(lpn().pack(forger), ATTACKER, 0.1 * i, 0.1 * i)
+            reg.handle_datagram(hb().pack(fc3), A1, 0.1 * i, 0.1 * i)
+    v = reg.vehicle(3)
+    assert v is not None and v.link.address == A1 and v.link.address_changes == 0
+    assert v.link.wrong_source == 100 and reg.stats.wrong_source == 100
+    assert "LOCAL_POSITION_NED" not in v.last  # nothing the forger said was taken
+    assert v.link.heartbeats == 51
+    assert len([r for r in caplog.records if "dropped its packets" in r.getMessage()]) == 1
+
+
+def test_the_address_moves_after_silence_and_three_heartbeats_from_one_source() -> None:
+    reg = VehicleRegistry(link_timeout_s=3.0)
+    fc1 = make_mav(1, 1)
+    reg.handle_datagram(hb().pack(fc1), A1, 0.0, 0.0)
+    packets = hb_packets(fc1, 6)
+    for i, packet in enumerate(packets[:3]):  # too early: the old address spoke at t = 0
+        reg.handle_datagram(packet, A2, 1.0 + i * 0.5, 0.0)
+    assert reg.address_of(1) == A1
+    reg.handle_datagram(packets[3], ATTACKER, 3.5, 0.0)  # another source restarts the count
+    reg.handle_datagram(packets[4], A2, 3.6, 0.0)
+    reg.handle_datagram(packets[5], A2, 3.7, 0.0)
+    assert reg.address_of(1) == A1  # 2 heartbeats from A2 since the other source
+    reg.handle_datagram(hb().pack(fc1), A2, 3.8, 0.0)
+    v = reg.vehicle(1)
+    assert v.link.address == A2 and v.link.address_changes == 1
+    reg.handle_datagram(lpn().pack(fc1), A2, 3.9, 0.0)
+    assert "LOCAL_POSITION_NED" in v.last
+    reg.handle_datagram(hb().pack(fc1), A1, 4.0, 0.0)  # the old address is now the wrong one
+    assert v.link.wrong_source == 3 + 1 + 2 + 1
+
+
+def test_an_authenticated_packet_moves_the_address_at_once() -> None:
+    reg = VehicleRegistry(authenticated=lambda msg: msg.get_type() == "LOCAL_POSITION_NED")
+    fc1 = make_mav(1, 1)
+    reg.handle_datagram(hb().pack(fc1), A1, 0.0, 0.0)
+    reg.handle_datagram(hb().pack(fc1), A2, 0.1, 0.0)  # not authenticated: dropped
+    assert reg.address_of(1) == A1
+    reg.handle_datagram(lpn().pack(fc1), A2, 0.2, 0.0)
+    assert reg.address_of(1) == A2 and reg.vehicle(1).last["LOCAL_POSITION_NED"].x == 1.0
+
+
+def test_forget_lets_the_next_heartbeat_pin_a_new_address() -> None:
+    reg = VehicleRegistry()
+    fc1 = make_mav(1, 1)
+    reg.handle_datagram(hb().pack(fc1), A1, 0.0, 0.0)
+    assert reg.forget(1) and not reg.forget(1)
+    reg.handle_datagram(hb().pack(fc1), A2, 0.1, 0.0)
+    assert reg.address_of(1) == A2
+
+
+def test_row11_forged_heartbeats_from_many_ports_leave_the_tables_bounded() -> None:
+    expected = [(s, 1) for s in range(1, 6)]
+    reg = VehicleRegistry(expected=expected, max_other_vehicles=16)
+    fleet = {s: make_mav(s, 1) for s in range(1, 6)}
+    for s, mav in fleet.items():
+        reg.handle_datagram(hb().pack(mav), ("127.0.0.1", 18570 + s), 0.0, 0.0)
+    forged = [make_mav(6 + k % 249, k // 249) for k in range(5000)]  # 5,000 (sysid, compid)
+    for port in range(30_000):  # 30,000 source ports, each forged identity from 6 of them
+        addr = ("127.0.0.1", 20000 + port)
+        reg.handle_datagram(hb().pack(forged[port % 5000]), addr, 1.0, 1.0)
+        if port % 3 == 0:
+            reg.handle_datagram(b"\xfd\x09garbage", addr, 1.0, 1.0)
+    assert len(reg.vehicles) == 5 + 16
+    assert reg.stats.vehicles_refused == 30_000 - 6 * 16
+    assert reg.stats.wrong_source == 5 * 16  # an admitted identity from its other 5 ports
+    assert len(reg.parsers) <= 256 and reg.parsers.evicted >= 30_000 - 256
+    assert len(reg.peer_bad) <= 64 and reg.peer_bad["other"] == 10_000 - 63
+    assert sorted(reg.addresses(expected_only=True)) == [("127.0.0.1", 18570 + s) for s in fleet]
+    # the fleet's own parsers were never dropped
+    assert all(("127.0.0.1", 18570 + s) in reg.parsers for s in fleet)
+
+
+def test_silent_unconfigured_vehicles_are_forgotten_configured_ones_never() -> None:
+    reg = VehicleRegistry(expected=[(1, 1)], max_other_vehicles=2, forget_after_s=60.0)
+    reg.handle_datagram(hb().pack(make_mav(1, 1)), A1, 0.0, 0.0)
+    reg.handle_datagram(hb().pack(make_mav(7, 1)), A2, 0.0, 0.0)
+    reg.handle_datagram(hb().pack(make_mav(8, 1)), ATTACKER, 30.0, 0.0)
+    reg.handle_datagram(hb().pack(make_mav(9, 1)), ("127.0.0.1", 40001), 59.0, 0.0)
+    assert reg.vehicle(9) is None and reg.stats.vehicles_refused == 1  # full
+    reg.handle_datagram(hb().pack(make_mav(9, 1)), ("127.0.0.1", 40001), 60.0, 0.0)
+    assert reg.vehicle(9) is not None and reg.vehicle(7) is None  # 7 was silent 60 s
+    assert reg.prune(120.0) == 2 and set(reg.vehicles) == {(1, 1)}
+    assert reg.stats.vehicles_forgotten == 3

@@ -139,6 +139,7 @@ def test_merge_reports_adds_counts_and_keeps_the_worst() -> None:
             "followers": [{"id": first + 1}],
             "estimators": [{"id": first}],
             "endpoints": [{"sysid": first}],
+            "api_ports": [{"sysid": first, "peers": 1}],
             "links": {
                 "mode": "medium",
                 "partitions": [[first + 2, 1.0, 2.0]],
@@ -155,6 +156,7 @@ def test_merge_reports_adds_counts_and_keeps_the_worst() -> None:
     d = merged["deadlines"]
     assert (d["ticks"], d["missed"], d["max_late_s"], d["achieved_speed"]) == (4000, 1, 0.012, 0.99)
     assert [r["id"] for r in merged["followers"]] == [2, 7]
+    assert [r["sysid"] for r in merged["api_ports"]] == [1, 6] and merged["control"] is None
     assert merged["links"]["partitions"] == [[3, 1.0, 2.0], [8, 1.0, 2.0]]
     assert merged["links"]["airtime_utilisation"] == 0.3
     assert merged["links"]["cells"] == [

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import contextlib
+import logging
 import math
 import struct
 from pathlib import Path
@@ -220,6 +221,88 @@ def test_receiver_frame_number_wraps() -> None:
     rx.feed(encode_object_stream(2**32 - 1, [LEADER]), 0.0)
     assert len(rx.feed(encode_object_stream(0, [LEADER]), 1 / 120)) == 1
     assert rx.stats.stale_datagrams == 0 and rx.stats.missed_frames == 0
+
+
+PERIOD_S = 1 / 120
+
+
+def stream(rx: ViconReceiver, frames: range, t0_s: float) -> float:
+    """Feed frames (one datagram each) at 120 Hz of arrival time from ``t0_s``; returns the
+    arrival time of the next one."""
+    t = t0_s
+    for k in frames:
+        rx.feed(encode_object_stream(k, [LEADER]), t)
+        t += PERIOD_S
+    return t
+
+
+def test_row17_one_forged_frame_far_ahead_discards_no_genuine_frame() -> None:
+    rx = ViconReceiver({"leader": 1})
+    t = stream(rx, range(1000, 1120), 0.0)
+    assert rx.feed(encode_object_stream(2**31 - 2, [LEADER]), t) == []
+    stream(rx, range(1120, 1480), t)  # 3 s of genuine frames after it
+    s = rx.stats
+    assert (s.frames, s.poses, s.jumped_datagrams) == (480, 480, 1)
+    assert (s.stale_datagrams, s.resyncs, s.jumps) == (0, 0, 0)
+    assert rx.last_frame_number == 1479
+
+
+def test_a_forged_frame_just_ahead_costs_at_most_max_frame_jump_frames() -> None:
+    rx = ViconReceiver({"leader": 1})
+    t = stream(rx, range(0, 120), 0.0)
+    rx.feed(encode_object_stream(119 + 12, [LEADER]), t)  # in sequence: taken
+    stream(rx, range(120, 240), t)
+    # genuine 120..130 are older, 131 repeats the forged frame's body: 12 frames lost
+    assert rx.stats.stale_datagrams == 11 and rx.stats.duplicate_poses == 1
+    assert rx.stats.resyncs == 0 and rx.last_frame_number == 239
+
+
+def test_a_burst_of_forged_frames_does_not_take_over_while_the_stream_arrives() -> None:
+    rx = ViconReceiver({"leader": 1})
+    t = stream(rx, range(0, 120), 0.0)
+    for k in range(240):  # a consistent forged numbering, all within one frame period
+        rx.feed(encode_object_stream(5_000_000 + k, [LEADER]), t + k * 1e-6)
+    stream(rx, range(120, 480), t)
+    assert rx.stats.jumped_datagrams == 240 and rx.stats.jumps == 0
+    assert rx.last_frame_number == 479 and rx.stats.frames == 480
+
+
+def test_a_restarted_numbering_takes_over_once_the_old_one_is_quiet() -> None:
+    rx = ViconReceiver({"leader": 1})
+    t = stream(rx, range(10_000, 10_240), 0.0)
+    quiet_frames = math.ceil(rx.config.resync_quiet_s / PERIOD_S)  # Tracker restarted at 0
+    stream(rx, range(0, 120), t)
+    assert rx.stats.resyncs == 1 and rx.last_frame_number == 119
+    assert rx.stats.stale_datagrams == quiet_frames  # the old numbering's quiet time
+
+
+def test_a_long_outage_is_followed_as_a_gap_without_a_restart() -> None:
+    rx = ViconReceiver({"leader": 1})
+    t = stream(rx, range(0, 120), 0.0)
+    t = stream(rx, range(1320, 1440), t + 10.0)  # 10 s without frames, then on
+    s = rx.stats
+    assert (s.jumps, s.resyncs) == (1, 0) and rx.last_frame_number == 1439
+    assert s.jumped_datagrams == rx.config.resync_after - 1
+    assert s.missed_frames == 1320 + rx.config.resync_after - 1 - 120
+    assert rx.trackers[1].initialised
+
+
+def test_dropped_vicon_input_is_logged_once_per_kind(caplog) -> None:
+    rx = ViconReceiver({"leader": 1})
+    with caplog.at_level(logging.WARNING, logger="gcs.vicon_client"):
+        for k in range(50):
+            rx.feed(b"\x01\x02", k * PERIOD_S)
+            rx.feed(encode_object_stream(100 + k, [LEADER]), k * PERIOD_S)
+            rx.feed(encode_object_stream(0, [LEADER]), k * PERIOD_S)
+    assert rx.stats.malformed_total == 50 and rx.stats.stale_datagrams == 50
+    assert len(caplog.records) == 2
+
+
+def test_receiver_config_is_checked() -> None:
+    with pytest.raises(ValueError, match="vicon.max_frame_jump"):
+        ViconReceiverConfig(max_frame_jump=-1)
+    with pytest.raises(ValueError, match="vicon.resync_quiet_s"):
+        ViconReceiverConfig(resync_quiet_s=math.nan)
 
 
 @settings(max_examples=100, deadline=None)

@@ -10,9 +10,12 @@ SITL); against real ESP32 bridges pass their addresses.
   with one sequence counter; a GCS HEARTBEAT goes to every vehicle at 1 Hz while connected
   (it also keeps the FCs' GCS-loss failsafe quiet).
 * Inbound datagrams are parsed with the sending address's own pymavlink parser (at most
-  256 addresses, :class:`gcs.vehicles.ParserTable`); every
-  message from system ``k`` is offered to the subscriptions on ``k``
-  (:meth:`OperatorConnection.subscribe`), which the protocol clients await with timeouts.
+  256 addresses, :class:`gcs.vehicles.ParserTable`); every message from system ``k`` *that
+  comes from vehicle k's address* (``vehicles[k]``, its host resolved when the socket
+  opens) is offered to the subscriptions on ``k`` (:meth:`OperatorConnection.subscribe`),
+  which the protocol clients await with timeouts. Packets in a mapped vehicle's name from
+  any other source are counted (``wrong_source``), logged once and dropped: a forged
+  COMMAND_ACK or PARAM_VALUE from another socket never answers a request.
   Every datagram also updates a :class:`gcs.vehicles.VehicleRegistry` (modes, armed state,
   telemetry), the same state the ground station keeps.
 * An optional tap (a :class:`gcs.operator.tlog.TlogWriter`) records every packet sent and
@@ -24,11 +27,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import socket
 import time
 from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 
 from firmware_model.mavlink import dialect, make_mav
+from firmware_model.warn_once import WarnOnce
 from gcs.operator.tlog import TlogWriter
 from gcs.vehicles import ParserTable, VehicleRegistry
 
@@ -110,6 +115,8 @@ class ConnectionStats:
     send_errors: int = 0
     unknown_sources: int = 0
     """Messages from a system id outside the vehicle map (kept in the registry only)."""
+    wrong_source: int = 0
+    """Messages in a mapped vehicle's name from another address (dropped)."""
 
 
 class _Protocol(asyncio.DatagramProtocol):
@@ -154,11 +161,14 @@ class OperatorConnection:
             sysid, expected=[(k, VEHICLE_COMPID) for k in self.vehicles]
         )
         self.stats = ConnectionStats()
-        self._parsers = ParserTable(sysid, keep=lambda: frozenset(self.vehicles.values()))
+        self._parsers = ParserTable(sysid, keep=lambda: frozenset(self._sources.values()))
         self._subs: dict[int, list[Subscription]] = {}
         self._transport: asyncio.DatagramTransport | None = None
         self._heartbeat_task: asyncio.Task | None = None
         self._t0 = time.monotonic()
+        self._sources: dict[int, Address] = dict(self.vehicles)
+        """Where each vehicle's packets must come from (``vehicles`` with hosts resolved)."""
+        self._dropped = WarnOnce(log)
 
     # ------------------------------------------------------------------ life cycle
 
@@ -169,6 +179,12 @@ class OperatorConnection:
             local = all(_is_loopback(h) for h, _ in self.vehicles.values())
             bind = ("127.0.0.1" if local else "0.0.0.0", 0)
         loop = asyncio.get_running_loop()
+        for k, (host, port) in self.vehicles.items():
+            try:
+                infos = await loop.getaddrinfo(host, port, family=socket.AF_INET)
+            except OSError as exc:
+                raise OSError(f"operator: vehicle {k}: cannot resolve {host}: {exc}") from None
+            self._sources[k] = (str(infos[0][4][0]), int(port))
         try:
             transport, _ = await loop.create_datagram_endpoint(
                 lambda: _Protocol(self), local_addr=(bind[0], int(bind[1]))
@@ -293,5 +309,15 @@ class OperatorConnection:
             src = msg.get_srcSystem()
             if src not in self.vehicles:
                 self.stats.unknown_sources += 1
+            elif addr != self._sources[src]:
+                self.stats.wrong_source += 1
+                self._dropped.warn(
+                    ("wrong_source", src),
+                    "vehicle %d is at %s:%d: dropped its packets from %s:%d",
+                    src,
+                    *self._sources[src],
+                    *addr,
+                )
+                continue
             for sub in list(self._subs.get(src, ())):
                 sub.offer(msg)
