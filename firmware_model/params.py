@@ -47,6 +47,8 @@ class ParamDef:
             raise ValueError(f"{self.name}: boolean is not a number")
         try:
             number = float(value)
+        except OverflowError as exc:  # an int beyond float range, e.g. 10**400
+            raise ValueError(f"{self.name}: {value!r} is too large") from exc
         except (TypeError, ValueError) as exc:
             raise ValueError(f"{self.name}: {value!r} is not a number") from exc
         if not math.isfinite(number):

@@ -236,3 +236,10 @@ def test_reboot_reloads_parameters_from_flash(tmp_path: Path) -> None:
     gcs.command(dialect.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1)
     assert fc.boot_count == 2 and vehicle.reboots == 1
     assert fc.params.get("FORM_K2") == pytest.approx(0.9)
+
+
+def test_validate_refuses_an_int_beyond_float_range_with_a_value_error() -> None:
+    from firmware_model.params import CONTROL_PARAM_BY_NAME
+
+    with pytest.raises(ValueError, match="too large"):
+        CONTROL_PARAM_BY_NAME["FORM_K1"].validate(10**400)
