@@ -150,7 +150,7 @@ def tracker_lap(seeds: int) -> None:
     receiver -> CV tracker (fused track at 120 Hz) -> sliding fitter."""
     from gcs.ellipse_fit import SlidingEllipseFitter
     from gcs.vicon_client import ViconReceiver
-    from sitl.vicon import ViconConfig, ViconEmulator, encode_frame_datagrams
+    from sitl.mocap.vicon import ViconConfig, ViconEmulator, encode_frame_datagrams
 
     errs = []
     for seed in range(seeds):

@@ -159,7 +159,7 @@ def sink(conn, fcs: dict, seconds_wall: float) -> None:
 
 def lab(conn, fcs: dict, mav_port: int, vicon_port: int, seconds: float, speed: float) -> None:
     """Child process: Vicon + the five FCs' telemetry, paced at ``speed`` x wall time."""
-    from sitl.vicon import ViconConfig, ViconEmulator, encode_frame_datagrams
+    from sitl.mocap.vicon import ViconConfig, ViconEmulator, encode_frame_datagrams
 
     emu = ViconEmulator(ViconConfig())
     rng = np.random.default_rng(0)

@@ -1,4 +1,4 @@
-"""Emulator overhead of ``sitl.link_model.Link``: wall-clock cost per packet (send + poll).
+"""Emulator overhead of ``sitl.links.link.Link``: wall-clock cost per packet (send + poll).
 
 Run: ``python benchmarks/bench_link.py [--packets N]``.  Each case pushes N packets through
 one link at a fixed simulated rate, polling after every send (the worst case for a
@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from sitl.link_model import Direction, Link, load_profile
+from sitl.links.link import Direction, Link, load_profile
 
 CASES: tuple[tuple[str, Direction, float], ...] = (
     ("ideal", Direction.FC_TO_NET, 1e-3),

@@ -21,12 +21,12 @@ import time
 
 import numba
 
-from sitl.batch import run_batch
+from sitl.batch.run import run_batch
 from sitl.scenario import load_scenario
 
 PYTHON_REFERENCE = """
 import sys, time
-from sitl.batch import run_batch
+from sitl.batch.run import run_batch
 from sitl.scenario import load_scenario
 s = load_scenario("paper", ["duration_s=%s"])
 t = time.perf_counter(); run_batch(s, record=False); w = time.perf_counter() - t

@@ -29,8 +29,8 @@ import time
 from pathlib import Path
 
 from firmware_model.mavlink import dialect, encode, make_mav
-from sitl.medium import split_frames
-from sitl.runtime import message_id
+from sitl.links.medium import split_frames
+from sitl.runtime.loop import message_id
 
 
 def _cpu_s(pid: int) -> float:

@@ -2,7 +2,7 @@
 
 Run: ``python benchmarks/bench_sitl_loop.py [--seconds 60] [--repeats 3]``.
 
-Builds the SITL in process (``sitl.runtime.Sitl``, real sockets; a sink on the GCS port
+Builds the SITL in process (``sitl.runtime.loop.Sitl``, real sockets; a sink on the GCS port
 drains the telemetry) and steps it without pacing, with a ground station injecting a
 HEARTBEAT (1 Hz) and FORMATION_ELLIPSE (20 Hz) per FC into the downlinks in simulated
 time, as in benchmarks/formation_links.py; ``--start-at 2``. The CPU seconds per simulated
@@ -22,7 +22,7 @@ from pathlib import Path
 from formation_links import free_port_base
 
 from firmware_model.mavlink import dialect, encode, make_mav
-from sitl.runtime import PortConfig, Sitl, SitlConfig, freeze_setup_objects
+from sitl.runtime.loop import PortConfig, Sitl, SitlConfig, freeze_setup_objects
 from sitl.scenario import load_scenario
 
 GCS_PERIOD_S = 0.05

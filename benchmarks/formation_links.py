@@ -2,7 +2,7 @@
 
 Run: ``python benchmarks/formation_links.py [--profile esp32] [--seeds 4] [--partition]``.
 
-Each run builds the SITL (``sitl.runtime.Sitl``) and steps it as fast as the CPU allows,
+Each run builds the SITL (``sitl.runtime.loop.Sitl``) and steps it as fast as the CPU allows,
 with a ground station that injects HEARTBEAT and FORMATION_ELLIPSE (the scenario's
 ellipse) into every FC's downlink at 20 Hz of simulated time, the way the GCS link does;
 ``--start-at 3``, 75 s (95 s with the partition of follower F2 from 45 to 50 s and
@@ -18,10 +18,10 @@ import socket
 import tempfile
 from pathlib import Path
 
+from firmware_model.fc.fc_params import all_params
+from firmware_model.fc.flash import ParamFlash, param_file
 from firmware_model.mavlink import dialect, make_mav
-from sitl.fc.fc_params import all_params
-from sitl.fc.flash import ParamFlash, param_file
-from sitl.runtime import PortConfig, Sitl, SitlConfig
+from sitl.runtime.loop import PortConfig, Sitl, SitlConfig
 from sitl.scenario import load_scenario
 
 ELLIPSE = (0.0, 0.0, 3.0, 2.0, 0.0)

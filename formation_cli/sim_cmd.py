@@ -89,8 +89,8 @@ def format_distribution(rows: list[dict[str, Any]]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sitl.batch import run_batch
-    from sitl.metrics import check_thresholds, distribution, follower_metrics, to_json
+    from sitl.batch.metrics import check_thresholds, distribution, follower_metrics, to_json
+    from sitl.batch.run import run_batch
     from sitl.scenario import load_scenario
 
     scenario = load_scenario(args.scenario, args.overrides)
@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
         args.json.write_text(json.dumps(to_json(result), indent=2))
         print(f"metrics written to {args.json}")
     if args.plots:
-        from sitl.plots import write_figures
+        from sitl.batch.plots import write_figures
 
         files = write_figures(result, args.plots)
         print(f"{len(files)} figures written to {args.plots}")

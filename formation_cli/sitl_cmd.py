@@ -117,15 +117,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sitl.runtime import (
+    from sitl.runtime.loop import (
         PortConfig,
         Sitl,
         SitlConfig,
         freeze_setup_objects,
         install_signal_handlers,
     )
+    from sitl.runtime.workers import SitlWorkers
     from sitl.scenario import load_scenario
-    from sitl.workers import SitlWorkers
 
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,

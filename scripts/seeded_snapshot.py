@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from formation_links import _gcs_messages  # noqa: E402
 
 from firmware_model.mavlink import make_mav  # noqa: E402
-from sitl.runtime import PortConfig, Sitl, SitlConfig  # noqa: E402
+from sitl.runtime.loop import PortConfig, Sitl, SitlConfig  # noqa: E402
 from sitl.scenario import load_scenario  # noqa: E402
 
 GCS_PERIOD_S = 0.05

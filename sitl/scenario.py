@@ -30,7 +30,7 @@ else:  # pragma: no cover
 from firmware_model import topology as topo
 from firmware_model.mission import MAX_SEMI_AXIS_M
 from firmware_model.params import CONTROL_PARAM_BY_NAME, validate_values
-from sitl.link_model import LinkProfile, load_profile, override_profile
+from sitl.links.link import LinkProfile, load_profile, override_profile
 
 TAU = 2 * math.pi
 MAX_CENTER_M = 10_000.0
@@ -364,7 +364,7 @@ class CameraSpec:
 
 @dataclass(frozen=True)
 class ViconSpec:
-    """The SITL's emulated Vicon (sitl/vicon.py): the hall, its cameras, noise, dropouts.
+    """The SITL's emulated Vicon (sitl/mocap/vicon.py): the hall, its cameras, noise, dropouts.
 
     Without ``cameras`` the hall gets six: four corners and the middle of both long walls,
     ``camera_height_m`` up, aimed at the centre.

@@ -6,9 +6,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from firmware_model.mavlink import dialect, make_mav
-from firmware_model.mission import MissionItem
-from sitl.fc.endpoint import (
+from firmware_model.fc.endpoint import (
     BatteryState,
     FlightControllerEndpoint,
     FormationStatusData,
@@ -16,6 +14,8 @@ from sitl.fc.endpoint import (
     VehicleReply,
     VehicleState,
 )
+from firmware_model.mavlink import dialect, make_mav
+from firmware_model.mission import MissionItem
 
 GCS_SYSID = 255
 GCS_COMPID = dialect.MAV_COMP_ID_MISSIONPLANNER

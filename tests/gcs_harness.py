@@ -25,7 +25,7 @@ from sitl_harness import free_port_block
 
 from firmware_model.mavlink import dialect, make_mav
 from gcs.app import GcsConfig, GroundStation
-from sitl.vicon import ViconConfig, ViconEmulator, encode_frame_datagrams
+from sitl.mocap.vicon import ViconConfig, ViconEmulator, encode_frame_datagrams
 
 Msg = dialect.MAVLink_message
 RATE_HZ = 120.0

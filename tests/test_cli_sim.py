@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from sitl.metrics import METRIC_KEYS
+from sitl.batch.metrics import METRIC_KEYS
 
 
 def _formation(*args: str) -> subprocess.CompletedProcess:

@@ -34,7 +34,7 @@ from gcs.ellipse_fit import (
     wrap_half_pi,
 )
 from gcs.vicon_client import ViconReceiver
-from sitl.vicon import ViconConfig, ViconEmulator, encode_frame_datagrams
+from sitl.mocap.vicon import ViconConfig, ViconEmulator, encode_frame_datagrams
 
 TRUE = EllipseParams(0.4, -0.3, 3.0, 2.0, math.radians(25.0), cz_m=1.0)
 RATE_HZ = 120.0

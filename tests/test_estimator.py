@@ -1,8 +1,8 @@
 """Onboard estimator: accuracy, delayed vision, gating, health, determinism, cost.
 
-A unicycle from ``sitl.world`` flies a perturbed circle (turn rate modulated, so the path is
-egg/ellipse-shaped) at lab scale (0.5 m/s, 1 m altitude) and paper scale (20 m/s, 5 m, the
-paper's wind); ``sitl.sensors`` supplies IMU (200 Hz) and flow (50 Hz); vision fixes at
+A unicycle from ``sitl.world.dynamics`` flies a perturbed circle (turn rate modulated, so the path
+is egg/ellipse-shaped) at lab scale (0.5 m/s, 1 m altitude) and paper scale (20 m/s, 5 m, the
+paper's wind); ``sitl.world.sensors`` supplies IMU (200 Hz) and flow (50 Hz); vision fixes at
 40 Hz with 3 mm noise and 10 ms latency are taken at instants off the IMU grid.
 """
 
@@ -37,8 +37,8 @@ from firmware_model.estimator import (
     VisionOutcome,
     predict_kernel,
 )
-from sitl import world
-from sitl.sensors import SensorConfig, SensorSuite, vision_pose_from_truth
+from sitl.world import dynamics as world
+from sitl.world.sensors import SensorConfig, SensorSuite, vision_pose_from_truth
 
 DT_S = 0.005
 

@@ -9,10 +9,10 @@ import pytest
 from fc_harness import Gcs, booted, of_type
 
 from firmware_model import mission as fm
+from firmware_model.fc.command_service import CommandOutcome, CommandService
+from firmware_model.fc.telemetry import CAPABILITIES, PROTOCOL_VERSION, ProtocolVersionMessage
 from firmware_model.mavlink import dialect
 from firmware_model.modes import FormationMode
-from sitl.fc.command_service import CommandOutcome, CommandService
-from sitl.fc.telemetry import CAPABILITIES, PROTOCOL_VERSION, ProtocolVersionMessage
 
 D = dialect
 ACCEPTED = D.MAV_RESULT_ACCEPTED

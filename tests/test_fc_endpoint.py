@@ -11,10 +11,10 @@ from fc_harness import Gcs, booted, make_fc, of_type
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from firmware_model.fc.endpoint import FlightControllerEndpoint
+from firmware_model.fc.telemetry import DEFAULT_RATES_HZ, FormationStatusData, GeodeticOrigin
 from firmware_model.mavlink import dialect, make_mav
 from firmware_model.modes import FormationMode
-from sitl.fc.endpoint import FlightControllerEndpoint
-from sitl.fc.telemetry import DEFAULT_RATES_HZ, FormationStatusData, GeodeticOrigin
 
 D = dialect
 

@@ -22,19 +22,19 @@ from sitl_harness import free_port_block
 
 from firmware_model import mission as fm
 from firmware_model.estimator import HEALTH_DIVERGED
+from firmware_model.fc import telemetry as tm
+from firmware_model.fc.command_service import FcCommands
+from firmware_model.fc.endpoint import NAVIGATION_CHECK_PERIOD_S
+from firmware_model.fc.fc_params import all_params
+from firmware_model.fc.flash import ParamFlash, param_file
 from firmware_model.formation import NEIGHBOUR_MAX_LEAD_S
 from firmware_model.geometry import make_path
 from firmware_model.mavlink import dialect, encode, heading_world_to_yaw_ned, make_mav
 from firmware_model.modes import FailsafeAction, FormationMode
 from firmware_model.slots import B_SEQ, B_T
-from sitl.fc import telemetry as tm
-from sitl.fc.command_service import FcCommands
-from sitl.fc.endpoint import NAVIGATION_CHECK_PERIOD_S
-from sitl.fc.fc_params import all_params
-from sitl.fc.flash import ParamFlash, param_file
-from sitl.runtime import PortConfig, Sitl, SitlConfig
+from sitl.runtime.loop import PortConfig, Sitl, SitlConfig
 from sitl.scenario import load_scenario
-from sitl.world import V_THETA, V_X, V_Y
+from sitl.world.dynamics import V_THETA, V_X, V_Y
 
 D = dialect
 ELLIPSE_PERIOD_S = 0.05

@@ -11,9 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware_model import mission as fm
+from firmware_model.fc.flash import MissionFlash, mission_file
 from firmware_model.mavlink import dialect
 from firmware_model.mission import MissionItem, validate_item, validate_mission
-from sitl.fc.flash import MissionFlash, mission_file
 
 MISSION = dialect.MAV_MISSION_TYPE_MISSION
 

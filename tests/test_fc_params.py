@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 from fc_harness import Gcs, booted, make_fc, of_type
 
+from firmware_model.fc import flash
+from firmware_model.fc.fc_params import FC_PARAMS, all_params
+from firmware_model.fc.flash import ParamFlash, atomic_write_json, param_file
 from firmware_model.mavlink import dialect
 from firmware_model.params import CONTROL_PARAMS
-from sitl.fc import flash
-from sitl.fc.fc_params import FC_PARAMS, all_params
-from sitl.fc.flash import ParamFlash, atomic_write_json, param_file
 
 N_PARAMS = len(CONTROL_PARAMS) + len(FC_PARAMS)
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sitl import batch_kernel as k
-from sitl.batch import run_batch
-from sitl.metrics import check_thresholds, follower_metrics, to_json
+from sitl.batch import kernel as k
+from sitl.batch.metrics import check_thresholds, follower_metrics, to_json
+from sitl.batch.run import run_batch
 from sitl.scenario import load_scenario
 
 

@@ -8,10 +8,10 @@ import pytest
 from firmware_model.formation import LEADER_SYSID, FormationGuidance
 from firmware_model.geometry import arc_coordinate, make_path
 from firmware_model.slots import P_U0
-from sitl import batch_kernel as k
-from sitl.batch import prepare, run_batch
+from sitl.batch import kernel as k
+from sitl.batch.run import prepare, run_batch
 from sitl.scenario import load_scenario
-from sitl.world import V_THETA, V_X, V_Y, ground_velocity, mean_wind, step_vehicle
+from sitl.world.dynamics import V_THETA, V_X, V_Y, ground_velocity, mean_wind, step_vehicle
 
 
 def _fleet(scenario, path):

@@ -32,7 +32,7 @@ from gcs_harness import (
 from firmware_model.mavlink import dialect, make_mav
 from gcs.app import GcsConfig, GroundStation, MissionEllipse
 from gcs.uplink import FIT_VALID, FROM_MISSION, MOCAP_STALE
-from sitl.vicon import encode_object_stream
+from sitl.mocap.vicon import encode_object_stream
 
 SPEED = 10.0
 LAP_S = 40

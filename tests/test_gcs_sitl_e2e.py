@@ -20,8 +20,8 @@ import pytest
 from gcs_harness import start_gcs_process
 from sitl_harness import free_port_block, running_sitl
 
-from sitl.batch import run_batch
-from sitl.metrics import follower_metrics
+from sitl.batch.metrics import follower_metrics
+from sitl.batch.run import run_batch
 from sitl.scenario import load_scenario
 
 MISSION = (0.3, -0.2, 3.0, 2.0, 0.1, 1.5)  # cx, cy, a, b, rotation, altitude

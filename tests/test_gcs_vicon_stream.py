@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from gcs.vicon_client import decode_object_stream
-from sitl.vicon import CylinderOccluder, ViconConfig
-from sitl.vicon_stream import ViconStreamer, fleet_poses, interpolate_pose, truth_pose
+from sitl.mocap.stream import ViconStreamer, fleet_poses, interpolate_pose, truth_pose
+from sitl.mocap.vicon import CylinderOccluder, ViconConfig
 
 TICK_S = 0.005
 

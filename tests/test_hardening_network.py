@@ -23,7 +23,7 @@ from sitl_harness import free_port_block, running_sitl
 
 from firmware_model.mavlink import dialect, make_mav
 from gcs.app import GcsConfig
-from sitl.vicon import encode_object_stream
+from sitl.mocap.vicon import encode_object_stream
 
 # --------------------------------------------------------------------------- SITL: rows 6, 10
 

@@ -264,8 +264,8 @@ def test_row14_the_client_capacity_is_the_fcs() -> None:
     """The operator refuses what this project's FCs would answer NO_SPACE to."""
     import inspect
 
-    from sitl.fc.endpoint import FlightControllerEndpoint
-    from sitl.fc.mission_service import MissionService
+    from firmware_model.fc.endpoint import FlightControllerEndpoint
+    from firmware_model.fc.mission_service import MissionService
 
     fc = inspect.signature(FlightControllerEndpoint).parameters["mission_capacity"].default
     assert fc == inspect.signature(MissionService).parameters["capacity"].default

@@ -1,4 +1,4 @@
-"""Statistical and behavioural tests of ``sitl.link_model``.
+"""Statistical and behavioural tests of ``sitl.links.link``.
 
 Every random test uses a fixed seed, so it is deterministic; the tolerances are still
 derived from the theoretical sampling error (5 standard deviations) so that a change of
@@ -17,7 +17,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sitl.link_model import (
+from sitl.links.link import (
     Channel,
     Link,
     LinkProfile,

@@ -26,9 +26,9 @@ import pytest
 from mav_client import MavClient
 from sitl_harness import running_sitl
 
+from firmware_model.fc.fc_params import all_params
 from firmware_model.mavlink import dialect
 from firmware_model.mission import MissionItem
-from sitl.fc.fc_params import all_params
 
 SYSID = 2
 TEST_SYSID = 250  # the test's own client, distinct from MAVProxy (255)

@@ -1,4 +1,4 @@
-"""The SITL's Wi-Fi medium (``sitl.medium``) on real MAVLink traffic, in simulated time.
+"""The SITL's Wi-Fi medium (``sitl.links.medium``) on real MAVLink traffic, in simulated time.
 
 Seeded: every random check is deterministic; the statistical tolerances are still set from
 the sampling error (5 standard deviations), as in test_link_model.py.
@@ -12,15 +12,15 @@ import numpy as np
 import pytest
 
 from firmware_model.mavlink import dialect, make_mav
-from sitl.link_model import Direction, jitter_quantile_ms, load_profile, shipped_profiles
-from sitl.medium import (
+from sitl.links.link import Direction, jitter_quantile_ms, load_profile, shipped_profiles
+from sitl.links.medium import (
     BRIDGE_COMPONENT_ID,
     BridgeReporter,
     DeliveryKind,
     WifiMedium,
     split_frames,
 )
-from sitl.runtime import build_medium
+from sitl.runtime.loop import build_medium
 from sitl.scenario import ScenarioError, load_scenario
 
 # The paper topology's listeners (index -> FCs that hear it), as Fleet.listeners() gives.

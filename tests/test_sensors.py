@@ -8,8 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sitl import world
-from sitl.sensors import (
+from sitl.world import dynamics as world
+from sitl.world.sensors import (
     FlowConfig,
     ImuConfig,
     SensorConfig,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from sitl.clock import SimClock
+from sitl.runtime.clock import SimClock
 
 
 class FakeWall:

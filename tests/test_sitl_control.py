@@ -1,6 +1,7 @@
-"""The SITL control channel (sitl/control.py) through the GCS's client (gcs/web/sitl_client.py),
-against a real SITL subprocess: status, wind, occluded cameras on the Vicon wire, a killed
-and restored link at the GCS port, a link profile switch, refused requests."""
+"""The SITL control channel (sitl/runtime/control.py) through the GCS's client
+(gcs/web/sitl_client.py), against a real SITL subprocess: status, wind, occluded cameras on
+the Vicon wire, a killed and restored link at the GCS port, a link profile switch, refused
+requests."""
 
 from __future__ import annotations
 

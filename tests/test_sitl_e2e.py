@@ -10,11 +10,11 @@ import pytest
 from mav_client import MavClient
 from sitl_harness import SitlHandle, running_sitl
 
+from firmware_model.fc.fc_params import all_params
+from firmware_model.fc.flash import ParamFlash, param_file
 from firmware_model.mavlink import dialect, make_mav
-from sitl.batch import run_batch
-from sitl.fc.fc_params import all_params
-from sitl.fc.flash import ParamFlash, param_file
-from sitl.metrics import follower_metrics
+from sitl.batch.metrics import follower_metrics
+from sitl.batch.run import run_batch
 from sitl.scenario import load_scenario
 
 LAB_ELLIPSE = (0.0, 0.0, 3.0, 2.0, 0.0)

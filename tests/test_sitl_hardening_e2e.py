@@ -11,9 +11,9 @@ from pathlib import Path
 from mav_client import MavClient
 from sitl_harness import SitlHandle, running_sitl
 
+from firmware_model.fc.fc_params import all_params
+from firmware_model.fc.flash import ParamFlash, param_file
 from firmware_model.mavlink import dialect
-from sitl.fc.fc_params import all_params
-from sitl.fc.flash import ParamFlash, param_file
 
 D = dialect
 LAB_ELLIPSE = (0.0, 0.0, 3.0, 2.0, 0.0)

@@ -19,11 +19,11 @@ from pathlib import Path
 import pytest
 from sitl_harness import SitlHandle, running_sitl
 
+from firmware_model.fc.fc_params import all_params
+from firmware_model.fc.flash import ParamFlash, param_file
 from firmware_model.mavlink import dialect, make_mav
-from sitl.fc.fc_params import all_params
-from sitl.fc.flash import ParamFlash, param_file
-from sitl.medium import BRIDGE_COMPONENT_ID, split_frames
-from sitl.runtime import message_id
+from sitl.links.medium import BRIDGE_COMPONENT_ID, split_frames
+from sitl.runtime.loop import message_id
 from sitl.scenario import load_scenario
 
 SPEED = 10.0

@@ -27,8 +27,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common
 from sitl_harness import SitlHandle, running_sitl
 
+from firmware_model.fc.fc_params import all_params
 from firmware_model.mavlink import world_to_mission_local
-from sitl.fc.fc_params import all_params
 
 C = common  # pymavlink's bundled common.xml: constants and message classes
 GCS_SYSID, GCS_COMPID = 255, 190

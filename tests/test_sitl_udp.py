@@ -1,4 +1,4 @@
-"""The SITL's UDP edge (sitl/udp.py): which sources become API-port peers, on real sockets.
+"""The SITL's UDP edge (sitl/runtime/udp.py): which sources become API-port peers, on real sockets.
 
 Each test binds a ``learn`` UdpLink on loopback, sends to it from client sockets, calls
 ``receive`` (what the SITL loop does when the socket is readable) and ``send`` (telemetry
@@ -13,7 +13,7 @@ import socket
 import pytest
 
 from firmware_model.mavlink import dialect, make_mav
-from sitl.udp import MAX_PEERS, UdpLink, carries_mavlink
+from sitl.runtime.udp import MAX_PEERS, UdpLink, carries_mavlink
 
 TELEMETRY = b"telemetry"
 

@@ -1,4 +1,4 @@
-"""A fleet over worker processes (``formation sitl --workers N``, sitl/workers.py).
+"""A fleet over worker processes (``formation sitl --workers N``, sitl/runtime/workers.py).
 
 In process: a worker's share of the fleet flies exactly as those vehicles do in the whole
 fleet (sysids, ports, roles, random streams, telemetry phases). As a real subprocess: two
@@ -20,9 +20,9 @@ from mav_client import MavClient
 from sitl_harness import free_port_block, running_sitl
 
 from firmware_model.mavlink import dialect, encode, make_mav
-from sitl.runtime import PortConfig, Sitl, SitlConfig
+from sitl.runtime.loop import PortConfig, Sitl, SitlConfig
+from sitl.runtime.workers import WorkerShare, merge_reports, split_fleet, worker_configs
 from sitl.scenario import load_scenario
-from sitl.workers import WorkerShare, merge_reports, split_fleet, worker_configs
 
 SIM_S = 14.0
 ELLIPSE_PERIOD_S = 0.05

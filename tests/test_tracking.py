@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from gcs.tracking import PoseTracker, TrackerConfig, wrap_pi, yaw_from_euler_xyz
 from gcs.vicon_client import ViconReceiver, ViconReceiverConfig
-from sitl.vicon import ViconConfig, ViconEmulator, encode_frame_datagrams
+from sitl.mocap.vicon import ViconConfig, ViconEmulator, encode_frame_datagrams
 
 RATE_HZ = 120.0
 SIGMA_M = 0.0025

@@ -1,4 +1,4 @@
-"""The SITL's per-follower truth sample (sitl/truth_kernel.py) against the definitions."""
+"""The SITL's per-follower truth sample (sitl/world/truth_kernel.py) against the definitions."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ from firmware_model.slots import (
     param_vector,
 )
 from firmware_model.trigger import predict, predict_arc
-from sitl.truth_kernel import follower_truth_sample
+from sitl.world.truth_kernel import follower_truth_sample
 
 PATH = make_path(0.0, 0.0, 3.0, 2.0, 0.3)
 

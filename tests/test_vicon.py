@@ -21,7 +21,7 @@ from gcs.vicon_client import (
     body_map_from_config,
     decode_object_stream,
 )
-from sitl.vicon import (
+from sitl.mocap.vicon import (
     CylinderOccluder,
     SphereOccluder,
     ViconCamera,
@@ -446,4 +446,4 @@ def _imported_roots(path: Path) -> set[str]:
 def test_dependency_rule_for_vicon_and_fitting_modules() -> None:
     for name in ("vicon_client.py", "tracking.py", "ellipse_fit.py"):
         assert "sitl" not in _imported_roots(ROOT / "gcs" / name), name
-    assert "gcs" not in _imported_roots(ROOT / "sitl" / "vicon.py")
+    assert "gcs" not in _imported_roots(ROOT / "sitl" / "mocap" / "vicon.py")

@@ -264,7 +264,7 @@ def test_tlog_replay_rebuilds_the_fleet_and_fits_the_leaders_ellipse(tmp_path) -
 
 
 def test_the_demo_checks_the_sitl_rows_with_the_scenario_thresholds() -> None:
-    from sitl.metrics import check_sitl_rows
+    from sitl.batch.metrics import check_sitl_rows
     from sitl.scenario import load_scenario
 
     th = load_scenario("lab").thresholds

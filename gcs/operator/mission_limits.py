@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from firmware_model.mission import MissionItem, validate_item
 
 MISSION_CAPACITY = 500
-"""Items this project's FCs store (sitl/fc/endpoint.py, ``mission_capacity``). The client
+"""Items this project's FCs store (firmware_model/fc/endpoint.py, ``mission_capacity``). The client
 refuses a larger mission before sending anything; a real vehicle with more room can be
 given its own capacity (``--capacity``, ``Operator.connect(mission_capacity=...)``)."""
 MAX_CAPACITY = 0xFFFF

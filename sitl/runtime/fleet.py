@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from firmware_model.estimator import EstimatorConfig, OnboardEstimator
+from firmware_model.fc.endpoint import FlightControllerEndpoint
 from firmware_model.formation import FormationGuidance
 from firmware_model.geometry import (
     PATH_A,
@@ -35,14 +36,13 @@ from firmware_model.slots import (
     param_vector,
 )
 from firmware_model.trigger import predict
-from sitl.fc.endpoint import FlightControllerEndpoint
-from sitl.fleet_physics import FleetPhysics
-from sitl.navigation import Navigation
 from sitl.scenario import Scenario
-from sitl.sensors import SensorConfig, sensor_config_vector
-from sitl.truth_kernel import follower_truth_sample
-from sitl.vehicle import SimulatedVehicle
-from sitl.world import V_X, V_Y, limit_vector, wind_vector
+from sitl.world.dynamics import V_X, V_Y, limit_vector, wind_vector
+from sitl.world.fleet_physics import FleetPhysics
+from sitl.world.navigation import Navigation
+from sitl.world.sensors import SensorConfig, sensor_config_vector
+from sitl.world.truth_kernel import follower_truth_sample
+from sitl.world.vehicle import SimulatedVehicle
 
 GROUP = 5
 

@@ -27,8 +27,8 @@ import threading
 import time
 from dataclasses import dataclass
 
-from sitl.fleet import GROUP
-from sitl.runtime import Sitl, SitlConfig, freeze_setup_objects, install_signal_handlers
+from sitl.runtime.fleet import GROUP
+from sitl.runtime.loop import Sitl, SitlConfig, freeze_setup_objects, install_signal_handlers
 
 log = logging.getLogger(__name__)
 

@@ -11,8 +11,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from firmware_model.geometry import make_path, point_at_anomaly  # noqa: E402
-from sitl import batch_kernel as k  # noqa: E402
-from sitl.batch import BatchResult  # noqa: E402
+from sitl.batch import kernel as k  # noqa: E402
+from sitl.batch.run import BatchResult  # noqa: E402
 
 COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
 

@@ -1,7 +1,7 @@
 """The SITL's Wi-Fi medium: every vehicle's ESP32 bridge links, in simulated time.
 
 One :class:`WifiMedium` holds, for each flight controller (FC) ``i``, three links of the
-``sitl.link_model`` (one profile per vehicle, each link its own random stream)::
+``sitl.links.link`` (one profile per vehicle, each link its own random stream)::
 
     uplink[i]     (FC_TO_NET)  FC -> UART -> bridge batching -> radio -> access point
     downlink[i]   (NET_TO_FC)  access point -> radio -> UART -> FC   (unicast to FC i)
@@ -37,7 +37,7 @@ the chain uplink -> group link keeps the exact sub-tick times. In bypass mode ev
 is a :class:`PassThrough` (no delay, no loss, no batching; partitions still apply).
 
 Shared airtime: every link (the stations' uplinks, the access point's unicast and relay
-downlinks) transmits on one :class:`sitl.link_model.Channel`, so a frame waits for the
+downlinks) transmits on one :class:`sitl.links.link.Channel`, so a frame waits for the
 channel as well as for its own radio and the stations contend for airtime. See
 docs/links.md for the model and figures.
 """
@@ -55,7 +55,7 @@ from typing import NamedTuple
 import numpy as np
 
 from firmware_model.mavlink import dialect, encode, make_mav
-from sitl.link_model import Channel, Direction, Link, LinkProfile, LinkStats, duplex_links
+from sitl.links.link import Channel, Direction, Link, LinkProfile, LinkStats, duplex_links
 
 __all__ = [
     "BRIDGE_COMPONENT_ID",
@@ -115,7 +115,7 @@ def split_frames(data: bytes) -> list[bytes]:
 
 
 class PassThrough:
-    """A lossless, zero-latency stand-in for a :class:`~sitl.link_model.Link` (bypass mode).
+    """A lossless, zero-latency stand-in for a :class:`~sitl.links.link.Link` (bypass mode).
 
     Datagrams come out as they went in, at their send time, in order. Partitions and
     ``set_down`` still drop, so a partition test also runs without link emulation.

@@ -1,10 +1,11 @@
 """One simulated vehicle: the body in the world, its sensors, estimator and guidance.
 
-``SimulatedVehicle`` is what an FC endpoint drives (``sitl.fc.endpoint.VehicleInterface``).
-The body is the world's unicycle plus an altitude; the FC sees it only through the
-onboard estimator (IMU, flow and vision fixes), never the truth. In FORMATION the
-guidance (``FormationGuidance``, the control core) steers at 100 Hz; in every other
-phase the vehicle holds its horizontal position and moves only vertically.
+``SimulatedVehicle`` is what an FC endpoint drives
+(``firmware_model.fc.endpoint.VehicleInterface``). The body is the world's unicycle plus
+an altitude; the FC sees it only through the onboard estimator (IMU, flow and vision
+fixes), never the truth. In FORMATION the guidance (``FormationGuidance``, the control
+core) steers at 100 Hz; in every other phase the vehicle holds its horizontal position and
+moves only vertically.
 
 The guidance is never flown on a non-finite state: a non-finite estimate skips the step and
 a non-finite command stops the vehicle (zero speed and turn rate) and latches a guidance
@@ -26,22 +27,22 @@ from firmware_model.estimator import (
     HEALTH_IMU_OK,
     HEALTH_VISION_OK,
 )
-from firmware_model.formation import Broadcast, FormationGuidance, GuidanceOutput
-from firmware_model.geometry import make_path
-from firmware_model.mavlink import dialect, mission_local_to_world
-from firmware_model.mission import MissionItem
-from firmware_model.params import CONTROL_PARAM_BY_NAME
-from firmware_model.slots import O_DHAT, O_EH_BAR, O_ETH, O_FW_HAT, O_PATH_M, P_DIR
-from sitl.fc.endpoint import (
+from firmware_model.fc.endpoint import (
     BatteryState,
     FormationStatusData,
     SensorHealth,
     VehicleReply,
     VehicleState,
 )
-from sitl.fleet_physics import VM_CLIMB, VM_HOVER, VM_LAND, VM_STILL, FleetPhysics
-from sitl.navigation import Navigation
-from sitl.world import V_THETA, V_X, V_Y
+from firmware_model.formation import Broadcast, FormationGuidance, GuidanceOutput
+from firmware_model.geometry import make_path
+from firmware_model.mavlink import dialect, mission_local_to_world
+from firmware_model.mission import MissionItem
+from firmware_model.params import CONTROL_PARAM_BY_NAME
+from firmware_model.slots import O_DHAT, O_EH_BAR, O_ETH, O_FW_HAT, O_PATH_M, P_DIR
+from sitl.world.dynamics import V_THETA, V_X, V_Y
+from sitl.world.fleet_physics import VM_CLIMB, VM_HOVER, VM_LAND, VM_STILL, FleetPhysics
+from sitl.world.navigation import Navigation
 
 GUIDANCE_PERIOD_S = 0.01
 ELLIPSE_RESTART_S = 1.0

@@ -2,7 +2,7 @@
 
 Per tick and vehicle: the body moves (unicycle in formation, position hold otherwise), the
 altitude follows its vertical mode, the IMU and optical flow sample the truth
-(``sitl.sensors.sensor_step``) and the FC's estimator predicts with the IMU and fuses the
+(``sitl.world.sensors.sensor_step``) and the FC's estimator predicts with the IMU and fuses the
 flow (``firmware_model.estimator`` kernels). The state of every vehicle lives in stacked
 arrays; each ``SimulatedVehicle`` and ``OnboardEstimator`` works on its row (a view), so
 the per-vehicle Python code and this kernel see the same numbers. The same functions run
@@ -22,7 +22,19 @@ from firmware_model.estimator import (
     flow_step_kernel,
     imu_step_kernel,
 )
-from sitl.sensors import (
+from sitl.world.dynamics import (
+    V_GUST_X,
+    V_GUST_Y,
+    V_OMEGA,
+    V_SIZE,
+    V_THETA,
+    V_U,
+    V_X,
+    V_Y,
+    ground_velocity,
+    step_vehicle_to,
+)
+from sitl.world.sensors import (
     NOISE_WIDTH,
     SO_AX,
     SO_AY,
@@ -36,18 +48,6 @@ from sitl.sensors import (
     SO_SIZE,
     SS_SIZE,
     sensor_step,
-)
-from sitl.world import (
-    V_GUST_X,
-    V_GUST_Y,
-    V_OMEGA,
-    V_SIZE,
-    V_THETA,
-    V_U,
-    V_X,
-    V_Y,
-    ground_velocity,
-    step_vehicle_to,
 )
 
 VM_STILL = 0  # on the ground or holding the current altitude

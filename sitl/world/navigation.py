@@ -1,7 +1,7 @@
 """A vehicle's navigation chain: sensor models from the truth into the onboard estimator.
 
-The IMU and optical flow (``sitl.sensors``) sample the world's truth and feed the FC's
-``OnboardEstimator`` (firmware) inside the fleet kernel (``sitl.fleet_physics``);
+The IMU and optical flow (``sitl.world.sensors``) sample the world's truth and feed the FC's
+``OnboardEstimator`` (firmware) inside the fleet kernel (``sitl.world.fleet_physics``);
 ``Navigation`` owns the estimator and adds the vision fixes, either from
 MAVLink (VISION_POSITION_ESTIMATE / ODOMETRY / ATT_POS_MOCAP from the ground station, inside
 their envelopes: ``firmware_model.mavlink.envelope``) or, with
@@ -25,8 +25,8 @@ from firmware_model.estimator import (
     VisionOutcome,
 )
 from firmware_model.mavlink import dialect, ned_to_world, yaw_ned_to_heading_world
-from sitl.fleet_physics import FleetPhysics
-from sitl.sensors import (
+from sitl.world.fleet_physics import FleetPhysics
+from sitl.world.sensors import (
     SensorConfig,
     VisionPose,
     initial_sensor_state,

@@ -12,7 +12,7 @@ GCS-link port ``local_base + s - 1``, which sends to the GCS at ``gcs_host:gcs_p
 (14550).
 
 Every datagram between those UDP edges and the FCs, and every FC-to-FC event-triggered
-broadcast, crosses the Wi-Fi medium (``sitl/medium.py``, docs/links.md) as MAVLink bytes:
+broadcast, crosses the Wi-Fi medium (``sitl/links/medium.py``, docs/links.md) as MAVLink bytes:
 the FC's packets go up its ESP32 bridge link (UART, batching, radio) to the edge, and its
 broadcasts on, through the access point, to the group link of each FC that listens to it;
 inbound datagrams come down the vehicle's downlink. The loop polls the medium every tick,
@@ -40,13 +40,13 @@ import numpy as np
 
 from firmware_model import modes
 from firmware_model.mavlink import dialect
-from sitl.clock import SimClock
-from sitl.control import SitlControl
-from sitl.fleet import Fleet, build_fleet, warm_up_compiled_code
-from sitl.medium import BridgeReporter, Delivery, DeliveryKind, WifiMedium
+from sitl.links.medium import BridgeReporter, Delivery, DeliveryKind, WifiMedium
+from sitl.mocap.stream import ViconStreamer, fleet_poses, vicon_config
+from sitl.runtime.clock import SimClock
+from sitl.runtime.control import SitlControl
+from sitl.runtime.fleet import Fleet, build_fleet, warm_up_compiled_code
+from sitl.runtime.udp import UdpLink
 from sitl.scenario import LinksSpec, Scenario
-from sitl.udp import UdpLink
-from sitl.vicon_stream import ViconStreamer, fleet_poses, vicon_config
 
 log = logging.getLogger(__name__)
 
@@ -107,9 +107,9 @@ class SitlConfig:
     metrics_from_s: float | None = None  # also report metrics accumulated from this time
     vicon_host: str = "127.0.0.1"
     vicon_port: int | None = None  # the Vicon Object Stream goes here at 120 Hz; None: off
-    control_port: int | None = None  # the SITL control channel (sitl/control.py); None: off
+    control_port: int | None = None  # the SITL control channel (sitl/runtime/control.py); None: off
     truth_metrics: bool = True  # sample the truth metrics (the CLI: only for --metrics-json)
-    first_vehicle: int = 0  # a worker of a larger fleet (sitl/workers.py): its first index
+    first_vehicle: int = 0  # a worker of a larger fleet (sitl/runtime/workers.py): its first index
     fleet_vehicles: int | None = None  # that fleet's size (None: this SITL is the fleet)
 
     @property
@@ -527,7 +527,7 @@ def _with_fleet_sysids(links: dict, first_vehicle: int) -> dict:
 
 
 class Stoppable(Protocol):
-    """What a signal stops: a ``Sitl`` or ``sitl.workers.SitlWorkers``."""
+    """What a signal stops: a ``Sitl`` or ``sitl.runtime.workers.SitlWorkers``."""
 
     stop_event: threading.Event
 

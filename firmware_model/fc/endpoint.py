@@ -29,18 +29,23 @@ from pathlib import Path
 from typing import Protocol
 
 from firmware_model import modes
+from firmware_model.fc import telemetry as tm
+from firmware_model.fc.command_service import CommandRequest, CommandService, FcCommands, statustext
+from firmware_model.fc.fc_params import all_params
+from firmware_model.fc.flash import MissionFlash, ParamFlash, mission_file, param_file
+from firmware_model.fc.mission_service import MissionService
+from firmware_model.fc.param_service import ParamService
+from firmware_model.fc.telemetry import (
+    BatteryState,
+    FormationStatusData,
+    SensorHealth,
+    VehicleState,
+)
 from firmware_model.mavlink import dialect, encode, make_mav, parse_datagram
 from firmware_model.mavlink.envelope import check_message
 from firmware_model.mission import MissionItem
 from firmware_model.modes import Behaviour, FailsafeAction, FormationMode
 from firmware_model.warn_once import WarnOnce
-from sitl.fc import telemetry as tm
-from sitl.fc.command_service import CommandRequest, CommandService, FcCommands, statustext
-from sitl.fc.fc_params import all_params
-from sitl.fc.flash import MissionFlash, ParamFlash, mission_file, param_file
-from sitl.fc.mission_service import MissionService
-from sitl.fc.param_service import ParamService
-from sitl.fc.telemetry import BatteryState, FormationStatusData, SensorHealth, VehicleState
 
 __all__ = [
     "BatteryState",

@@ -4,8 +4,8 @@ Pure: the caller passes the true state and time; randomness comes from the
 ``numpy.random.Generator`` handed to the suite (one per vehicle, e.g.
 ``np.random.default_rng([seed, sysid])``), so a seed reproduces every sample.
 
-Frames: world x east, y north, z up, heading CCW from +x (``sitl.world``); body FLU (x along
-the heading, y left, z up). The vehicle is level, so body = world rotated by the heading.
+Frames: world x east, y north, z up, heading CCW from +x (``sitl.world.dynamics``); body FLU
+(x along the heading, y left, z up). The vehicle is level, so body = world rotated by the heading.
 
 IMU semantics: a delta-velocity / delta-angle IMU. Between two samples the suite integrates
 the true ground-velocity change (rotated into the body with the mid-interval heading) and the
@@ -24,7 +24,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from sitl.world import V_THETA, V_X, V_Y, ground_velocity
+from sitl.world.dynamics import V_THETA, V_X, V_Y, ground_velocity
 
 GRAVITY_MPS2 = 9.80665
 
@@ -355,7 +355,8 @@ class SensorSuite:
         z_m: float,
         vz_mps: float = 0.0,
     ) -> SensorReadings:
-        """Measurements due at ``t_s`` for a ``sitl.world`` vehicle state and the mean wind.
+        """Measurements due at ``t_s`` for a ``sitl.world.dynamics`` vehicle state and the mean
+        wind.
 
         ``z_m`` / ``vz_mps`` are the true altitude and climb rate (the world is planar).
         """

@@ -46,8 +46,8 @@ from typing import Any
 import numpy as np
 
 from firmware_model.warn_once import WarnOnce
-from sitl.link_model import Direction, Link, duplex_links, load_profile
-from sitl.world import W_SCALE
+from sitl.links.link import Direction, Link, duplex_links, load_profile
+from sitl.world.dynamics import W_SCALE
 
 log = logging.getLogger(__name__)
 

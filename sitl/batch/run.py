@@ -17,9 +17,9 @@ from firmware_model.controller import new_state
 from firmware_model.geometry import anomaly_of, arc_coordinate, leader_track, make_path
 from firmware_model.slots import B_SIZE, P_U0, P_UMAX, P_UMIN, P_WMAX, param_vector
 from firmware_model.topology import Topology
-from sitl import batch_kernel as kernel
+from sitl.batch import kernel
 from sitl.scenario import Scenario
-from sitl.world import (
+from sitl.world.dynamics import (
     V_GUST_X,
     V_GUST_Y,
     V_SIZE,

@@ -39,7 +39,7 @@ from firmware_model.trigger import (
     predict_arc,
     write_broadcast,
 )
-from sitl.world import (
+from sitl.world.dynamics import (
     V_GUST_X,
     V_GUST_Y,
     V_THETA,

@@ -30,9 +30,9 @@ import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from firmware_model.fc.flash import MissionFlash
 from firmware_model.mavlink import dialect
 from firmware_model.mission import MissionItem, validate_item, validate_mission
-from sitl.fc.flash import MissionFlash
 
 log = logging.getLogger(__name__)
 

@@ -27,9 +27,9 @@ from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
+from firmware_model.fc.flash import ParamFlash
 from firmware_model.mavlink import dialect
 from firmware_model.params import CONTROL_PARAM_BY_NAME, ParamDef, validate_values
-from sitl.fc.flash import ParamFlash
 
 log = logging.getLogger(__name__)
 

@@ -9,8 +9,8 @@ import numpy as np
 
 from firmware_model.params import ETM_STATIC
 from firmware_model.slots import P_ETM_MODE, P_ETM_MU
-from sitl import batch_kernel as k
-from sitl.batch import BatchResult
+from sitl.batch import kernel as k
+from sitl.batch.run import BatchResult
 
 PERIODIC_RATE_HZ = 20.0
 

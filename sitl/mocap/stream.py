@@ -3,8 +3,8 @@
 :class:`ViconStreamer` is called from the SITL loop on every tick with the simulated time
 and the true poses. It captures frame k at exactly ``k / rate_hz`` (120 Hz), with each
 body's pose interpolated between the previous and the current tick, passes it through the
-emulator (:class:`sitl.vicon.ViconEmulator`: noise, dropout bursts, line-of-sight
-occlusion, latency), encodes it (:func:`sitl.vicon.encode_frame_datagrams`) and queues it.
+emulator (:class:`sitl.mocap.vicon.ViconEmulator`: noise, dropout bursts, line-of-sight
+occlusion, latency), encodes it (:func:`sitl.mocap.vicon.encode_frame_datagrams`) and queues it.
 A queued frame is sent at the first tick at or after its publish time (capture + the
 emulated latency), in capture order as Tracker does; the latency the receiver sees is
 therefore the emulated 5-10 ms plus the tick quantisation (0-5 ms at 200 Hz ticks).
@@ -29,8 +29,7 @@ from typing import Protocol
 
 import numpy as np
 
-from sitl.scenario import ViconSpec
-from sitl.vicon import (
+from sitl.mocap.vicon import (
     DEFAULT_MAX_DATAGRAM_BYTES,
     DEFAULT_PORT,
     BodyPose,
@@ -40,7 +39,8 @@ from sitl.vicon import (
     default_cameras,
     encode_frame_datagrams,
 )
-from sitl.world import V_THETA, V_X, V_Y
+from sitl.scenario import ViconSpec
+from sitl.world.dynamics import V_THETA, V_X, V_Y
 
 log = logging.getLogger(__name__)
 

@@ -1,0 +1,1 @@
+"""The batch simulator: many formations in parallel, compiled, with a perfect network."""

@@ -1,0 +1,1 @@
+"""The world around the flight controllers: bodies, wind, sensors, the navigation chain."""
