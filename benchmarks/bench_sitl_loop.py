@@ -22,6 +22,7 @@ from pathlib import Path
 from formation_links import free_port_base
 
 from firmware_model.mavlink import dialect, encode, make_mav
+from firmware_model.modes import Behaviour
 from sitl.runtime.loop import PortConfig, Sitl, SitlConfig, freeze_setup_objects
 from sitl.scenario import load_scenario
 
@@ -89,7 +90,7 @@ def run(vehicles: int, profile: str, sim_s: float, truth: bool = True) -> dict:
                     _drain(sink)
             cpu_s = time.process_time() - cpu_start
             flying = sum(
-                u.vehicle.phase.name == "formation" and not u.vehicle.guidance.is_leader
+                u.flight.phase is Behaviour.FORMATION and not u.flight.guidance.is_leader
                 for u in sitl.fleet.units
             )
         finally:

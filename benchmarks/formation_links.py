@@ -18,9 +18,8 @@ import socket
 import tempfile
 from pathlib import Path
 
-from firmware_model.fc.fc_params import all_params
-from firmware_model.fc.flash import ParamFlash, param_file
 from firmware_model.mavlink import dialect, make_mav
+from sitl.runtime.flash_files import store_params
 from sitl.runtime.loop import PortConfig, Sitl, SitlConfig
 from sitl.scenario import load_scenario
 
@@ -49,7 +48,7 @@ def fly(profile: str, seed_offset: int, partition: bool, overrides: list[str]) -
     with tempfile.TemporaryDirectory() as tmp:
         flash = Path(tmp)
         for sysid in range(1, 6):  # fly on through the partition (failsafe CONTINUE)
-            ParamFlash(param_file(flash, sysid), all_params()).save({"FS_ACTION": 0.0})
+            store_params(flash, sysid, {"FS_ACTION": 0.0})
         config = SitlConfig(
             scenario=scenario,
             flash_dir=flash,

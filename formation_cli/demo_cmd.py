@@ -194,7 +194,7 @@ def formation_mission(scenario):
 def scene_config(scenario, lab_scale: bool):
     """The view's scene for a scenario: the hall and cameras, lanes, slots, topology."""
     from gcs.web.scene import CameraSpec, SceneConfig, topology_listeners
-    from sitl.mocap.stream import vicon_config
+    from sitl.runtime.vicon_feed import vicon_config
 
     slots = {k + 2: (f.lane_m, f.slot_m) for k, f in enumerate(scenario.followers)}
     listeners = topology_listeners(scenario.topology.build(len(scenario.followers)))

@@ -14,8 +14,11 @@ from firmware_model.fc.endpoint import (
     VehicleReply,
     VehicleState,
 )
+from firmware_model.fc.flash import Flash
 from firmware_model.mavlink import dialect, make_mav
 from firmware_model.mission import MissionItem
+from firmware_model.modes import Behaviour
+from sitl.runtime.flash_files import FileFlash
 
 GCS_SYSID = 255
 GCS_COMPID = dialect.MAV_COMP_ID_MISSIONPLANNER
@@ -32,7 +35,7 @@ class FakeVehicle:
     refuse: set[str] = field(default_factory=set)
     status: FormationStatusData | None = field(default_factory=FormationStatusData)
     z: float = 0.0
-    behaviour: str = "idle"
+    behaviour: Behaviour = Behaviour.IDLE
     target_z: float = 0.0
     last_s: float = 0.0
     calls: list[tuple] = field(default_factory=list)
@@ -49,9 +52,9 @@ class FakeVehicle:
     def _advance(self, now_s: float) -> None:
         dt = max(0.0, now_s - self.last_s)
         self.last_s = max(self.last_s, now_s)
-        if self.behaviour == "climb":
+        if self.behaviour is Behaviour.CLIMB:
             self.z = min(self.target_z, self.z + self.climb_mps * dt)
-        elif self.behaviour == "land":
+        elif self.behaviour is Behaviour.LAND:
             self.z = max(0.0, self.z - self.climb_mps * dt)
 
     def _reply(self, name: str, *args: object) -> VehicleReply:
@@ -69,7 +72,7 @@ class FakeVehicle:
             velocity_mps=(0.5, -0.25, 0.0),
             heading_rad=0.0,
             heading_rate_rps=0.1,
-            landed=self.z <= 0.0 and self.behaviour not in ("climb",),
+            landed=self.z <= 0.0 and self.behaviour is not Behaviour.CLIMB,
         )
 
     def battery(self, now_s: float) -> BatteryState:
@@ -84,28 +87,28 @@ class FakeVehicle:
     def request_arm(self, arm: bool, now_s: float) -> VehicleReply:
         reply = self._reply("arm" if arm else "disarm", now_s)
         if reply.accepted:
-            self.behaviour = "ground" if arm else "idle"
+            self.behaviour = Behaviour.GROUND if arm else Behaviour.IDLE
         return reply
 
     def request_takeoff(self, altitude_m: float, now_s: float) -> VehicleReply:
         reply = self._reply("takeoff", altitude_m)
         if reply.accepted:
             self._advance(now_s)
-            self.behaviour, self.target_z = "climb", altitude_m
+            self.behaviour, self.target_z = Behaviour.CLIMB, altitude_m
         return reply
 
     def request_land(self, now_s: float) -> VehicleReply:
         reply = self._reply("land")
         if reply.accepted:
             self._advance(now_s)
-            self.behaviour = "land"
+            self.behaviour = Behaviour.LAND
         return reply
 
     def request_hold(self, now_s: float) -> VehicleReply:
         reply = self._reply("hold")
         if reply.accepted:
             self._advance(now_s)
-            self.behaviour = "hold"
+            self.behaviour = Behaviour.HOLD
         return reply
 
     def request_formation(
@@ -114,7 +117,7 @@ class FakeVehicle:
         reply = self._reply("formation", len(mission), start_seq)
         if reply.accepted:
             self._advance(now_s)
-            self.behaviour = "formation"
+            self.behaviour = Behaviour.FORMATION
         return reply
 
     def take_reached_items(self) -> Sequence[int]:
@@ -145,7 +148,7 @@ class FakeVehicle:
 
     def on_reboot(self, now_s: float) -> None:
         self.reboots += 1
-        self.behaviour = "idle"
+        self.behaviour = Behaviour.IDLE
 
 
 class Gcs:
@@ -245,18 +248,21 @@ def of_type(messages: Sequence[Msg], kind: str) -> list[Msg]:
 
 
 def make_fc(
-    tmp_path: Path, sysid: int = 1, **kwargs: object
+    flash: Path | Flash, sysid: int = 1, **kwargs: object
 ) -> tuple[FlightControllerEndpoint, FakeVehicle, Gcs]:
+    """An endpoint on a fake vehicle; ``flash``: a Flash, or a directory for the SITL's files."""
+    if isinstance(flash, Path):
+        flash = FileFlash(flash)
     vehicle = FakeVehicle()
-    fc = FlightControllerEndpoint(sysid, vehicle, tmp_path, **kwargs)  # type: ignore[arg-type]
+    fc = FlightControllerEndpoint(sysid, vehicle, flash, **kwargs)  # type: ignore[arg-type]
     return fc, vehicle, Gcs(fc)
 
 
 def booted(
-    tmp_path: Path, sysid: int = 1, **kwargs: object
+    flash: Path | Flash, sysid: int = 1, **kwargs: object
 ) -> tuple[FlightControllerEndpoint, FakeVehicle, Gcs]:
     """An endpoint past BOOT (in STANDBY) with a GCS heartbeat seen."""
-    fc, vehicle, gcs = make_fc(tmp_path, sysid, **kwargs)
+    fc, vehicle, gcs = make_fc(flash, sysid, **kwargs)
     gcs.run(1.2)
     assert fc.mode_state.mode == 1
     return fc, vehicle, gcs

@@ -12,7 +12,7 @@ from firmware_model import mission as fm
 from firmware_model.fc.command_service import CommandOutcome, CommandService
 from firmware_model.fc.telemetry import CAPABILITIES, PROTOCOL_VERSION, ProtocolVersionMessage
 from firmware_model.mavlink import dialect
-from firmware_model.modes import FormationMode
+from firmware_model.modes import Behaviour, FormationMode
 
 D = dialect
 ACCEPTED = D.MAV_RESULT_ACCEPTED
@@ -79,11 +79,11 @@ def test_arm_denied_when_estimator_unhealthy(fc) -> None:
     assert not endpoint.mode_state.armed
     vehicle.healthy = True
     assert ack_of(gcs.command(400, 1), 400).result == ACCEPTED
-    assert endpoint.mode_state.armed and vehicle.behaviour == "ground"
+    assert endpoint.mode_state.armed and vehicle.behaviour is Behaviour.GROUND
     hb = of_type(gcs.run(gcs.now + 1.1), "HEARTBEAT")[-1]
     assert hb.base_mode & D.MAV_MODE_FLAG_SAFETY_ARMED
     assert ack_of(gcs.command(400, 0), 400).result == ACCEPTED
-    assert not endpoint.mode_state.armed and vehicle.behaviour == "idle"
+    assert not endpoint.mode_state.armed and vehicle.behaviour is Behaviour.IDLE
 
 
 def test_arm_while_booting_is_temporarily_rejected(tmp_path: Path) -> None:
@@ -221,12 +221,12 @@ def test_set_mode(fc) -> None:
     fly(gcs)
     ack = ack_of(gcs.command(176, CUSTOM, FormationMode.FORMATION), 176)
     assert ack.result == ACCEPTED and endpoint.mode_state.mode is FormationMode.FORMATION
-    assert vehicle.behaviour == "formation"
+    assert vehicle.behaviour is Behaviour.FORMATION
     hb = of_type(gcs.run(gcs.now + 1.1), "HEARTBEAT")[-1]
     assert hb.custom_mode == D.FORMATION_MODE_FORMATION
     assert hb.base_mode & D.MAV_MODE_FLAG_AUTO_ENABLED
     ack = ack_of(gcs.command(176, CUSTOM, FormationMode.LAND), 176)
-    assert ack.result == ACCEPTED and vehicle.behaviour == "land"
+    assert ack.result == ACCEPTED and vehicle.behaviour is Behaviour.LAND
 
 
 def test_legacy_set_mode_message(fc) -> None:

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from firmware_model.fc.endpoint import FlightControllerEndpoint
 from firmware_model.fc.telemetry import DEFAULT_RATES_HZ, FormationStatusData, GeodeticOrigin
 from firmware_model.mavlink import dialect, make_mav
-from firmware_model.modes import FormationMode
+from firmware_model.modes import Behaviour, FormationMode
 
 D = dialect
 
@@ -303,12 +303,12 @@ def test_gcs_loss_failsafe_through_the_endpoint(fc) -> None:
     assert endpoint.mode_state.mode is FormationMode.FAILSAFE
     (text,) = of_type(out, "STATUSTEXT")
     assert "GCS" in text.text and text.severity == D.MAV_SEVERITY_CRITICAL
-    assert vehicle.behaviour == "land"
+    assert vehicle.behaviour is Behaviour.LAND
     hb = of_type(out, "HEARTBEAT")[-1]
     assert hb.system_status == D.MAV_STATE_CRITICAL
     assert hb.custom_mode == D.FORMATION_MODE_FAILSAFE
     gcs.run(gcs.now + 3.0, heartbeat=False)
-    assert endpoint.mode_state.mode is FormationMode.STANDBY and vehicle.behaviour == "idle"
+    assert endpoint.mode_state.mode is FormationMode.STANDBY and vehicle.behaviour is Behaviour.IDLE
 
 
 def test_ellipse_loss_failsafe_hold_then_resume(fc) -> None:
@@ -320,12 +320,14 @@ def test_ellipse_loss_failsafe_hold_then_resume(fc) -> None:
     gcs.run(gcs.now + 1.0, ellipse=True)
     assert endpoint.mode_state.mode is FormationMode.FORMATION
     gcs.run(gcs.now + 1.5)
-    assert endpoint.mode_state.mode is FormationMode.FAILSAFE and vehicle.behaviour == "hold"
+    assert (
+        endpoint.mode_state.mode is FormationMode.FAILSAFE and vehicle.behaviour is Behaviour.HOLD
+    )
     gcs.run(gcs.now + 0.5, ellipse=True)
     assert endpoint.mode_state.mode is FormationMode.FAILSAFE, "HOLD waits for the operator"
     gcs.command(D.MAV_CMD_MISSION_START)
     assert endpoint.mode_state.mode is FormationMode.FORMATION
-    assert vehicle.behaviour == "formation"
+    assert vehicle.behaviour is Behaviour.FORMATION
 
 
 def test_empty_datagram(tmp_path: Path) -> None:

@@ -25,13 +25,12 @@ from firmware_model.estimator import HEALTH_DIVERGED
 from firmware_model.fc import telemetry as tm
 from firmware_model.fc.command_service import FcCommands
 from firmware_model.fc.endpoint import NAVIGATION_CHECK_PERIOD_S
-from firmware_model.fc.fc_params import all_params
-from firmware_model.fc.flash import ParamFlash, param_file
 from firmware_model.formation import NEIGHBOUR_MAX_LEAD_S
 from firmware_model.geometry import make_path
 from firmware_model.mavlink import dialect, encode, heading_world_to_yaw_ned, make_mav
-from firmware_model.modes import FailsafeAction, FormationMode
+from firmware_model.modes import Behaviour, FailsafeAction, FormationMode
 from firmware_model.slots import B_SEQ, B_T
+from sitl.runtime.flash_files import store_params
 from sitl.runtime.loop import PortConfig, Sitl, SitlConfig
 from sitl.scenario import load_scenario
 from sitl.world.dynamics import V_THETA, V_X, V_Y
@@ -215,7 +214,7 @@ def test_navigation_fault_fails_safe_and_is_announced(tmp_path: Path) -> None:
     out = gcs.run(gcs.now + NAVIGATION_CHECK_PERIOD_S + 0.02, ellipse=True)
     assert fc.mode_state.mode is FormationMode.FAILSAFE
     assert fc.mode_state.failsafe_action is FailsafeAction.LAND
-    assert vehicle.behaviour == "land"
+    assert vehicle.behaviour is Behaviour.LAND
     texts = [m.text for m in of_type(out, "STATUSTEXT")]
     assert "Navigation: no vision fix (dead reckoning)" in texts
     assert any(t.startswith("Failsafe: no vision fix") and t.endswith("LAND") for t in texts)
@@ -239,9 +238,7 @@ class Lab:
         flash = tmp / "flash"
         if fs_action is not None:
             for sysid in range(1, 6):
-                ParamFlash(param_file(flash, sysid), all_params()).save(
-                    {"FS_ACTION": float(fs_action)}
-                )
+                store_params(flash, sysid, {"FS_ACTION": float(fs_action)})
         base = free_port_block(11)
         self.sitl = Sitl(
             SitlConfig(
@@ -296,11 +293,11 @@ class Lab:
             self._next_vision_s += 0.025
             self.last_fix_s = now
             for sysid in range(1, 6):
-                vehicle = self.unit(sysid).vehicle
-                body = vehicle.body
+                body = self.unit(sysid).body
+                state = body.state
                 fix = D.MAVLink_vision_position_estimate_message(
-                    round(now * 1e6), float(body[V_Y]), float(body[V_X]), -vehicle.z_m,
-                    0.0, 0.0, heading_world_to_yaw_ned(float(body[V_THETA])),
+                    round(now * 1e6), float(state[V_Y]), float(state[V_X]), -body.z_m,
+                    0.0, 0.0, heading_world_to_yaw_ned(float(state[V_THETA])),
                 )  # fmt: skip
                 self.send(sysid, fix)
 
@@ -329,7 +326,7 @@ def finite_flight(fleet: Lab, sysid: int):
 
     def check(f: Lab) -> None:
         unit = f.unit(sysid)
-        assert np.isfinite(unit.vehicle.nav.estimate(f.now)).all()
+        assert np.isfinite(unit.flight.navigation.estimate(f.now)).all()
         assert np.isfinite(f.sitl.fleet.physics.commands[sysid - 1]).all()
 
     return check
@@ -342,10 +339,10 @@ def status(fleet: Lab, sysid: int):
 def test_row2_absurd_ellipse_leaves_the_flying_fc_on_its_path(lab: Lab) -> None:
     lab.in_formation()
     fc3 = lab.unit(3)
-    path = fc3.vehicle.guidance.path.copy()
+    path = fc3.flight.guidance.path.copy()
     lab.send(3, absurd_ellipse(10**6, 3))  # (float32 overflow packing NEIGHBOUR_STATE)
     lab.run_until(lab.now + 3.0, finite_flight(lab, 3))
-    np.testing.assert_array_equal(fc3.vehicle.guidance.path, path)
+    np.testing.assert_array_equal(fc3.flight.guidance.path, path)
     assert fc3.endpoint.stats.dropped["FORMATION_ELLIPSE.center_x"] == 1
     assert fc3.endpoint.mode_state.mode is FORMATION
     assert not [c for c in fc3.endpoint.stats.dropped if c.startswith(("encode", "build"))]
@@ -360,9 +357,9 @@ def test_row3_absurd_vision_fixes_are_dropped_and_never_reset_the_estimator(lab:
         lab.send(3, fix)
         lab.run_until(lab.now + 0.02, finite_flight(lab, 3))
     assert fc3.endpoint.stats.dropped["VISION_POSITION_ESTIMATE.x"] == 100
-    assert fc3.vehicle.nav.estimator.resets == 0
+    assert fc3.flight.navigation.estimator.resets == 0
     assert fc3.endpoint.mode_state.mode is FORMATION
-    assert abs(fc3.vehicle.nav.estimate(lab.now).x_m) < 4.0
+    assert abs(fc3.flight.navigation.estimate(lab.now).x_m) < 4.0
     assert status(lab, 3).formation_state == D.FORMATION_STATE_IN_FORMATION
 
 
@@ -371,17 +368,17 @@ def test_row3_false_fixes_inside_the_envelope_are_gated_out(lab: Lab) -> None:
     one of them, the real fixes keep it on track (no reset), the FC flies on."""
     lab.in_formation()
     fc3 = lab.unit(3)
-    estimator = fc3.vehicle.nav.estimator
+    estimator = fc3.flight.navigation.estimator
     rejected = estimator.vision_rejected
     fix = D.MAVLink_vision_position_estimate_message(0, 9000.0, 9000.0, -1.5, 0.0, 0.0, 0.0)
     end = lab.now + 2.0
     while lab.now < end:
         lab.send(3, fix)
         lab.run_until(lab.now + 0.02, finite_flight(lab, 3))
-        assert not fc3.vehicle.nav.health_bits(lab.now) & HEALTH_DIVERGED
+        assert not fc3.flight.navigation.health_bits(lab.now) & HEALTH_DIVERGED
     assert estimator.vision_rejected - rejected == 100 and estimator.resets == 0
     assert fc3.endpoint.mode_state.mode is FORMATION
-    assert abs(fc3.vehicle.nav.estimate(lab.now).x_m) < 4.0
+    assert abs(fc3.flight.navigation.estimate(lab.now).x_m) < 4.0
 
 
 def test_row4_neighbour_state_with_nan_slot_is_dropped(lab: Lab) -> None:
@@ -394,8 +391,8 @@ def test_row4_neighbour_state_with_nan_slot_is_dropped(lab: Lab) -> None:
     lab.run_until(lab.now + 10.0, finite_flight(lab, 3))
     assert fc3.endpoint.stats.dropped["FORMATION_NEIGHBOUR_STATE.slot"] == 1
     assert fc3.endpoint.mode_state.mode is FORMATION
-    assert abs(fc3.vehicle.nav.estimate(lab.now).z_m - 1.5) < 0.1
-    assert fc3.vehicle.navigation_fault(lab.now) == ""
+    assert abs(fc3.flight.navigation.estimate(lab.now).z_m - 1.5) < 0.1
+    assert fc3.flight.navigation_fault(lab.now) == ""
     assert status(lab, 3).formation_state == D.FORMATION_STATE_IN_FORMATION
 
 
@@ -404,11 +401,11 @@ def test_row4_a_non_finite_guidance_command_is_never_flown(lab: Lab) -> None:
     table by hand), the vehicle stops at once and the FC fails safe at its next check."""
     lab.in_formation()
     fc3 = lab.unit(3)
-    fc3.vehicle.guidance._nb_slot[:] = math.nan
+    fc3.flight.guidance._nb_slot[:] = math.nan
     lab.run_until(lab.now + NAVIGATION_CHECK_PERIOD_S + 0.02, finite_flight(lab, 3))
     assert fc3.endpoint.mode_state.mode is FormationMode.FAILSAFE
     assert "guidance command not finite" in fc3.endpoint.mode_state.failsafe_reason
-    assert fc3.vehicle.phase.name == "hold"
+    assert fc3.flight.phase is Behaviour.HOLD
     assert status(lab, 3).formation_state == D.FORMATION_STATE_FAILSAFE
 
 
@@ -418,7 +415,7 @@ def test_row5_a_forged_seq_and_time_cannot_poison_the_neighbour_stream(
 ) -> None:
     lab.in_formation()
     fc3 = lab.unit(3)
-    track = fc3.vehicle.guidance.neighbours[4]
+    track = fc3.flight.guidance.neighbours[4]
     time_usec = 2**63 if forged_time == "2^63 us" else round(lab.now * 1e6)
     forged = D.MAVLink_formation_neighbour_state_message(
         time_usec, 2**32 - 1, 0.0, 2.0, 0.5, 0.0, 0.0, 0.5, 1.0, 1, 1, -0.5, math.nan
@@ -476,15 +473,15 @@ def test_row18_gcs_gone_with_continue_lands_after_the_dead_reckoning_limit(tmp_p
                     assert status(f, sysid).formation_state != D.FORMATION_STATE_IN_FORMATION
                 if sysid not in landing_s and state.failsafe_action is FailsafeAction.LAND:
                     landing_s[sysid] = f.now
-                    est = unit.vehicle.nav.estimate(f.now)
-                    body = unit.vehicle.body
+                    est = unit.flight.navigation.estimate(f.now)
+                    body = unit.body.state
                     errors[sysid] = math.hypot(est.x_m - body[V_X], est.y_m - body[V_Y])
 
         fleet.run_until(killed_s + 1.5, watch)
         assert all(u.endpoint.mode_state.mode is FormationMode.FAILSAFE for u in units)
-        assert all(u.vehicle.phase.name == "formation" for u in units)  # CONTINUE flies on
+        assert all(u.flight.phase is Behaviour.FORMATION for u in units)  # CONTINUE flies on
         fleet.run_until(killed_s + 12.0, watch)
-        limit = units[0].vehicle.nav.estimator.config.max_dead_reckoning_s
+        limit = units[0].flight.navigation.estimator.config.max_dead_reckoning_s
         assert limit == 2.0  # FS_VIS_TIMEOUT's default reached the estimator
         for unit in units:
             sysid = unit.endpoint.sysid
@@ -502,7 +499,7 @@ def test_fs_vis_timeout_parameter_sets_the_dead_reckoning_limit(lab: Lab) -> Non
     gcs.now = lab.now
     out = gcs.send(D.MAVLink_param_set_message(2, 1, b"FS_VIS_TIMEOUT", 5.0, 9))
     assert of_type(out, "PARAM_VALUE")[0].param_value == 5.0
-    assert lab.unit(2).vehicle.nav.estimator.config.max_dead_reckoning_s == 5.0
+    assert lab.unit(2).flight.navigation.estimator.config.max_dead_reckoning_s == 5.0
     out = gcs.send(D.MAVLink_param_set_message(2, 1, b"FS_VIS_TIMEOUT", 0.0, 9))  # no "off"
     assert of_type(out, "PARAM_VALUE")[0].param_value == 5.0
 

@@ -11,9 +11,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware_model import mission as fm
-from firmware_model.fc.flash import MissionFlash, mission_file
+from firmware_model.fc.flash import MissionFlash
 from firmware_model.mavlink import dialect
 from firmware_model.mission import MissionItem, validate_item, validate_mission
+from sitl.runtime.flash_files import FileFlash, mission_file
 
 MISSION = dialect.MAV_MISSION_TYPE_MISSION
 
@@ -119,7 +120,7 @@ def expect_rejection(gcs: Gcs, items: list[MissionItem], code: int) -> None:
     assert final_ack(upload(gcs, items)) == code
     assert fc.missions.items == before
     assert same(formation_mission(), download(gcs))
-    assert same(formation_mission(), MissionFlash(mission_file(fc.flash_dir, 1), 64).load().items)
+    assert same(formation_mission(), MissionFlash(fc.flash, 1, 64).load().items)
 
 
 @pytest.mark.parametrize(
@@ -238,7 +239,7 @@ def test_clear_and_empty_upload(fc_with_mission) -> None:
     reply = gcs.send(dialect.MAVLink_mission_clear_all_message(1, 1, MISSION))
     assert final_ack(reply) == dialect.MAV_MISSION_ACCEPTED
     assert fc.missions.items == () and download(gcs) == []
-    assert make_fc(fc.flash_dir)[0].missions.items == ()
+    assert make_fc(fc.flash)[0].missions.items == ()
     assert final_ack(upload(gcs, formation_mission())) == dialect.MAV_MISSION_ACCEPTED
     assert final_ack(upload(gcs, [])) == dialect.MAV_MISSION_ACCEPTED
     assert fc.missions.items == ()
@@ -289,18 +290,18 @@ def test_set_current_reached_and_mission_current(fc_with_mission) -> None:
 
 def test_mission_persists_across_endpoints(fc_with_mission) -> None:
     fc, _, _ = fc_with_mission
-    fc2, _, gcs2 = make_fc(fc.flash_dir)
+    fc2, _, gcs2 = make_fc(fc.flash)
     assert same(formation_mission(), fc2.missions.items)
     assert same(formation_mission(), download(gcs2))
 
 
 def test_invalid_stored_mission_is_discarded(tmp_path: Path) -> None:
-    store = MissionFlash(mission_file(tmp_path, 1), 64)
+    store = MissionFlash(FileFlash(tmp_path), 1, 64)
     store.save([fm.takeoff_item(0, 1.0), fm.orbit_item(1, 0, 0, -3, 2, 0, 0, 1)])
     report = store.load()
     assert report.items == () and "semi-major" in report.rejected
     mission_file(tmp_path, 2).write_text("{broken")
-    report2 = MissionFlash(mission_file(tmp_path, 2), 64).load()
+    report2 = MissionFlash(FileFlash(tmp_path), 2, 64).load()
     assert report2.corrupt and report2.items == ()
 
 

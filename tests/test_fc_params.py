@@ -14,9 +14,11 @@ from fc_harness import Gcs, booted, make_fc, of_type
 
 from firmware_model.fc import flash
 from firmware_model.fc.fc_params import FC_PARAMS, all_params
-from firmware_model.fc.flash import ParamFlash, atomic_write_json, param_file
+from firmware_model.fc.flash import MemoryFlash, ParamFlash
 from firmware_model.mavlink import dialect
 from firmware_model.params import CONTROL_PARAMS
+from sitl.runtime import flash_files
+from sitl.runtime.flash_files import FileFlash, atomic_write_json, param_file
 
 N_PARAMS = len(CONTROL_PARAMS) + len(FC_PARAMS)
 
@@ -169,7 +171,7 @@ def test_crash_during_write_keeps_the_old_file(tmp_path: Path, monkeypatch) -> N
     def crash(fd: int) -> None:
         raise OSError("power lost")
 
-    monkeypatch.setattr(flash.os, "fsync", crash)
+    monkeypatch.setattr(flash_files.os, "fsync", crash)
     (echo,) = param_set(gcs, "FORM_K3", 0.3)
     assert echo.param_value == pytest.approx(0.2), "not persisted -> rejected, old value"
     assert path.read_bytes() == before
@@ -185,7 +187,7 @@ def test_crash_before_replace_keeps_the_old_file(tmp_path: Path, monkeypatch) ->
     def crash(src: str, dst: str) -> None:
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(flash.os, "replace", crash)
+    monkeypatch.setattr(flash_files.os, "replace", crash)
     with pytest.raises(KeyboardInterrupt):
         atomic_write_json(target, {"a": 2})
     assert json.loads(target.read_text()) == {"a": 1}
@@ -204,7 +206,7 @@ def test_load_ignores_unknown_and_invalid_values(tmp_path: Path, caplog) -> None
         )
     )
     with caplog.at_level(logging.WARNING):
-        report = ParamFlash(path, all_params()).load()
+        report = ParamFlash(FileFlash(tmp_path), 1, all_params()).load()
     assert report.values["FORM_K1"] == 0.05
     assert report.values["FORM_DIR"] == -1.0
     assert report.unknown == ["BOGUS"]
@@ -243,3 +245,17 @@ def test_validate_refuses_an_int_beyond_float_range_with_a_value_error() -> None
 
     with pytest.raises(ValueError, match="too large"):
         CONTROL_PARAM_BY_NAME["FORM_K1"].validate(10**400)
+
+
+def test_memory_flash_keeps_documents_and_moves_corrupt_ones_aside(caplog) -> None:
+    memory = MemoryFlash()
+    store = ParamFlash(memory, 4, all_params())
+    assert store.load().missing
+    store.save({"FORM_K3": 0.2})
+    assert ParamFlash(memory, 4, all_params()).load().values["FORM_K3"] == 0.2
+    memory.documents["fc4_params.json"] = b"{not json"
+    with caplog.at_level(logging.WARNING):
+        report = ParamFlash(memory, 4, all_params()).load()
+    assert report.corrupt and report.values["FORM_K3"] == 0.06
+    assert memory.documents == {"fc4_params.json.corrupt": b"{not json"}
+    assert "corrupt" in caplog.text

@@ -13,9 +13,15 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
+from firmware_model.estimator import EstimatorConfig, OnboardEstimator
 from gcs.vicon_client import decode_object_stream
-from sitl.mocap.stream import ViconStreamer, fleet_poses, interpolate_pose, truth_pose
+from sitl.mocap.stream import ViconStreamer, interpolate_pose, truth_pose
 from sitl.mocap.vicon import CylinderOccluder, ViconConfig
+from sitl.runtime.vicon_feed import fleet_poses
+from sitl.world.dynamics import limit_vector, wind_vector
+from sitl.world.fleet_physics import FleetPhysics
+from sitl.world.sensors import SensorConfig, sensor_config_vector
+from sitl.world.vehicle import VehicleBody
 
 TICK_S = 0.005
 
@@ -131,15 +137,19 @@ def test_interpolation_takes_the_short_way_round() -> None:
 
 
 def test_fleet_poses_from_sitl_units() -> None:
-    class V:
-        def __init__(self, sysid: int) -> None:
-            self.sysid = sysid
-            self.body = np.array([1.0 * sysid, -2.0, 0.3, 0.5, 0.0, 0.0, 0.0])
-            self.z_m = 1.2
+    physics = FleetPhysics(
+        2,
+        limit_vector(0.0, 1.0, 1.0, 0.0, 0.0),
+        wind_vector("none", 0.0, 0.0, 1.0),
+        sensor_config_vector(SensorConfig()),
+        OnboardEstimator(EstimatorConfig()),
+    )
 
     class U:
         def __init__(self, sysid: int) -> None:
-            self.vehicle = V(sysid)
+            self.sysid = sysid
+            self.body = VehicleBody(physics, sysid - 1, (1.0 * sysid, -2.0), 0.3)
+            physics.z_m[sysid - 1] = 1.2
 
     poses = fleet_poses([U(1), U(2)])
     assert list(poses) == ["fc1", "fc2"]

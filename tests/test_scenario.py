@@ -62,7 +62,7 @@ def test_overrides_apply() -> None:
 
 
 def test_vicon_cameras_come_from_the_scenario() -> None:
-    from sitl.mocap.stream import vicon_config
+    from sitl.runtime.vicon_feed import vicon_config
 
     default = vicon_config(load_scenario("lab").vicon)
     assert len(default.cameras) == 6

@@ -10,11 +10,10 @@ import pytest
 from mav_client import MavClient
 from sitl_harness import SitlHandle, running_sitl
 
-from firmware_model.fc.fc_params import all_params
-from firmware_model.fc.flash import ParamFlash, param_file
 from firmware_model.mavlink import dialect, make_mav
 from sitl.batch.metrics import follower_metrics
 from sitl.batch.run import run_batch
+from sitl.runtime.flash_files import store_params
 from sitl.scenario import load_scenario
 
 LAB_ELLIPSE = (0.0, 0.0, 3.0, 2.0, 0.0)
@@ -126,7 +125,7 @@ def _scripted(tmp_path: Path, speed: float) -> dict:
     # not park a follower in FAILSAFE HOLD, so the FCs are flashed to fly on (CONTINUE).
     flash = tmp_path / "flash"
     for sysid in range(1, 6):
-        ParamFlash(param_file(flash, sysid), all_params()).save({"FS_ACTION": 0.0})
+        store_params(flash, sysid, {"FS_ACTION": 0.0})
     with running_sitl(tmp_path, *args, flash_dir=flash) as sitl:
         gcs = SmallGcs(sitl)
         try:

@@ -11,9 +11,8 @@ from pathlib import Path
 from mav_client import MavClient
 from sitl_harness import SitlHandle, running_sitl
 
-from firmware_model.fc.fc_params import all_params
-from firmware_model.fc.flash import ParamFlash, param_file
 from firmware_model.mavlink import dialect
+from sitl.runtime.flash_files import store_params
 
 D = dialect
 LAB_ELLIPSE = (0.0, 0.0, 3.0, 2.0, 0.0)
@@ -46,7 +45,7 @@ class Ground:
 def test_crash_rows_over_udp_the_sitl_survives_and_keeps_serving(tmp_path: Path) -> None:
     flash = tmp_path / "flash"
     for sysid in range(1, 6):  # a stall of this test process must not park FC 3 in HOLD
-        ParamFlash(param_file(flash, sysid), all_params()).save({"FS_ACTION": 0.0})
+        store_params(flash, sysid, {"FS_ACTION": 0.0})
     with running_sitl(tmp_path, "--scenario", "lab", "--start-at", "2", flash_dir=flash) as sitl:
         ground = Ground(sitl)
         attacker = MavClient(sitl.api_port(TARGET), sysid=250)

@@ -19,10 +19,9 @@ from pathlib import Path
 import pytest
 from sitl_harness import SitlHandle, running_sitl
 
-from firmware_model.fc.fc_params import all_params
-from firmware_model.fc.flash import ParamFlash, param_file
 from firmware_model.mavlink import dialect, make_mav
 from sitl.links.medium import BRIDGE_COMPONENT_ID, split_frames
+from sitl.runtime.flash_files import store_params
 from sitl.runtime.loop import message_id
 from sitl.scenario import load_scenario
 
@@ -131,7 +130,7 @@ def fly_lab(
     """
     flash = tmp_path / "flash"
     for sysid in range(1, 6):
-        ParamFlash(param_file(flash, sysid), all_params()).save(params or {})
+        store_params(flash, sysid, params or {})
     cmd = ["--scenario", "lab", "--speed", str(SPEED), "--duration", str(duration_s), *args]
     with running_sitl(tmp_path, *cmd, flash_dir=flash) as sitl:
         gcs = LabGcs(sitl)

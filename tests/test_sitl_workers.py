@@ -216,7 +216,7 @@ def test_truth_metrics_off_samples_nothing_and_changes_no_flight(tmp_path: Path)
     off = Sitl(_config(tmp_path / "off", vehicles=5, truth_metrics=False))
     try:
         report = _fly(off, range(1, 6))
-        triggers = [u.vehicle.guidance.triggers for u in off.fleet.units]
+        triggers = [u.flight.guidance.triggers for u in off.fleet.units]
     finally:
         off.close()
     assert report["truth_metrics"] is False
@@ -225,7 +225,7 @@ def test_truth_metrics_off_samples_nothing_and_changes_no_flight(tmp_path: Path)
     on = Sitl(_config(tmp_path / "on", vehicles=5))
     try:
         report_on = _fly(on, range(1, 6))
-        assert [u.vehicle.guidance.triggers for u in on.fleet.units] == triggers
+        assert [u.flight.guidance.triggers for u in on.fleet.units] == triggers
     finally:
         on.close()
     assert all(r["samples"] > 0 for r in report_on["followers"])

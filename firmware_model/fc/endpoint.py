@@ -1,10 +1,11 @@
 """One emulated flight controller's MAVLink endpoint (sans-IO, clock-free).
 
-``FlightControllerEndpoint(sysid, vehicle, flash_dir, boot_s=...)`` owns one pymavlink
+``FlightControllerEndpoint(sysid, vehicle, flash, boot_s=...)`` owns one pymavlink
 MAVLink object (parser and encoder), the mode machine and the parameter, mission, command
-and telemetry services. Drive it with bytes and simulated time only::
+and telemetry services; parameters and mission persist in ``flash``
+(``firmware_model.fc.flash.Flash``). Drive it with bytes and simulated time only::
 
-    fc = FlightControllerEndpoint(2, vehicle, flash_dir, boot_s=0.0)
+    fc = FlightControllerEndpoint(2, vehicle, MemoryFlash(), boot_s=0.0)
     replies = fc.handle_datagram(datagram, now_s)   # -> list of encoded MAVLink packets
     packets = fc.tick(now_s)                        # telemetry, retries, mode updates
 
@@ -25,14 +26,13 @@ import logging
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Protocol
 
 from firmware_model import modes
 from firmware_model.fc import telemetry as tm
 from firmware_model.fc.command_service import CommandRequest, CommandService, FcCommands, statustext
 from firmware_model.fc.fc_params import all_params
-from firmware_model.fc.flash import MissionFlash, ParamFlash, mission_file, param_file
+from firmware_model.fc.flash import Flash, MissionFlash, ParamFlash
 from firmware_model.fc.mission_service import MissionService
 from firmware_model.fc.param_service import ParamService
 from firmware_model.fc.telemetry import (
@@ -247,7 +247,7 @@ class FlightControllerEndpoint:
         self,
         sysid: int,
         vehicle: VehicleInterface,
-        flash_dir: Path | str,
+        flash: Flash,
         *,
         boot_s: float = 0.0,
         compid: int = dialect.MAV_COMP_ID_AUTOPILOT1,
@@ -265,7 +265,7 @@ class FlightControllerEndpoint:
         self.sysid = sysid
         self.compid = compid
         self.vehicle = vehicle
-        self.flash_dir = Path(flash_dir)
+        self.flash = flash
         self.stats = EndpointStats()
         self._warn = WarnOnce(log)
         self.geodetic_origin = geodetic_origin or tm.GeodeticOrigin()
@@ -323,12 +323,12 @@ class FlightControllerEndpoint:
         self.telemetry.phase = (self.sysid * 0.618034) % 1.0  # FCs do not boot in lockstep
         self.params = ParamService(
             self._param_table,
-            ParamFlash(param_file(self.flash_dir, self.sysid), self._param_table),
+            ParamFlash(self.flash, self.sysid, self._param_table),
             self._on_param_change,
             send_param_error=self._send_param_error,
         )
         self.missions = MissionService(
-            MissionFlash(mission_file(self.flash_dir, self.sysid), self._mission_capacity),
+            MissionFlash(self.flash, self.sysid, self._mission_capacity),
             capacity=self._mission_capacity,
             item_timeout_s=self._mission_item_timeout_s,
             max_retries=self._mission_retries,

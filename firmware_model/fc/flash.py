@@ -1,26 +1,24 @@
-"""The FC's emulated flash: parameter and mission files (JSON), written atomically.
+"""The FC's flash: parameter and mission documents (JSON) behind the :class:`Flash` protocol.
 
-A write goes to a temporary file in the same directory, is flushed and fsynced, replaces the
-old file with ``os.replace`` (atomic on POSIX and Windows) and the directory is fsynced, so
-a crash at any point leaves either the old or the new file, never a mix.
+The FC software sees its non-volatile storage only as named byte documents (``Flash``): the
+SITL's file-backed flash (``sitl.runtime.flash_files.FileFlash``, an atomic file per
+document) or :class:`MemoryFlash` (tests). A store writes a document atomically (a crash
+leaves the old or the new bytes, never a mix) and can move a corrupt one aside.
 
-Loading is forgiving: a missing file means defaults; a corrupt file (not JSON, wrong shape)
-is moved aside to ``<name>.corrupt`` and defaults are used; unknown parameter names and
-invalid values are ignored one by one. Every such event is logged and counted in the
-returned report.
+Loading is forgiving: a missing document means defaults; a corrupt one (unreadable, not
+JSON, wrong shape) is moved aside and defaults are used; unknown parameter names and invalid
+values are ignored one by one. Every such event is logged and counted in the returned
+report.
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import math
-import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
+from typing import Any, Protocol
 
 from firmware_model.mission import MissionItem, validate_mission
 from firmware_model.params import ParamDef
@@ -32,75 +30,85 @@ MISSION_FORMAT = "formation-fc-mission"
 FORMAT_VERSION = 1
 
 
-def param_file(flash_dir: Path | str, sysid: int) -> Path:
-    """Path of vehicle ``sysid``'s parameter file in ``flash_dir``."""
-    return Path(flash_dir) / f"fc{sysid}_params.json"
+def param_document(sysid: int) -> str:
+    """Name of vehicle ``sysid``'s parameter document."""
+    return f"fc{sysid}_params.json"
 
 
-def mission_file(flash_dir: Path | str, sysid: int) -> Path:
-    """Path of vehicle ``sysid``'s mission file in ``flash_dir``."""
-    return Path(flash_dir) / f"fc{sysid}_mission.json"
+def mission_document(sysid: int) -> str:
+    """Name of vehicle ``sysid``'s mission document."""
+    return f"fc{sysid}_mission.json"
 
 
-def _fsync_dir(directory: Path) -> None:
+class Flash(Protocol):
+    """An FC's non-volatile storage: named byte documents."""
+
+    def read(self, name: str) -> bytes | None:
+        """The document's bytes; None if there is none; OSError if it cannot be read."""
+        ...
+
+    def write(self, name: str, data: bytes) -> None:
+        """Replace the document atomically; OSError if it could not be written."""
+        ...
+
+    def move_aside(self, name: str, why: str) -> None:
+        """Keep a corrupt document for inspection (logged); afterwards there is none."""
+        ...
+
+    def describe(self, name: str) -> str:
+        """Where the document lives, for log messages."""
+        ...
+
+
+class MemoryFlash:
+    """A :class:`Flash` in memory (tests, or an FC without persistence)."""
+
+    def __init__(self, documents: Mapping[str, bytes] | None = None) -> None:
+        self.documents: dict[str, bytes] = dict(documents or {})
+        self.writes = 0
+
+    def read(self, name: str) -> bytes | None:
+        return self.documents.get(name)
+
+    def write(self, name: str, data: bytes) -> None:
+        self.documents[name] = bytes(data)
+        self.writes += 1
+
+    def move_aside(self, name: str, why: str) -> None:
+        log.warning("flash document %s is corrupt (%s); kept as %s.corrupt", name, why, name)
+        data = self.documents.pop(name, None)
+        if data is not None:
+            self.documents[name + ".corrupt"] = data
+
+    def describe(self, name: str) -> str:
+        return f"memory:{name}"
+
+
+def encode_document(data: object) -> bytes:
+    """A document's stored bytes: indented, sorted JSON (strict: no NaN), one newline."""
+    return (json.dumps(data, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
+
+
+def read_document(flash: Flash, name: str, fmt: str) -> tuple[bool, dict[str, Any] | None]:
+    """(stored, payload): whether the document exists, and its payload dict (None if missing
+    or corrupt; a corrupt one is moved aside)."""
     try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:  # e.g. Windows cannot open directories
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def atomic_write_json(path: Path, data: object) -> None:
-    """Write ``data`` as JSON to ``path`` atomically (temp file, fsync, replace, fsync dir)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(data, indent=1, sort_keys=True, allow_nan=False) + "\n"
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp_name, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp_name)
-        raise
-    _fsync_dir(path.parent)
-
-
-def _move_aside(path: Path, why: str) -> None:
-    target = path.with_name(path.name + ".corrupt")
-    log.warning("flash file %s is corrupt (%s); moved to %s, using defaults", path, why, target)
-    try:
-        os.replace(path, target)
-    except OSError as exc:
-        log.error("cannot move corrupt flash file %s aside: %s", path, exc)
-
-
-def read_json_document(path: Path, fmt: str) -> dict | None:
-    """The document's payload dict, or None if missing or corrupt (corrupt: moved aside)."""
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        return None
+        raw = flash.read(name)
+        if raw is None:
+            return False, None
+        text = raw.decode("utf-8")
     except (OSError, UnicodeDecodeError) as exc:
-        _move_aside(Path(path), str(exc))
-        return None
+        flash.move_aside(name, str(exc))
+        return True, None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
-        _move_aside(Path(path), f"invalid JSON: {exc}")
-        return None
+        flash.move_aside(name, f"invalid JSON: {exc}")
+        return True, None
     if not isinstance(data, dict) or data.get("format") != fmt:
-        _move_aside(Path(path), f"not a {fmt} document")
-        return None
-    return data
+        flash.move_aside(name, f"not a {fmt} document")
+        return True, None
+    return True, data
 
 
 @dataclass
@@ -119,39 +127,40 @@ class ParamLoadReport:
 
 
 class ParamFlash:
-    """One vehicle's parameter file: defaults overlaid with the stored, valid values."""
+    """One vehicle's parameter document: defaults overlaid with the stored, valid values."""
 
-    def __init__(self, path: Path, table: Sequence[ParamDef]) -> None:
-        self.path = Path(path)
+    def __init__(self, flash: Flash, sysid: int, table: Sequence[ParamDef]) -> None:
+        self.flash = flash
+        self.name = param_document(sysid)
         self._table = {p.name: p for p in table}
 
     def defaults(self) -> dict[str, float]:
         return {name: float(p.default) for name, p in self._table.items()}
 
     def load(self) -> ParamLoadReport:
-        """Read the file; never raises for bad content."""
+        """Read the document; never raises for bad content."""
         report = ParamLoadReport(values=self.defaults())
-        existed = self.path.exists()
-        document = read_json_document(self.path, PARAMS_FORMAT)
+        existed, document = read_document(self.flash, self.name, PARAMS_FORMAT)
+        where = self.flash.describe(self.name)
         if document is None:
             report.missing = not existed
             report.corrupt = existed
             return report
         stored = document.get("params")
         if not isinstance(stored, dict):
-            _move_aside(self.path, "no 'params' object")
+            self.flash.move_aside(self.name, "no 'params' object")
             report.corrupt = True
             return report
         for name, value in stored.items():
             definition = self._table.get(name)
             if definition is None:
-                log.warning("%s: unknown parameter %r ignored", self.path, name)
+                log.warning("%s: unknown parameter %r ignored", where, name)
                 report.unknown.append(name)
                 continue
             try:
                 report.values[name] = definition.validate(value)
             except ValueError as exc:
-                log.warning("%s: invalid stored value ignored: %s", self.path, exc)
+                log.warning("%s: invalid stored value ignored: %s", where, exc)
                 report.invalid.append(name)
         return report
 
@@ -161,9 +170,8 @@ class ParamFlash:
         bad = [n for n, v in params.items() if not math.isfinite(v)]
         if bad:
             raise ValueError(f"non-finite parameter values: {bad}")
-        atomic_write_json(
-            self.path, {"format": PARAMS_FORMAT, "version": FORMAT_VERSION, "params": params}
-        )
+        document = {"format": PARAMS_FORMAT, "version": FORMAT_VERSION, "params": params}
+        self.flash.write(self.name, encode_document(document))
 
 
 @dataclass
@@ -177,15 +185,15 @@ class MissionLoadReport:
 
 
 class MissionFlash:
-    """One vehicle's mission file. A stored mission is used whole or not at all."""
+    """One vehicle's mission document. A stored mission is used whole or not at all."""
 
-    def __init__(self, path: Path, capacity: int) -> None:
-        self.path = Path(path)
+    def __init__(self, flash: Flash, sysid: int, capacity: int) -> None:
+        self.flash = flash
+        self.name = mission_document(sysid)
         self.capacity = capacity
 
     def load(self) -> MissionLoadReport:
-        existed = self.path.exists()
-        document = read_json_document(self.path, MISSION_FORMAT)
+        existed, document = read_document(self.flash, self.name, MISSION_FORMAT)
         if document is None:
             return MissionLoadReport(corrupt=existed)
         raw = document.get("items")
@@ -194,20 +202,20 @@ class MissionFlash:
                 raise TypeError("'items' is not a list")
             items = tuple(MissionItem.from_dict(entry) for entry in raw)
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
-            _move_aside(self.path, f"unreadable item: {exc}")
+            self.flash.move_aside(self.name, f"unreadable item: {exc}")
             return MissionLoadReport(corrupt=True)
         check = validate_mission(items, self.capacity)
         if not check.ok:
-            log.warning("%s: stored mission discarded: %s", self.path, check.reason)
+            log.warning(
+                "%s: stored mission discarded: %s", self.flash.describe(self.name), check.reason
+            )
             return MissionLoadReport(rejected=check.reason)
         return MissionLoadReport(items=items)
 
     def save(self, items: Sequence[MissionItem]) -> None:
-        atomic_write_json(
-            self.path,
-            {
-                "format": MISSION_FORMAT,
-                "version": FORMAT_VERSION,
-                "items": [item.to_dict() for item in items],
-            },
-        )
+        document = {
+            "format": MISSION_FORMAT,
+            "version": FORMAT_VERSION,
+            "items": [item.to_dict() for item in items],
+        }
+        self.flash.write(self.name, encode_document(document))

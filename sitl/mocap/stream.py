@@ -23,9 +23,8 @@ import logging
 import math
 import socket
 from collections import Counter, deque
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Protocol
 
 import numpy as np
 
@@ -33,14 +32,10 @@ from sitl.mocap.vicon import (
     DEFAULT_MAX_DATAGRAM_BYTES,
     DEFAULT_PORT,
     BodyPose,
-    ViconCamera,
     ViconConfig,
     ViconEmulator,
-    default_cameras,
     encode_frame_datagrams,
 )
-from sitl.scenario import ViconSpec
-from sitl.world.dynamics import V_THETA, V_X, V_Y
 
 log = logging.getLogger(__name__)
 
@@ -213,51 +208,6 @@ class ViconStreamer:
             self.sock.close()
 
 
-def vicon_config(spec: ViconSpec) -> ViconConfig:
-    """The emulator's configuration from a scenario's ``[vicon]`` section."""
-    cameras = tuple(
-        ViconCamera(
-            c.name,
-            (c.x_m, c.y_m, c.z_m),
-            (c.look_at_x_m, c.look_at_y_m, c.look_at_z_m),
-            fov_deg=c.fov_deg,
-        )
-        for c in spec.cameras
-    ) or default_cameras(spec.hall_x_m, spec.hall_y_m, spec.camera_height_m)
-    return ViconConfig(
-        rate_hz=spec.rate_hz,
-        pos_noise_std_m=spec.position_noise_std_m,
-        latency_min_s=spec.latency_min_s,
-        latency_max_s=spec.latency_max_s,
-        dropout_start_prob=spec.dropout_start_prob,
-        dropout_max_frames=spec.dropout_max_frames,
-        cameras=cameras,
-    )
-
-
 def truth_pose(x_m: float, y_m: float, z_m: float, heading_rad: float) -> BodyPose:
     """A level body at (x, y, z) heading ``heading_rad`` (CCW from east): Euler XYZ (0, 0, h)."""
     return (x_m, y_m, z_m), (0.0, 0.0, heading_rad)
-
-
-class _Vehicle(Protocol):
-    sysid: int
-    body: np.ndarray
-    z_m: float
-
-
-class _Unit(Protocol):
-    vehicle: _Vehicle
-
-
-def fleet_poses(units: Iterable[_Unit], name_format: str = "fc{sysid}") -> dict[str, BodyPose]:
-    """True poses of the SITL's vehicles (``fleet.units``), named ``fc1``.. by system id."""
-    return {
-        name_format.format(sysid=u.vehicle.sysid): truth_pose(
-            float(u.vehicle.body[V_X]),
-            float(u.vehicle.body[V_Y]),
-            float(u.vehicle.z_m),
-            float(u.vehicle.body[V_THETA]),
-        )
-        for u in units
-    }

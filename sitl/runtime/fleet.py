@@ -16,6 +16,8 @@ import numpy as np
 
 from firmware_model.estimator import EstimatorConfig, OnboardEstimator
 from firmware_model.fc.endpoint import FlightControllerEndpoint
+from firmware_model.fc.flight import FormationFlight
+from firmware_model.fc.navigation import Navigation
 from firmware_model.formation import FormationGuidance
 from firmware_model.geometry import (
     PATH_A,
@@ -27,6 +29,7 @@ from firmware_model.geometry import (
     make_path,
     wrap_arc,
 )
+from firmware_model.modes import Behaviour
 from firmware_model.slots import (
     B_SIZE,
     B_VALID,
@@ -36,23 +39,29 @@ from firmware_model.slots import (
     param_vector,
 )
 from firmware_model.trigger import predict
+from sitl.runtime.flash_files import FileFlash
 from sitl.scenario import Scenario
 from sitl.world.dynamics import V_X, V_Y, limit_vector, wind_vector
 from sitl.world.fleet_physics import FleetPhysics
-from sitl.world.navigation import Navigation
+from sitl.world.navigation import InternalVision, attach_sensors
 from sitl.world.sensors import SensorConfig, sensor_config_vector
 from sitl.world.truth_kernel import follower_truth_sample
-from sitl.world.vehicle import SimulatedVehicle
+from sitl.world.vehicle import VehicleBody
 
 GROUP = 5
 
 
 @dataclass
 class FleetUnit:
-    """One vehicle and the FC endpoint driving it."""
+    """One vehicle: its body in the world, its FC's flight software and MAVLink endpoint."""
 
-    vehicle: SimulatedVehicle
+    body: VehicleBody
+    flight: FormationFlight
     endpoint: FlightControllerEndpoint
+
+    @property
+    def sysid(self) -> int:
+        return self.flight.sysid
 
 
 @dataclass
@@ -114,7 +123,7 @@ class Fleet:
     def advance(self, now_s: float, dt_s: float) -> None:
         self.physics.step(now_s, dt_s)
         for unit in self.units:
-            unit.vehicle.after_physics(now_s)
+            unit.flight.step(now_s)
         if self.measure_truth and now_s + 1e-9 >= self._next_metrics_s:
             self._next_metrics_s = now_s + 0.01
             self.sample_truth(now_s)
@@ -128,10 +137,12 @@ class Fleet:
         true position and the true positions of its leader and neighbours.
         """
         for group_start in range(0, len(self.units), GROUP):
-            group = [u.vehicle for u in self.units[group_start : group_start + GROUP]]
-            if any(v.phase.name != "formation" for v in group):
+            units = self.units[group_start : group_start + GROUP]
+            group = [u.flight for u in units]
+            if any(v.phase is not Behaviour.FORMATION for v in group):
                 continue
             first_sysid = group[0].sysid
+            bodies = [u.body.state for u in units]
             slots = np.array([v.guidance.params[P_SLOT] for v in group])
             arcs_on: dict[bytes, np.ndarray] = {}  # path -> every member's true arc on it
             for k, v in enumerate(group[1:], start=1):
@@ -143,13 +154,11 @@ class Fleet:
                 key = path.tobytes()
                 arcs = arcs_on.get(key)
                 if arcs is None:
-                    arcs = np.array(
-                        [arc_coordinate(path, u.body[V_X], u.body[V_Y])[0] for u in group]
-                    )
+                    arcs = np.array([arc_coordinate(path, b[V_X], b[V_Y])[0] for b in bodies])
                     arcs_on[key] = arcs
                 rows, members, weights = self._neighbour_layout(g, first_sysid)
                 d, e_h, own_error, held = follower_truth_sample(
-                    path, arcs, k, v.body[V_X], v.body[V_Y], now_s, g.params, g.leader_weight,
+                    path, arcs, k, bodies[k][V_X], bodies[k][V_Y], now_s, g.params, g.leader_weight,
                     g.own, g.neighbour_broadcasts, g.neighbour_predictors, rows, members,
                     weights, slots,
                 )  # fmt: skip
@@ -185,12 +194,12 @@ class Fleet:
         del now_s  # the estimates are at the last IMU sample, the truth at this tick
         errors = self.physics.estimate_errors_m()
         for unit in self.units:
-            v = unit.vehicle
-            if v.phase.name == "formation":
+            v = unit.flight
+            if v.phase is Behaviour.FORMATION:
                 acc = self.estimates.get(v.sysid)
                 if acc is None:
                     acc = self.estimates[v.sysid] = EstimateAccumulator()
-                acc.add(errors[v.index])
+                acc.add(errors[unit.body.index])
 
     def estimate_metrics(self) -> list[dict]:
         """Per FC: RMS and max of its position-estimate error while in formation."""
@@ -201,10 +210,10 @@ class Fleet:
 
     def listeners(self) -> list[list[int]]:
         """For each vehicle, the indices of the vehicles that listen to its broadcasts."""
-        index_of = {u.vehicle.sysid: k for k, u in enumerate(self.units)}
+        index_of = {u.sysid: k for k, u in enumerate(self.units)}
         heard_by: list[list[int]] = [[] for _ in self.units]
         for k, unit in enumerate(self.units):
-            g = unit.vehicle.guidance
+            g = unit.flight.guidance
             sources = list(g.neighbours)
             if g.leader is not None:
                 sources.append(g.leader_sysid)
@@ -215,7 +224,7 @@ class Fleet:
     def truth_metrics(self) -> list[dict]:
         rows = []
         for unit in self.units:
-            v = unit.vehicle
+            v = unit.flight
             acc = self.truth.get(v.sysid)
             if v.guidance.is_leader and acc is None:
                 continue
@@ -291,6 +300,7 @@ def build_fleet(
     if n_followers != GROUP - 1:
         raise ValueError(f"the SITL flies groups of one leader and {GROUP - 1} followers")
     topology = scenario.topology.build(n_followers)
+    flash = FileFlash(flash_dir)
     limits, wind = _world_arrays(scenario)
     spec = scenario.path
     truth_path = make_path(
@@ -336,13 +346,15 @@ def build_fleet(
             )
             start, heading = (spec_f.x_m, spec_f.y_m), spec_f.heading_rad
         child = np.random.default_rng(rng.integers(2**63))
-        nav = Navigation(child, internal_vision=internal_vision)
         physics.wind_index[index] = max(role - 1, 0)
-        nav.attach(physics, index)
-        vehicle = SimulatedVehicle(sysid, physics, index, guidance, nav, start, heading)
+        estimator = OnboardEstimator(EstimatorConfig())
+        attach_sensors(physics, index, estimator, child)
+        body = VehicleBody(physics, index, start, heading)
+        vision = InternalVision(body, child) if internal_vision else None
+        flight = FormationFlight(sysid, guidance, Navigation(estimator, vision), body)
         defaults = guidance.param_values()
-        endpoint = FlightControllerEndpoint(sysid, vehicle, flash_dir, param_defaults=defaults)
-        units.append(FleetUnit(vehicle, endpoint))
+        endpoint = FlightControllerEndpoint(sysid, flight, flash, param_defaults=defaults)
+        units.append(FleetUnit(body, flight, endpoint))
     return Fleet(scenario, physics, units, truth_path, scenario.metrics_after_s)
 
 
@@ -351,11 +363,11 @@ def warm_up_compiled_code(scenario: Scenario) -> None:
     with tempfile.TemporaryDirectory() as flash:
         fleet = build_fleet(scenario, GROUP, Path(flash), np.random.default_rng(0))
         for unit in fleet.units:
-            vehicle = unit.vehicle
-            vehicle.guidance.set_path(fleet.truth_path)
-            est = vehicle.nav.estimate(0.0)
-            vehicle.guidance.start(0.0, est.x_m, est.y_m)
-            vehicle.phase.name = "formation"
+            flight = unit.flight
+            flight.guidance.set_path(fleet.truth_path)
+            est = flight.navigation.estimate(0.0)
+            flight.guidance.start(0.0, est.x_m, est.y_m)
+            flight.phase = Behaviour.FORMATION
         fleet.metrics_after_s = 0.0  # the truth metrics' kernels too
         for k in range(1, 9):
             fleet.advance(k * 0.005, 0.005)

@@ -41,11 +41,12 @@ import numpy as np
 from firmware_model import modes
 from firmware_model.mavlink import dialect
 from sitl.links.medium import BridgeReporter, Delivery, DeliveryKind, WifiMedium
-from sitl.mocap.stream import ViconStreamer, fleet_poses, vicon_config
+from sitl.mocap.stream import ViconStreamer
 from sitl.runtime.clock import SimClock
 from sitl.runtime.control import SitlControl
 from sitl.runtime.fleet import Fleet, build_fleet, warm_up_compiled_code
 from sitl.runtime.udp import UdpLink
+from sitl.runtime.vicon_feed import fleet_poses, vicon_config
 from sitl.scenario import LinksSpec, Scenario
 
 log = logging.getLogger(__name__)
@@ -195,7 +196,7 @@ class Sitl:
                 self.fleet, truth={}, estimates={}, _formation_start={}, metrics_after_s=0.0
             )
             self._windows.append((self._from_fleet, {}))
-        self._followers = sum(1 for u in self.fleet.units if not u.vehicle.guidance.is_leader)
+        self._followers = sum(1 for u in self.fleet.units if not u.flight.guidance.is_leader)
         self.selector = selectors.DefaultSelector()
         self.links: list[tuple[UdpLink, UdpLink]] = []
         self.vicon: ViconStreamer | None = None

@@ -4,8 +4,8 @@ Per tick and vehicle: the body moves (unicycle in formation, position hold other
 altitude follows its vertical mode, the IMU and optical flow sample the truth
 (``sitl.world.sensors.sensor_step``) and the FC's estimator predicts with the IMU and fuses the
 flow (``firmware_model.estimator`` kernels). The state of every vehicle lives in stacked
-arrays; each ``SimulatedVehicle`` and ``OnboardEstimator`` works on its row (a view), so
-the per-vehicle Python code and this kernel see the same numbers. The same functions run
+arrays; each ``VehicleBody`` and ``OnboardEstimator`` works on its row (a view), so the
+per-vehicle Python code and this kernel see the same numbers. The same functions run
 one vehicle at a time in the unit tests of sensors and estimator.
 """
 
@@ -22,6 +22,7 @@ from firmware_model.estimator import (
     flow_step_kernel,
     imu_step_kernel,
 )
+from firmware_model.fc.hardware import VerticalMode
 from sitl.world.dynamics import (
     V_GUST_X,
     V_GUST_Y,
@@ -50,10 +51,11 @@ from sitl.world.sensors import (
     sensor_step,
 )
 
-VM_STILL = 0  # on the ground or holding the current altitude
-VM_CLIMB = 1  # up at the rate to the target
-VM_LAND = 2  # down at the rate to the floor
-VM_HOVER = 3  # settle on the target altitude (formation, hold)
+# the FC's vertical modes (firmware_model.fc.hardware.VerticalMode), as the kernel's codes
+VM_STILL = int(VerticalMode.STILL)
+VM_CLIMB = int(VerticalMode.CLIMB)
+VM_LAND = int(VerticalMode.LAND)
+VM_HOVER = int(VerticalMode.HOVER)
 
 FLOW_NONE = -1  # no flow sample this tick
 FLOW_INADMISSIBLE = -2  # invalid or below the minimum quality: not offered to the filter
