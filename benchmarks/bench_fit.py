@@ -18,16 +18,15 @@ from dataclasses import replace
 
 import numpy as np
 
+from firmware_model.ellipse import Ellipse, wrap_half_pi
 from gcs.ellipse_fit import (
-    EllipseParams,
     FitConfig,
     fit_ellipse,
     fit_ellipse_direct,
     refine_geometric,
-    wrap_half_pi,
 )
 
-TRUE = EllipseParams(0.4, -0.3, 3.0, 2.0, math.radians(25.0), cz_m=1.0)
+TRUE = Ellipse(0.4, -0.3, 3.0, 2.0, math.radians(25.0), center_z_m=1.0)
 RATE_HZ = 120.0
 SPEED_MPS = 0.5
 
@@ -65,9 +64,13 @@ def median_time_ms(fn: Callable[[], object], repeats: int) -> float:
 
 
 def timing_table(repeats: int) -> None:
-    prior = replace(TRUE, cx_m=0.1, cy_m=0.0)
-    h = ((TRUE.a_m - TRUE.b_m) / (TRUE.a_m + TRUE.b_m)) ** 2
-    perimeter_m = math.pi * (TRUE.a_m + TRUE.b_m) * (1 + 3 * h / (10 + math.sqrt(4 - 3 * h)))
+    prior = replace(TRUE, center_x_m=0.1, center_y_m=0.0)
+    h = ((TRUE.semi_major_m - TRUE.semi_minor_m) / (TRUE.semi_major_m + TRUE.semi_minor_m)) ** 2
+    perimeter_m = (
+        math.pi
+        * (TRUE.semi_major_m + TRUE.semi_minor_m)
+        * (1 + 3 * h / (10 + math.sqrt(4 - 3 * h)))
+    )
     print("window  points  arc deg | direct HF  HF+geometric  centre-only  pipeline  (ms)")
     for window_s in (2.0, 5.0, 10.0, 35.0):
         for stride in (1, 4):
@@ -91,10 +94,20 @@ def timing_table(repeats: int) -> None:
 
 def accuracy_table(seeds: int, sigma_m: float) -> None:
     good_prior = replace(
-        TRUE, cx_m=0.1, cy_m=0.0, a_m=3.0003, b_m=1.9997, phi_rad=TRUE.phi_rad + math.radians(0.01)
+        TRUE,
+        center_x_m=0.1,
+        center_y_m=0.0,
+        semi_major_m=3.0003,
+        semi_minor_m=1.9997,
+        rotation_rad=TRUE.rotation_rad + math.radians(0.01),
     )
     mission_1cm = replace(
-        TRUE, cx_m=0.1, cy_m=0.0, a_m=3.01, b_m=1.99, phi_rad=TRUE.phi_rad + math.radians(0.3)
+        TRUE,
+        center_x_m=0.1,
+        center_y_m=0.0,
+        semi_major_m=3.01,
+        semi_minor_m=1.99,
+        rotation_rad=TRUE.rotation_rad + math.radians(0.3),
     )
     forced_rule = FitConfig(full_fit_coverage_rad=math.radians(361.0))
     methods = {
@@ -123,11 +136,15 @@ def accuracy_table(seeds: int, sigma_m: float) -> None:
                 )
                 errs.append(
                     [
-                        math.hypot(f.cx - TRUE.cx_m, f.cy - TRUE.cy_m) * 1e3,
-                        abs(f.a - TRUE.a_m) * 1e3,
-                        abs(f.b - TRUE.b_m) * 1e3,
-                        math.degrees(abs(wrap_half_pi(f.phi - TRUE.phi_rad))),
-                        (f.a - TRUE.a_m) * 1e3,
+                        math.hypot(
+                            f.ellipse.center_x_m - TRUE.center_x_m,
+                            f.ellipse.center_y_m - TRUE.center_y_m,
+                        )
+                        * 1e3,
+                        abs(f.ellipse.semi_major_m - TRUE.semi_major_m) * 1e3,
+                        abs(f.ellipse.semi_minor_m - TRUE.semi_minor_m) * 1e3,
+                        math.degrees(abs(wrap_half_pi(f.ellipse.rotation_rad - TRUE.rotation_rad))),
+                        (f.ellipse.semi_major_m - TRUE.semi_major_m) * 1e3,
                     ]
                     if f.valid
                     else [math.nan] * 5
@@ -169,10 +186,13 @@ def tracker_lap(seeds: int) -> None:
         f = fitter.fit(xy.shape[0] / RATE_HZ)
         errs.append(
             [
-                math.hypot(f.cx - TRUE.cx_m, f.cy - TRUE.cy_m) * 1e3,
-                abs(f.a - TRUE.a_m) * 1e3,
-                abs(f.b - TRUE.b_m) * 1e3,
-                math.degrees(abs(wrap_half_pi(f.phi - TRUE.phi_rad))),
+                math.hypot(
+                    f.ellipse.center_x_m - TRUE.center_x_m, f.ellipse.center_y_m - TRUE.center_y_m
+                )
+                * 1e3,
+                abs(f.ellipse.semi_major_m - TRUE.semi_major_m) * 1e3,
+                abs(f.ellipse.semi_minor_m - TRUE.semi_minor_m) * 1e3,
+                math.degrees(abs(wrap_half_pi(f.ellipse.rotation_rad - TRUE.rotation_rad))),
             ]
         )
     e = np.array(errs)

@@ -168,6 +168,7 @@ def bench_latency(args) -> dict:
     from browser_harness import chromium_page
     from sitl_harness import free_port_block, running_sitl
 
+    from firmware_model.ellipse import Ellipse
     from gcs.app import GcsConfig, GroundStation
     from gcs.operator import FormationMission
     from gcs.web.scene import SceneConfig, lab_cameras
@@ -197,7 +198,7 @@ def bench_latency(args) -> dict:
                 if all(s is not None and s.mode_name != "BOOT" for s in states):
                     break
                 time.sleep(0.1)
-            op.call(lambda o: o.upload_mission(FormationMission(0, 0, 3, 2, 0, 1.5, 0.5)), 60)
+            op.call(lambda o: o.upload_mission(FormationMission(Ellipse(0, 0, 3, 2), 1.5, 0.5)), 60)
             op.call(lambda o: o.arm("all"), 30)
             op.call(lambda o: o.start_formation("all"), 30)
             with chromium_page() as (page, _console):

@@ -24,7 +24,7 @@ import tempfile
 import threading
 import time
 from contextlib import ExitStack
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from formation_cli.arg_types import DURATION_S, PORT_OR_OFF, SEED, SPEED
@@ -178,11 +178,7 @@ def formation_mission(scenario):
     lanes = {k + 2: f.lane_m for k, f in enumerate(scenario.followers)}
     slots = {k + 2: f.slot_m for k, f in enumerate(scenario.followers)}
     return FormationMission(
-        center_x_m=p.center_x_m,
-        center_y_m=p.center_y_m,
-        semi_major_m=p.semi_major_m,
-        semi_minor_m=p.semi_minor_m,
-        rotation_rad=p.rotation_rad,
+        ellipse=p.ellipse,
         altitude_m=1.5,
         speed_mps=float(scenario.control.get("FORM_U0", 0.0)),
         lanes_m={1: 0.0, **lanes},
@@ -206,9 +202,9 @@ def scene_config(scenario, lab_scale: bool):
         )
         return SceneConfig(v.hall_x_m, v.hall_y_m, v.camera_height_m, cams, slots, listeners,
                            scenario.path.direction)  # fmt: skip
-    p = scenario.path
-    size = 2.6 * max(p.semi_major_m, p.semi_minor_m) + 2.0 * max(
-        abs(p.center_x_m), abs(p.center_y_m)
+    e = scenario.path.ellipse
+    size = 2.6 * max(e.semi_major_m, e.semi_minor_m) + 2.0 * max(
+        abs(e.center_x_m), abs(e.center_y_m)
     )
     return SceneConfig(
         hall_x_m=size,
@@ -217,7 +213,7 @@ def scene_config(scenario, lab_scale: bool):
         cameras=(),
         slots=slots,
         listeners=listeners,
-        direction=p.direction,
+        direction=scenario.path.direction,
         vehicle_scale=size / 12.0,
     )
 
@@ -361,12 +357,13 @@ def run_replay(args: argparse.Namespace) -> int:
 
 
 def run_live(args: argparse.Namespace) -> int:
-    from gcs.app import GcsConfig, GroundStation, MissionEllipse
+    from gcs.app import GcsConfig, GroundStation
     from gcs.operator import OperatorThread
     from sitl.scenario import load_scenario
 
     scenario = load_scenario(args.scenario, list(args.overrides))
-    lab_scale = max(scenario.path.semi_major_m, scenario.path.semi_minor_m) < 5.0
+    e = scenario.path.ellipse
+    lab_scale = max(e.semi_major_m, e.semi_minor_m) < 5.0
     links = args.links or ("esp32" if lab_scale else None)
     n = 1 + len(scenario.followers)
     ports = DemoPorts.free(n)
@@ -405,10 +402,7 @@ def run_live(args: argparse.Namespace) -> int:
         sitl.wait_ready()
         print(sitl.lines[-1], flush=True)
 
-        p = scenario.path
-        mission = MissionEllipse(
-            p.center_x_m, p.center_y_m, 1.5, p.semi_major_m, p.semi_minor_m, p.rotation_rad
-        )
+        mission = replace(scenario.path.ellipse, center_z_m=1.5)
         gcs_config = GcsConfig(
             port=ports.gcs,
             vicon_port=ports.vicon,
@@ -434,10 +428,10 @@ def run_live(args: argparse.Namespace) -> int:
                 vehicles=tuple(range(1, n + 1)),
                 sitl_control_port=ports.control,
                 mission_defaults={
-                    "center_x_m": p.center_x_m,
-                    "center_y_m": p.center_y_m,
-                    "semi_major_m": p.semi_major_m,
-                    "semi_minor_m": p.semi_minor_m,
+                    "center_x_m": e.center_x_m,
+                    "center_y_m": e.center_y_m,
+                    "semi_major_m": e.semi_major_m,
+                    "semi_minor_m": e.semi_minor_m,
                     "speed_mps": float(scenario.control.get("FORM_U0", 0.5)),
                 },
             )

@@ -24,8 +24,9 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from firmware_model.ellipse import Ellipse
 from firmware_model.mavlink import dialect
-from gcs.ellipse_fit import EllipseParams, SlidingEllipseFitter, SlidingFitterConfig
+from gcs.ellipse_fit import SlidingEllipseFitter, SlidingFitterConfig
 from gcs.mavlink_link import Address, MavlinkLink
 from gcs.operator.tlog import TlogWriter
 from gcs.scheduler import ClockSource, Periodic, TimeBase
@@ -47,37 +48,23 @@ MAX_FIT_DELAY_S = 1.0
 """GCS time a requested fit may wait for idle sockets before it runs anyway."""
 
 
-@dataclass(frozen=True)
-class MissionEllipse:
-    """The mission's ellipse, published (FROM_MISSION) until a good fit exists."""
+LAB_MISSION = Ellipse(0.0, 0.0, 3.0, 2.0, 0.0, center_z_m=1.5)
+"""The mission ellipse by default: the lab's 3 m x 2 m ellipse, 1.5 m up (the FC's default
+take-off altitude)."""
 
-    center_x_m: float = 0.0
-    center_y_m: float = 0.0
-    center_z_m: float = 1.5
-    """Flight altitude (the FC's default take-off altitude)."""
-    semi_major_m: float = 3.0
-    semi_minor_m: float = 2.0
-    rotation_rad: float = 0.0
 
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"mission.{f.name} must be a finite number, got {value!r}")
-        for name in ("semi_major_m", "semi_minor_m"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"mission.{name} must be > 0, got {getattr(self, name)}")
-
-    def params(self) -> EllipseParams:
-        """As fitter parameters (normalised: a >= b)."""
-        return EllipseParams(
-            self.center_x_m,
-            self.center_y_m,
-            self.semi_major_m,
-            self.semi_minor_m,
-            self.rotation_rad,
-            self.center_z_m,
-        ).normalised()
+def mission_ellipse(table: Mapping[str, Any]) -> Ellipse:
+    """The mission ellipse of a ``[mission]`` table (or ``--mission``): its keys on top of
+    :data:`LAB_MISSION`, checked against the FC's envelope (ValueError naming the key)."""
+    known = [f.name for f in fields(Ellipse)]
+    for key in table:
+        if key not in known:
+            raise ValueError(f"mission.{key}: unknown key (known: {known})")
+    values = {**LAB_MISSION.to_dict(), **table}
+    try:
+        return Ellipse.checked(**values)
+    except ValueError as exc:
+        raise ValueError(f"mission.{exc}") from None
 
 
 def _check_port(name: str, value: object) -> None:
@@ -112,7 +99,8 @@ class GcsConfig:
     pose_rate_hz: float = 40.0
     """VISION_POSITION_ESTIMATE rate per vehicle (30-50 Hz per PX4's guidance); 0 = off."""
     heartbeat_rate_hz: float = 1.0
-    mission: MissionEllipse | None = field(default_factory=MissionEllipse)
+    mission: Ellipse | None = LAB_MISSION
+    """Published (FROM_MISSION) until a good fit exists; inside the FC's envelope."""
     mocap_rate_hz: float = 120.0
     mocap_timeout_wall_s: float = 0.5
     """Wall time without a Vicon frame after which the GCS clock falls back to the wall."""
@@ -143,6 +131,10 @@ class GcsConfig:
 
     def __post_init__(self) -> None:
         _check_port("port", self.port)
+        if self.mission is not None:
+            if not isinstance(self.mission, Ellipse):
+                raise ValueError(f"mission must be an Ellipse or None, got {self.mission!r}")
+            object.__setattr__(self, "mission", mission_ellipse(self.mission.to_dict()))
         _check_port("vicon_port", self.vicon_port)
         if self.port == self.vicon_port:
             raise ValueError(f"port and vicon_port are both {self.port}")
@@ -203,11 +195,7 @@ class GcsConfig:
                     continue
                 if not isinstance(value, Mapping):
                     raise ValueError("mission must be a table (or false)")
-                known = {f.name for f in fields(MissionEllipse)}
-                for k in value:
-                    if k not in known:
-                        raise ValueError(f"mission.{k}: unknown key (known: {sorted(known)})")
-                kwargs["mission"] = MissionEllipse(**value)
+                kwargs["mission"] = mission_ellipse(value)
             elif key == "fit_leader_modes":
                 kwargs[key] = None if value in ("any", None) else tuple(int(v) for v in value)
             elif key == "targets":
@@ -245,7 +233,7 @@ class GroundStation:
             expected=[(s, cfg.target_compid) for s in cfg.configured_sysids],
             max_other_vehicles=cfg.max_other_vehicles,
         )
-        mission = cfg.mission.params() if cfg.mission is not None else None
+        mission = cfg.mission.normalised() if cfg.mission is not None else None
         self.fitter = SlidingEllipseFitter(cfg.fitter, mission)
         self.uplink = EllipseUplink(
             self.fitter,
@@ -516,7 +504,7 @@ class GroundStation:
                 "targets": list(self.config.target_sysids),
                 "ellipse_rate_hz": self.config.ellipse_rate_hz,
                 "pose_rate_hz": self.config.pose_rate_hz,
-                "mission": None if self.config.mission is None else vars(self.config.mission),
+                "mission": None if self.config.mission is None else self.config.mission.to_dict(),
             },
             "clock": {
                 "source": self.timebase.source(wall).value,

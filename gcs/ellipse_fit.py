@@ -41,47 +41,11 @@ from typing import NamedTuple
 import numpy as np
 from scipy.optimize import least_squares
 
+from firmware_model.ellipse import Ellipse
+
 log = logging.getLogger(__name__)
 
 TWO_PI = 2.0 * math.pi
-
-
-def wrap_half_pi(angle_rad: float) -> float:
-    """Wrap an axis angle (period pi) to (-pi/2, pi/2]."""
-    if -math.pi / 2.0 < angle_rad <= math.pi / 2.0:
-        return angle_rad
-    return math.pi / 2.0 - (math.pi / 2.0 - angle_rad) % math.pi
-
-
-@dataclass(frozen=True)
-class EllipseParams:
-    """Ellipse in the world (Vicon) frame: centre, semi-axes a >= b, major-axis angle."""
-
-    cx_m: float
-    cy_m: float
-    a_m: float
-    b_m: float
-    phi_rad: float
-    cz_m: float = 0.0
-    """Path altitude (mean z of the fitted points); not part of the 2-D fit."""
-
-    def normalised(self) -> EllipseParams:
-        """Same ellipse with a >= b and phi in (-pi/2, pi/2]."""
-        a, b, phi = abs(self.a_m), abs(self.b_m), self.phi_rad
-        if b > a:
-            a, b, phi = b, a, phi + math.pi / 2.0
-        return replace(self, a_m=a, b_m=b, phi_rad=wrap_half_pi(phi))
-
-    def points(self, theta_rad: np.ndarray) -> np.ndarray:
-        """Points (N, 2) at eccentric anomalies ``theta_rad``."""
-        c, s = math.cos(self.phi_rad), math.sin(self.phi_rad)
-        u = self.a_m * np.cos(theta_rad)
-        v = self.b_m * np.sin(theta_rad)
-        return np.column_stack([self.cx_m + c * u - s * v, self.cy_m + s * u + c * v])
-
-    def as_array(self) -> np.ndarray:
-        """(cx, cy, a, b, phi)."""
-        return np.array([self.cx_m, self.cy_m, self.a_m, self.b_m, self.phi_rad])
 
 
 class EllipseFitError(ValueError):
@@ -97,7 +61,7 @@ class EllipseFitError(ValueError):
 # --------------------------------------------------------------------------------------------
 
 
-def conic_to_ellipse(coeffs: np.ndarray) -> EllipseParams:
+def conic_to_ellipse(coeffs: np.ndarray) -> Ellipse:
     """Conic A x^2 + B xy + C y^2 + D x + E y + F = 0 -> ellipse parameters."""
     A, B, C, D, E, F = (float(v) for v in coeffs)
     if A + C < 0:
@@ -114,10 +78,10 @@ def conic_to_ellipse(coeffs: np.ndarray) -> EllipseParams:
     a = math.sqrt(-f0 / lam[0])
     b = math.sqrt(-f0 / lam[1])
     phi = math.atan2(vec[1, 0], vec[0, 0])
-    return EllipseParams(x0, y0, a, b, phi).normalised()
+    return Ellipse(x0, y0, a, b, phi).normalised()
 
 
-def fit_ellipse_direct(x_m: np.ndarray, y_m: np.ndarray) -> EllipseParams:
+def fit_ellipse_direct(x_m: np.ndarray, y_m: np.ndarray) -> Ellipse:
     """Halir-Flusser (1998) direct least-squares ellipse fit on centred, scaled data.
 
     Raises :class:`EllipseFitError` when the points admit no ellipse.
@@ -162,8 +126,12 @@ def fit_ellipse_direct(x_m: np.ndarray, y_m: np.ndarray) -> EllipseParams:
             best, best_cost = coeffs, cost
     assert best is not None
     e = conic_to_ellipse(best)
-    return EllipseParams(
-        mx + scale * e.cx_m, my + scale * e.cy_m, scale * e.a_m, scale * e.b_m, e.phi_rad
+    return Ellipse(
+        mx + scale * e.center_x_m,
+        my + scale * e.center_y_m,
+        scale * e.semi_major_m,
+        scale * e.semi_minor_m,
+        e.rotation_rad,
     )
 
 
@@ -224,7 +192,7 @@ def _residuals_and_jac(
     return r, jac
 
 
-def orthogonal_distances(params: EllipseParams, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
+def orthogonal_distances(params: Ellipse, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
     """Signed orthogonal distance of each point to the ellipse (positive outside)."""
     r, _ = _residuals_and_jac(params.as_array(), np.asarray(x_m, float), np.asarray(y_m, float))
     return r
@@ -233,12 +201,12 @@ def orthogonal_distances(params: EllipseParams, x_m: np.ndarray, y_m: np.ndarray
 def refine_geometric(
     x_m: np.ndarray,
     y_m: np.ndarray,
-    init: EllipseParams,
+    init: Ellipse,
     *,
     fit_shape: bool = True,
     robust_scale_m: float | None = 0.01,
     max_nfev: int = 30,
-) -> EllipseParams:
+) -> Ellipse:
     """Geometric (orthogonal-distance) fit starting from ``init``.
 
     ``fit_shape=False`` fits only the centre and keeps ``init``'s axes and angle (the
@@ -287,17 +255,24 @@ def refine_geometric(
     if not np.all(np.isfinite(sol.x)):
         raise EllipseFitError("refine_failed", "geometric refinement diverged")
     p = full(sol.x)
-    return replace(init, cx_m=p[0], cy_m=p[1], a_m=p[2], b_m=p[3], phi_rad=p[4]).normalised()
+    return replace(
+        init,
+        center_x_m=p[0],
+        center_y_m=p[1],
+        semi_major_m=p[2],
+        semi_minor_m=p[3],
+        rotation_rad=p[4],
+    ).normalised()
 
 
-def arc_coverage_rad(params: EllipseParams, x_m: np.ndarray, y_m: np.ndarray) -> float:
+def arc_coverage_rad(params: Ellipse, x_m: np.ndarray, y_m: np.ndarray) -> float:
     """Angular span of the points in eccentric anomaly: 2 pi minus the largest gap."""
     x = np.asarray(x_m, dtype=float)
     y = np.asarray(y_m, dtype=float)
     if x.size < 2:
         return 0.0
     u, v = _to_body(params.as_array(), x, y)
-    t = np.sort(np.arctan2(v / params.b_m, u / params.a_m))
+    t = np.sort(np.arctan2(v / params.semi_minor_m, u / params.semi_major_m))
     gaps = np.diff(np.concatenate([t, [t[0] + TWO_PI]]))
     return float(TWO_PI - np.max(gaps))
 
@@ -392,51 +367,27 @@ class FitResult(NamedTuple):
     (last good fit or mission) or NaN if there is none; ``reason`` says why.
     """
 
-    cx: float
-    cy: float
-    a: float
-    b: float
-    phi: float
+    ellipse: Ellipse
+    """The fitted ellipse (its plane's height: the points' mean altitude)."""
     rms_residual_m: float
     arc_coverage_rad: float
     n_points: int
     valid: bool
     reason: str
-    cz: float = 0.0
     method: FitMethod = FitMethod.NONE
     n_outliers: int = 0
     t_s: float = math.nan
-
-    @property
-    def params(self) -> EllipseParams:
-        """The ellipse as :class:`EllipseParams`."""
-        return EllipseParams(self.cx, self.cy, self.a, self.b, self.phi, self.cz)
 
 
 def _failure(
     reason: str,
     n: int,
-    fallback: EllipseParams | None,
+    fallback: Ellipse | None,
     coverage: float = 0.0,
     t_s: float = math.nan,
 ) -> FitResult:
-    e = fallback if fallback is not None else EllipseParams(*(math.nan,) * 5, cz_m=math.nan)
-    return FitResult(
-        e.cx_m,
-        e.cy_m,
-        e.a_m,
-        e.b_m,
-        e.phi_rad,
-        math.nan,
-        coverage,
-        n,
-        False,
-        reason,
-        e.cz_m,
-        FitMethod.NONE,
-        0,
-        t_s,
-    )
+    e = fallback if fallback is not None else Ellipse(*(math.nan,) * 5, center_z_m=math.nan)
+    return FitResult(e, math.nan, coverage, n, False, reason, FitMethod.NONE, 0, t_s)
 
 
 def _robust_threshold(d: np.ndarray, cfg: FitConfig) -> float:
@@ -450,9 +401,9 @@ def fit_ellipse(
     z_m: np.ndarray | None = None,
     *,
     config: FitConfig | None = None,
-    shape_prior: EllipseParams | None = None,
+    shape_prior: Ellipse | None = None,
     prior_is_mission: bool = False,
-    fallback: EllipseParams | None = None,
+    fallback: Ellipse | None = None,
     t_s: float = math.nan,
 ) -> FitResult:
     """Fit one window of points (stateless pipeline, see module docstring).
@@ -497,14 +448,18 @@ def fit_ellipse(
         if not (cfg.short_arc_rule and shape_prior is not None):
             return _failure(exc.reason, n, fallback, t_s=t_s)
         est = None
-    est_valid = est is not None and cfg.min_axis_m <= est.b_m and est.a_m <= cfg.max_axis_m
+    est_valid = (
+        est is not None
+        and cfg.min_axis_m <= est.semi_minor_m
+        and est.semi_major_m <= cfg.max_axis_m
+    )
 
     method = FitMethod.ALGEBRAIC
     # Coverage around the direct fit, capped by the fit-independent turning of the track: a
     # short arc also fits a small wrong ellipse, around which it would look long.
     turning_cap = path_turning_rad(x, y) + cfg.turning_margin_rad
     coverage = min(arc_coverage_rad(est, x[keep], y[keep]), turning_cap) if est_valid else 0.0
-    result: EllipseParams | None = est if est_valid else None
+    result: Ellipse | None = est if est_valid else None
     if not cfg.short_arc_rule or (est_valid and coverage >= cfg.full_fit_coverage_rad):
         free_fit = True
     elif shape_prior is not None and not prior_is_mission:
@@ -535,7 +490,9 @@ def fit_ellipse(
             # Fixed shape: try the prior's centre and the direct fit's centre, keep the best.
             starts = [shape_prior]
             if est_valid:
-                starts.append(replace(shape_prior, cx_m=est.cx_m, cy_m=est.cy_m))
+                starts.append(
+                    replace(shape_prior, center_x_m=est.center_x_m, center_y_m=est.center_y_m)
+                )
             best_cost = math.inf
             for start in starts:
                 cand = refine_geometric(
@@ -566,29 +523,15 @@ def fit_ellipse(
     rms = float(np.sqrt(np.mean(d[inl] ** 2))) if inl.any() else math.inf
     if method is FitMethod.CENTRE_ONLY and coverage < cfg.min_coverage_rad:
         return _failure("short_arc", n, fallback, coverage, t_s)
-    if not (cfg.min_axis_m <= result.b_m and result.a_m <= cfg.max_axis_m):
+    if not (cfg.min_axis_m <= result.semi_minor_m and result.semi_major_m <= cfg.max_axis_m):
         return _failure("axes_out_of_bounds", n, fallback, coverage, t_s)
     if not rms <= cfg.max_rms_residual_m:
         return _failure("high_residual", n, fallback, coverage, t_s)
     values = result.as_array()
     if not np.all(np.isfinite(values)):
         return _failure("non_finite", n, fallback, coverage, t_s)
-    return FitResult(
-        result.cx_m,
-        result.cy_m,
-        result.a_m,
-        result.b_m,
-        result.phi_rad,
-        rms,
-        coverage,
-        n,
-        True,
-        "ok",
-        cz,
-        method,
-        int(n - inl.sum()),
-        t_s,
-    )
+    ellipse = replace(result, center_z_m=cz)
+    return FitResult(ellipse, rms, coverage, n, True, "ok", method, int(n - inl.sum()), t_s)
 
 
 # --------------------------------------------------------------------------------------------
@@ -607,7 +550,7 @@ class EllipseSource(str, enum.Enum):
 class CurrentEllipse(NamedTuple):
     """The ellipse to broadcast now."""
 
-    params: EllipseParams | None
+    ellipse: Ellipse | None
     source: EllipseSource
     fit_time_s: float | None
 
@@ -631,7 +574,7 @@ class SlidingEllipseFitter:
     """Sliding-window ellipse fitter over the leader's fused track (explicit times)."""
 
     def __init__(
-        self, config: SlidingFitterConfig | None = None, mission: EllipseParams | None = None
+        self, config: SlidingFitterConfig | None = None, mission: Ellipse | None = None
     ) -> None:
         self.config = config if config is not None else SlidingFitterConfig()
         self.mission = mission.normalised() if mission is not None else None
@@ -695,18 +638,19 @@ class SlidingEllipseFitter:
         t = self._buf[self._start : self._end, 0]
         self._start += int(np.searchsorted(t, now_s - self.config.window_s, side="left"))
 
-    def _shape_prior(self) -> tuple[EllipseParams | None, bool]:
+    def _shape_prior(self) -> tuple[Ellipse | None, bool]:
         """(prior, is_mission): shape of the last full fit with the latest centre, else the
         mission ellipse."""
         if self.last_full_fit is not None:
-            prior = self.last_full_fit.params
+            prior = self.last_full_fit.ellipse
             if self.last_good is not None:
-                prior = replace(prior, cx_m=self.last_good.cx, cy_m=self.last_good.cy)
+                good = self.last_good.ellipse
+                prior = replace(prior, center_x_m=good.center_x_m, center_y_m=good.center_y_m)
             return prior, False
         return self.mission, True
 
-    def _fallback(self) -> EllipseParams | None:
-        return self.current_ellipse().params
+    def _fallback(self) -> Ellipse | None:
+        return self.current_ellipse().ellipse
 
     def fit(self, now_s: float) -> FitResult:
         """Fit the window ending at ``now_s``; on failure keep the last good fit."""
@@ -755,7 +699,7 @@ class SlidingEllipseFitter:
     def current_ellipse(self) -> CurrentEllipse:
         """Last good fit, else the mission ellipse (``FROM_MISSION``), else nothing."""
         if self.last_good is not None:
-            return CurrentEllipse(self.last_good.params, EllipseSource.FITTED, self.last_good.t_s)
+            return CurrentEllipse(self.last_good.ellipse, EllipseSource.FITTED, self.last_good.t_s)
         if self.mission is not None:
             return CurrentEllipse(self.mission, EllipseSource.FROM_MISSION, None)
         return CurrentEllipse(None, EllipseSource.NONE, None)

@@ -32,7 +32,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 from firmware_model.mavlink import dialect
-from gcs.ellipse_fit import EllipseSource, FitMethod, SlidingEllipseFitter
+from gcs.ellipse_fit import EllipseSource, FitMethod, FitResult, SlidingEllipseFitter
 from gcs.metrics import RateMeter, SampleWindow
 from gcs.tracking import PoseTracker
 
@@ -139,10 +139,9 @@ class EllipseUplink:
         fitter = self.fitter
         cur = fitter.current_ellipse()
         if mission and fitter.mission is not None:
-            cur = cur._replace(params=fitter.mission, source=EllipseSource.FROM_MISSION)
-        if cur.source is EllipseSource.NONE or cur.params is None:
+            cur = cur._replace(ellipse=fitter.mission, source=EllipseSource.FROM_MISSION)
+        if cur.source is EllipseSource.NONE or cur.ellipse is None:
             return None
-        p = cur.params
         if cur.source is EllipseSource.FITTED and fitter.last_good is not None:
             good = fitter.last_good
             flags = FIT_VALID | (SHORT_ARC if good.method is FitMethod.CENTRE_ONLY else 0)
@@ -159,12 +158,7 @@ class EllipseUplink:
             flags |= MOCAP_STALE
         return {
             "time_usec": max(0, round(t_usec_s * 1e6)),
-            "center_x": p.cx_m,
-            "center_y": p.cy_m,
-            "center_z": p.cz_m,
-            "semi_major": p.a_m,
-            "semi_minor": p.b_m,
-            "rotation": p.phi_rad,
+            "ellipse": cur.ellipse,
             "fit_rms": rms,
             "arc_coverage": min(max(coverage, 0.0), 2.0 * math.pi),
             "n_points": min(int(n), 65535),
@@ -188,17 +182,11 @@ class EllipseUplink:
         mission_v = self.values(now_s, leader_seen_s, mission=True) if self.mission_to else v
         for sysid in self.targets:
             w = mission_v if sysid in self.mission_to and mission_v is not None else v
-            msg = dialect.MAVLink_formation_ellipse_message(
+            msg = w["ellipse"].message(
                 w["time_usec"],
                 self.seq,
                 sysid,
                 self.target_compid,
-                w["center_x"],
-                w["center_y"],
-                w["center_z"],
-                w["semi_major"],
-                w["semi_minor"],
-                w["rotation"],
                 w["fit_rms"],
                 w["arc_coverage"],
                 w["n_points"],
@@ -212,7 +200,7 @@ class EllipseUplink:
         st.flags[flag_names(v["flags"])] += 1
         if v["flags"] & FIT_VALID and st.first_fit_valid_s is None:
             st.first_fit_valid_s = now_s
-        self.last_sent = {"seq": self.seq, "gcs_time_s": now_s, **v}
+        self.last_sent = {"seq": self.seq, "gcs_time_s": now_s, **_wire_fields(v)}
         st.cycle_log.append((self.seq, now_s, wall_s))
         return sent
 
@@ -269,14 +257,30 @@ class EllipseUplink:
         }
 
 
-def _fit_dict(r) -> dict:
+def _wire_fields(values: dict) -> dict:
+    """A packet's values with its ellipse as the FORMATION_ELLIPSE fields (for the status)."""
+    e = values["ellipse"]
+    return {
+        "time_usec": values["time_usec"],
+        "center_x": e.center_x_m,
+        "center_y": e.center_y_m,
+        "center_z": e.center_z_m,
+        "semi_major": e.semi_major_m,
+        "semi_minor": e.semi_minor_m,
+        "rotation": e.rotation_rad,
+        **{k: values[k] for k in ("fit_rms", "arc_coverage", "n_points", "flags")},
+    }
+
+
+def _fit_dict(r: FitResult) -> dict:
+    e = r.ellipse
     return {
         "valid": r.valid,
         "reason": r.reason,
         "method": r.method.value,
-        "center_m": [r.cx, r.cy, r.cz],
-        "semi_axes_m": [r.a, r.b],
-        "rotation_rad": r.phi,
+        "center_m": [e.center_x_m, e.center_y_m, e.center_z_m],
+        "semi_axes_m": [e.semi_major_m, e.semi_minor_m],
+        "rotation_rad": e.rotation_rad,
         "rms_residual_m": r.rms_residual_m,
         "arc_coverage_rad": r.arc_coverage_rad,
         "n_points": r.n_points,

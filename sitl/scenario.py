@@ -27,8 +27,10 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
+import numpy as np
+
 from firmware_model import topology as topo
-from firmware_model.mission import MAX_SEMI_AXIS_M
+from firmware_model.ellipse import Ellipse
 from firmware_model.params import CONTROL_PARAM_BY_NAME, validate_values
 from sitl.links.link import LinkProfile, load_profile, override_profile
 
@@ -107,20 +109,47 @@ def check_ranges(spec: Any, prefix: str = "") -> None:
                     check_ranges(item, f"{key}.{n}.")
 
 
+ELLIPSE_KEYS = ("center_x_m", "center_y_m", "semi_major_m", "semi_minor_m", "rotation_rad")
+"""The ``[path]`` table's ellipse keys (its plane's height is the flight altitude's, not the
+scenario's)."""
+
+
 @dataclass(frozen=True)
 class PathSpec:
-    """The nominal ellipse (world frame: x east, y north)."""
+    """The nominal path: an ellipse (world frame: x east, y north) and its direction."""
 
-    center_x_m: float = bounded(-MAX_CENTER_M, MAX_CENTER_M, unit="m")
-    center_y_m: float = bounded(-MAX_CENTER_M, MAX_CENTER_M, unit="m")
-    semi_major_m: float = bounded(0.0, MAX_SEMI_AXIS_M, low_open=True, unit="m")
-    semi_minor_m: float = bounded(0.0, MAX_SEMI_AXIS_M, low_open=True, unit="m")
-    rotation_rad: float = bounded(-TAU, TAU, 0.0, unit="rad")
+    ellipse: Ellipse
     direction: int = -1  # -1 clockwise, +1 counter-clockwise
 
     def check(self) -> None:
         if self.direction not in (-1, 1):
             raise ScenarioError(f"path.direction: must be -1 or 1, got {self.direction}")
+
+    def to_path(self) -> np.ndarray:
+        """The control core's path array."""
+        return self.ellipse.to_path(self.direction)
+
+    @classmethod
+    def from_table(cls, data: Any, key: str = "path") -> PathSpec:
+        """From the flat ``[path]`` table (the ellipse's keys and ``direction``); the ellipse
+        is checked against its envelope (``firmware_model.ellipse.ENVELOPE``)."""
+        if not isinstance(data, dict):
+            raise ScenarioError(f"{key}: expected a table, got {data!r}")
+        for name in data:
+            if name not in (*ELLIPSE_KEYS, "direction"):
+                raise ScenarioError(f"{key}.{name}: unknown key")
+        values = {}
+        for name in ELLIPSE_KEYS:
+            if name in data:
+                values[name] = _convert(data[name], float, f"{key}.{name}")
+            elif name != "rotation_rad":
+                raise ScenarioError(f"{key}.{name}: missing")
+        try:
+            ellipse = Ellipse.checked(**values)
+        except ValueError as exc:
+            raise ScenarioError(f"{key}.{exc}") from None
+        direction = _convert(data.get("direction", -1), int, f"{key}.direction")
+        return cls(ellipse, direction)
 
 
 @dataclass(frozen=True)
@@ -525,8 +554,8 @@ def _build(cls: type, data: dict[str, Any], prefix: str = "") -> Any:
         value = data[f.name]
         if cls is Scenario and f.name == "topology" and isinstance(value, str):
             value = {"name": value}
-        if cls is Scenario and f.name == "links":
-            kwargs[f.name] = LinksSpec.from_table(value, key)
+        if cls is Scenario and f.name in ("links", "path"):
+            kwargs[f.name] = hints[f.name].from_table(value, key)
             continue
         kwargs[f.name] = _convert(value, hints[f.name], key)
     return cls(**kwargs)

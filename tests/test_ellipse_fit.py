@@ -17,8 +17,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from firmware_model.ellipse import Ellipse, wrap_half_pi
 from gcs.ellipse_fit import (
-    EllipseParams,
     EllipseSource,
     FitConfig,
     FitMethod,
@@ -31,12 +31,11 @@ from gcs.ellipse_fit import (
     fit_ellipse_direct,
     orthogonal_distances,
     refine_geometric,
-    wrap_half_pi,
 )
 from gcs.vicon_client import ViconReceiver
 from sitl.mocap.vicon import ViconConfig, ViconEmulator, encode_frame_datagrams
 
-TRUE = EllipseParams(0.4, -0.3, 3.0, 2.0, math.radians(25.0), cz_m=1.0)
+TRUE = Ellipse(0.4, -0.3, 3.0, 2.0, math.radians(25.0), center_z_m=1.0)
 RATE_HZ = 120.0
 SPEED_MPS = 0.5
 SIGMA_M = 0.0025
@@ -47,7 +46,12 @@ RULE = FitConfig(full_fit_coverage_rad=math.radians(361.0))  # centre-only below
 # Shape prior as good as a previous full-lap fit (measured there: ~0.15 mm, ~0.005 deg; here
 # 0.3 mm and 0.01 deg), centre deliberately 0.3 m off.
 PRIOR = replace(
-    TRUE, cx_m=0.1, cy_m=0.0, a_m=3.0003, b_m=1.9997, phi_rad=TRUE.phi_rad + math.radians(0.01)
+    TRUE,
+    center_x_m=0.1,
+    center_y_m=0.0,
+    semi_major_m=3.0003,
+    semi_minor_m=1.9997,
+    rotation_rad=TRUE.rotation_rad + math.radians(0.01),
 )
 
 
@@ -56,7 +60,7 @@ def lab_arc(
     rng: np.random.Generator,
     sigma_m: float = SIGMA_M,
     start_rad: float | None = None,
-    ellipse: EllipseParams = TRUE,
+    ellipse: Ellipse = TRUE,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Times and noisy (x, y, z) samples of the leader flying ``span_deg`` of the ellipse."""
     t0 = rng.uniform(0.0, 2.0 * math.pi) if start_rad is None else start_rad
@@ -65,18 +69,20 @@ def lab_arc(
     arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
     t = np.arange(int(arc[-1] / SPEED_MPS * RATE_HZ) + 1) / RATE_HZ
     xy = ellipse.points(np.interp(t * SPEED_MPS, arc, dense))
-    xyz = np.column_stack([xy, np.full(t.size, ellipse.cz_m)])
+    xyz = np.column_stack([xy, np.full(t.size, ellipse.center_z_m)])
     return t, xyz + rng.normal(0.0, sigma_m, xyz.shape)
 
 
-def errors(f: FitResult, truth: EllipseParams = TRUE) -> np.ndarray:
+def errors(f: FitResult, truth: Ellipse = TRUE) -> np.ndarray:
     """Centre error, |a| error, |b| error (m) and angle error (deg)."""
     return np.array(
         [
-            math.hypot(f.cx - truth.cx_m, f.cy - truth.cy_m),
-            abs(f.a - truth.a_m),
-            abs(f.b - truth.b_m),
-            math.degrees(abs(wrap_half_pi(f.phi - truth.phi_rad))),
+            math.hypot(
+                f.ellipse.center_x_m - truth.center_x_m, f.ellipse.center_y_m - truth.center_y_m
+            ),
+            abs(f.ellipse.semi_major_m - truth.semi_major_m),
+            abs(f.ellipse.semi_minor_m - truth.semi_minor_m),
+            math.degrees(abs(wrap_half_pi(f.ellipse.rotation_rad - truth.rotation_rad))),
         ]
     )
 
@@ -96,18 +102,26 @@ def monte_carlo(span_deg: float, config: FitConfig, seeds: range, **kw: float) -
 
 def test_conic_to_ellipse_known_conic() -> None:
     e = conic_to_ellipse(np.array([1 / 9, 0.0, 1 / 4, 0.0, 0.0, -1.0]))
-    assert (e.cx_m, e.cy_m, e.a_m, e.b_m, e.phi_rad) == pytest.approx((0, 0, 3, 2, 0), abs=1e-12)
+    assert (
+        e.center_x_m,
+        e.center_y_m,
+        e.semi_major_m,
+        e.semi_minor_m,
+        e.rotation_rad,
+    ) == pytest.approx((0, 0, 3, 2, 0), abs=1e-12)
     # Same conic scaled by -7 (sign and scale do not matter); major axis along y -> pi/2.
     e = conic_to_ellipse(-7 * np.array([1 / 4, 0.0, 1 / 9, 0.0, 0.0, -1.0]))
-    assert (e.a_m, e.b_m, e.phi_rad) == pytest.approx((3, 2, math.pi / 2), abs=1e-12)
+    assert (e.semi_major_m, e.semi_minor_m, e.rotation_rad) == pytest.approx(
+        (3, 2, math.pi / 2), abs=1e-12
+    )
     with pytest.raises(ValueError, match="not an ellipse"):
         conic_to_ellipse(np.array([1.0, 0.0, -1.0, 0.0, 0.0, -1.0]))  # hyperbola
 
 
 def test_normalised_convention() -> None:
-    e = EllipseParams(0, 0, 2.0, 3.0, math.radians(10.0)).normalised()
-    assert e.a_m == 3.0 and e.b_m == 2.0
-    assert e.phi_rad == pytest.approx(math.radians(-80.0))
+    e = Ellipse(0, 0, 2.0, 3.0, math.radians(10.0)).normalised()
+    assert e.semi_major_m == 3.0 and e.semi_minor_m == 2.0
+    assert e.rotation_rad == pytest.approx(math.radians(-80.0))
     assert wrap_half_pi(-math.pi / 2) == pytest.approx(math.pi / 2)
     assert wrap_half_pi(math.pi / 2) == pytest.approx(math.pi / 2)
 
@@ -125,17 +139,20 @@ def test_normalised_convention() -> None:
 def test_direct_and_geometric_fit_exact_on_noiseless_arcs(
     cx: float, cy: float, a: float, ratio: float, phi: float, span: float, start: float
 ) -> None:
-    truth = EllipseParams(cx, cy, a, a * ratio, phi)
+    truth = Ellipse(cx, cy, a, a * ratio, phi)
     xy = truth.points(np.linspace(start, start + math.radians(span), 200))
     for e in (
         fit_ellipse_direct(xy[:, 0], xy[:, 1]),
-        refine_geometric(xy[:, 0], xy[:, 1], replace(truth, a_m=a * 1.01)),
+        refine_geometric(xy[:, 0], xy[:, 1], replace(truth, semi_major_m=a * 1.01)),
     ):
-        assert e.a_m >= e.b_m and -math.pi / 2 < e.phi_rad <= math.pi / 2
+        assert e.semi_major_m >= e.semi_minor_m and -math.pi / 2 < e.rotation_rad <= math.pi / 2
         np.testing.assert_allclose(
-            [e.cx_m, e.cy_m, e.a_m, e.b_m], [cx, cy, a, a * ratio], rtol=1e-6, atol=1e-6 * a
+            [e.center_x_m, e.center_y_m, e.semi_major_m, e.semi_minor_m],
+            [cx, cy, a, a * ratio],
+            rtol=1e-6,
+            atol=1e-6 * a,
         )
-        assert abs(wrap_half_pi(e.phi_rad - phi)) < 1e-6
+        assert abs(wrap_half_pi(e.rotation_rad - phi)) < 1e-6
 
 
 def test_orthogonal_distance_matches_brute_force() -> None:
@@ -143,8 +160,8 @@ def test_orthogonal_distance_matches_brute_force() -> None:
     th = rng.uniform(0, 2 * np.pi, 300)
     offset = rng.uniform(-0.5, 0.5, 300)
     base = TRUE.points(th)
-    c, s = math.cos(TRUE.phi_rad), math.sin(TRUE.phi_rad)
-    normal_body = np.column_stack([TRUE.b_m * np.cos(th), TRUE.a_m * np.sin(th)])
+    c, s = math.cos(TRUE.rotation_rad), math.sin(TRUE.rotation_rad)
+    normal_body = np.column_stack([TRUE.semi_minor_m * np.cos(th), TRUE.semi_major_m * np.sin(th)])
     normal_body /= np.linalg.norm(normal_body, axis=1, keepdims=True)
     normal = normal_body @ np.array([[c, s], [-s, c]])
     pts = base + offset[:, None] * normal
@@ -219,7 +236,12 @@ def test_geometric_refinement_removes_algebraic_shrinkage() -> None:
         for name, cfg in (("plain", PLAIN), ("refined", REFINED)):
             f = fit_ellipse(p[:, 0], p[:, 1], config=cfg)
             assert f.valid
-            signed[name].append((f.a - TRUE.a_m, f.b - TRUE.b_m))
+            signed[name].append(
+                (
+                    f.ellipse.semi_major_m - TRUE.semi_major_m,
+                    f.ellipse.semi_minor_m - TRUE.semi_minor_m,
+                )
+            )
     plain = np.mean(signed["plain"], axis=0)
     refined = np.mean(signed["refined"], axis=0)
     assert plain[0] < -0.03 and plain[1] < -0.02, plain  # the algebraic fit shrinks
@@ -232,7 +254,7 @@ def test_outliers_rejected() -> None:
     p = p[::4]  # 30 Hz
     bad = rng.choice(p.shape[0], size=p.shape[0] // 20, replace=False)  # 5 %
     # Gross errors pushed outwards (reflections, swapped markers): they bias a plain fit.
-    radial = p[bad, :2] - np.array([TRUE.cx_m, TRUE.cy_m])
+    radial = p[bad, :2] - np.array([TRUE.center_x_m, TRUE.center_y_m])
     radial /= np.linalg.norm(radial, axis=1, keepdims=True)
     p[bad, :2] += rng.uniform(0.1, 0.5, (bad.size, 1)) * radial
     f = fit_ellipse(p[:, 0], p[:, 1], p[:, 2])
@@ -241,7 +263,7 @@ def test_outliers_rejected() -> None:
     assert e[0] < 0.001 and max(e[1], e[2]) < 0.001 and e[3] < 0.05, e
     assert bad.size <= f.n_outliers <= bad.size + 5 and f.rms_residual_m < 0.004
     raw = fit_ellipse_direct(p[:, 0], p[:, 1])  # no rejection
-    assert abs(raw.a_m - TRUE.a_m) > 10 * max(e[1], 1e-4)
+    assert abs(raw.semi_major_m - TRUE.semi_major_m) > 10 * max(e[1], 1e-4)
 
 
 # ------------------------------------------------------------------------ sliding + degenerate
@@ -253,10 +275,12 @@ def feed(fitter: SlidingEllipseFitter, t: np.ndarray, p: np.ndarray, t_offset: f
 
 
 def test_startup_on_mission_then_full_fit() -> None:
-    mission = replace(TRUE, cx_m=0.38, cy_m=-0.29)  # the leader's real centre is 2 cm off
+    mission = replace(
+        TRUE, center_x_m=0.38, center_y_m=-0.29
+    )  # the leader's real centre is 2 cm off
     fitter = SlidingEllipseFitter(mission=mission)
     cur = fitter.current_ellipse()
-    assert cur.source is EllipseSource.FROM_MISSION and cur.params == mission
+    assert cur.source is EllipseSource.FROM_MISSION and cur.ellipse == mission
     t, p = lab_arc(400, np.random.default_rng(3), start_rad=0.0)
     results = {}
     fed_s = 0.0
@@ -268,7 +292,7 @@ def test_startup_on_mission_then_full_fit() -> None:
     # 2 s = 1 m of path (~20 deg): too short, keep the mission ellipse.
     assert not results[2.0].valid and results[2.0].reason == "short_arc"
     assert fitter.reason_counts["short_arc"] == 1
-    assert results[2.0].cx == mission.cx_m  # the held ellipse, never garbage
+    assert results[2.0].ellipse.center_x_m == mission.center_x_m  # the held ellipse, never garbage
     # ~9 s (~100 deg): centre-only fit with the mission shape finds the real centre.
     assert results[9.0].valid and results[9.0].method is FitMethod.CENTRE_ONLY
     assert errors(results[9.0])[0] < 0.002
@@ -277,7 +301,7 @@ def test_startup_on_mission_then_full_fit() -> None:
     e = errors(results[33.0])
     assert e[0] < 0.005 and max(e[1], e[2]) < 0.005 and e[3] < 0.5
     assert fitter.current_ellipse().source is EllipseSource.FITTED
-    assert results[33.0].cz == pytest.approx(TRUE.cz_m, abs=0.001)
+    assert results[33.0].ellipse.center_z_m == pytest.approx(TRUE.center_z_m, abs=0.001)
     assert fitter.n_points <= 35.0 * 30 + 1  # decimated to 30 Hz
 
 
@@ -331,8 +355,12 @@ def test_degenerate_inputs_keep_last_good_fit(
         assert not fitter.add(now + 0.1, np.array([np.nan, 0.0, 1.0]))
         assert fitter.rejected_points["non_finite"] == 1
         xy = np.array([[0.0, 0.0], [np.nan, 1.0]] * 10)
-        res = fit_ellipse(xy[:, 0], xy[:, 1], fallback=good.params)
-        assert not res.valid and res.reason == reason and res.cx == good.cx
+        res = fit_ellipse(xy[:, 0], xy[:, 1], fallback=good.ellipse)
+        assert (
+            not res.valid
+            and res.reason == reason
+            and res.ellipse.center_x_m == good.ellipse.center_x_m
+        )
         return
     elif case == "vanish":
         now = t0
@@ -348,9 +376,9 @@ def test_degenerate_inputs_keep_last_good_fit(
         sum("ellipse fit invalid" in r.message and reason in r.message for r in caplog.records) == 1
     )  # logged once per transition
     # The held ellipse is the last good fit, never garbage.
-    assert (res.cx, res.cy, res.a, res.b, res.phi) == (good.cx, good.cy, good.a, good.b, good.phi)
+    assert res.ellipse.values() == good.ellipse.values()
     cur = fitter.current_ellipse()
-    assert cur.source is EllipseSource.FITTED and cur.params == good.params
+    assert cur.source is EllipseSource.FITTED and cur.ellipse == good.ellipse
 
 
 def test_random_blob_is_not_accepted_as_a_good_ellipse() -> None:
@@ -364,7 +392,7 @@ def test_no_mission_no_fit_means_nothing_to_send() -> None:
     fitter = SlidingEllipseFitter()
     assert fitter.current_ellipse().source is EllipseSource.NONE
     res = fitter.fit(0.0)
-    assert not res.valid and res.reason == "window_empty" and math.isnan(res.cx)
+    assert not res.valid and res.reason == "window_empty" and math.isnan(res.ellipse.center_x_m)
 
 
 def test_full_lap_through_vicon_and_tracker() -> None:
@@ -373,7 +401,7 @@ def test_full_lap_through_vicon_and_tracker() -> None:
     rng = np.random.default_rng(21)
     emu = ViconEmulator(ViconConfig(dropout_start_prob=0.01))
     rx = ViconReceiver({"leader": 1})
-    fitter = SlidingEllipseFitter(mission=replace(TRUE, cx_m=0.0, cy_m=0.0))
+    fitter = SlidingEllipseFitter(mission=replace(TRUE, center_x_m=0.0, center_y_m=0.0))
     t_truth, xyz = lab_arc(365, rng, sigma_m=0.0)
     for t, pos in zip(t_truth, xyz, strict=True):
         frame = emu.frame(float(t), {"leader": (pos, (0.0, 0.0, 0.0))}, rng)

@@ -29,8 +29,9 @@ from gcs_harness import (
     running_gcs,
 )
 
+from firmware_model.ellipse import Ellipse
 from firmware_model.mavlink import dialect, make_mav
-from gcs.app import GcsConfig, GroundStation, MissionEllipse
+from gcs.app import GcsConfig, GroundStation
 from gcs.uplink import FIT_VALID, FROM_MISSION, MOCAP_STALE
 from sitl.mocap.vicon import encode_object_stream
 
@@ -427,8 +428,12 @@ def test_config_validation_names_the_field() -> None:
         GcsConfig(pose_rate_hz=500.0)
     with pytest.raises(ValueError, match="bodies.b reuses sysid 1"):
         GcsConfig(bodies={"a": 1, "b": 1})
-    with pytest.raises(ValueError, match="mission.semi_minor_m must be > 0"):
-        MissionEllipse(semi_minor_m=0.0)
+    with pytest.raises(ValueError, match="mission.semi_minor_m: must be >= 0.1"):
+        GcsConfig(mission=Ellipse(0.0, 0.0, 3.0, 0.0))
+    with pytest.raises(ValueError, match=r"mission.semi_major_m: must be <= 10000, got 1e\+300"):
+        GcsConfig.from_mapping({"mission": {"semi_major_m": 1e300}})  # not just "finite"
+    with pytest.raises(ValueError, match="mission.center_x_m: must be <= 10000"):
+        GcsConfig.from_mapping({"mission": {"center_x_m": 2e4}})
     with pytest.raises(ValueError, match="colour: unknown GCS configuration key"):
         GcsConfig.from_mapping({"colour": "red"})
     with pytest.raises(ValueError, match="mission.radius"):

@@ -68,6 +68,8 @@ def test_duration_and_sigterm(tmp_path: Path) -> None:
         (["--pose-rate", "500"], "pose_rate_hz"),
         (["--body", "fc1=1", "--body", "x=1"], "reuses sysid 1"),
         (["--mission", "0,0,3,-2,0"], "mission.semi_minor_m"),
+        (["--mission", "0,0,1e300,2,0"], "mission.semi_major_m: must be <= 10000"),  # not "finite"
+        (["--mission", "2e4,0,3,2,0"], "mission.center_x_m: must be <= 10000"),
     ],
 )
 def test_bad_input_exits_2_naming_the_problem(args: list[str], message: str) -> None:

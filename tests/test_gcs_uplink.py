@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from firmware_model.ellipse import Ellipse
 from firmware_model.mavlink import dialect
-from gcs.ellipse_fit import EllipseParams, SlidingEllipseFitter
+from gcs.ellipse_fit import SlidingEllipseFitter
 from gcs.tracking import PoseTracker
 from gcs.uplink import (
     FIT_VALID,
@@ -22,7 +23,7 @@ from gcs.uplink import (
     flag_names,
 )
 
-MISSION = EllipseParams(0.0, 0.0, 3.0, 2.0, 0.0, 1.5)
+MISSION = Ellipse(0.0, 0.0, 3.0, 2.0, 0.0, 1.5)
 TARGETS = (1, 2, 3, 4, 5)
 
 

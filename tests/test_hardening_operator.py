@@ -16,13 +16,14 @@ from pathlib import Path
 import pytest
 from sitl_harness import running_sitl
 
+from firmware_model.ellipse import Ellipse
 from gcs.operator import FormationMission, MissionFileError, Operator
 from gcs.operator.mission_client import same_mission
 from gcs.operator.mission_limits import MISSION_CAPACITY, mission_problem
 from gcs.operator.wpl import parse_wpl, read_wpl
 
 CLI = [sys.executable, "-m", "formation_cli.main"]
-LAB = FormationMission(0.0, 0.0, 3.0, 2.0, 0.0, 1.5, 0.5)
+LAB = FormationMission(Ellipse(0.0, 0.0, 3.0, 2.0, 0.0), 1.5, 0.5)
 ORBIT_LINE = "0\t0\t1\t42800\t3\t2\t0\t0.5\t0\t0\t1.5\t1"
 """One valid item (an ORBIT in LOCAL_NED); its seq column is rewritten per line."""
 
@@ -330,7 +331,7 @@ def test_row16_mission_file_values_name_the_file_and_line(tmp_path: Path, record
         "rotation_rad = 0\naltitude_m = 1.5\nspeed_mps = 0.5\n"
     )
     done = formation("mission", "upload", str(toml), *recorder.target())
-    assert done.returncode == 2 and f"{toml}:1: center_x_m must be in" in done.stderr
+    assert done.returncode == 2 and f"{toml}:1: center_x_m: must be <= 10000" in done.stderr
     wpl = tmp_path / "big.waypoints"
     wpl.write_text("QGC WPL 110\n0\t0\t1\t42800\t3\t2\t1e39\t0.5\t0\t0\t1.5\t1\n")
     done = formation("mission", "upload", str(wpl), *recorder.target())

@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavparm, mavwp
 
+from firmware_model.ellipse import Ellipse
 from firmware_model.mavlink import dialect
 from firmware_model.mission import land_item, orbit_item, slot_item, takeoff_item
 from gcs.operator import FormationMission, MissionFileError, load_mission_file
@@ -150,7 +151,7 @@ def test_formation_mission_file_with_lanes_slots_and_failsafe(tmp_path: Path) ->
 @pytest.mark.parametrize(
     ("old", "new", "line", "words"),
     [
-        ("semi_minor_m = 2.0", "semi_minor_m = -2.0", 5, "semi_minor_m must be in"),
+        ("semi_minor_m = 2.0", "semi_minor_m = -2.0", 5, "semi_minor_m: must be >= 0.1"),
         ("speed_mps = 0.5", "speed_mps = 99.0", 8, "speed_mps"),
         ("", "foo = 1\n", 9, "foo: unknown key"),
         ("", 'failsafe_action = "panic"\n', 9, "failsafe_action"),
@@ -321,4 +322,6 @@ def test_the_shipped_example_mission_is_the_lab_formation() -> None:
     mission = load_mission_file(Path(__file__).parents[1] / "examples" / "lab_mission.toml")
     assert isinstance(mission, FormationMission)
     for sysid in range(1, 6):
-        assert mission.to_items(sysid) == FormationMission(0, 0, 3, 2, 0, 1.5, 0.5).to_items(sysid)
+        assert mission.to_items(sysid) == FormationMission(
+            Ellipse(0, 0, 3, 2, 0), 1.5, 0.5
+        ).to_items(sysid)

@@ -23,6 +23,7 @@ import pytest
 from operator_helpers import DEGRADED_30, big_mission
 from sitl_harness import running_sitl
 
+from firmware_model.ellipse import Ellipse
 from firmware_model.mavlink import dialect
 from gcs.operator import FormationMission, Operator
 from gcs.operator.mission_client import same_mission
@@ -32,7 +33,7 @@ pytestmark = pytest.mark.slow
 
 SPEED = 1.0
 ALL = [1, 2, 3, 4, 5]
-LAB = FormationMission(0.0, 0.0, 3.0, 2.0, 0.0, 1.5, 0.5)
+LAB = FormationMission(Ellipse(0.0, 0.0, 3.0, 2.0, 0.0), 1.5, 0.5)
 CLI = [sys.executable, "-m", "formation_cli.main"]
 
 

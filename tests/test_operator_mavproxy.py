@@ -19,14 +19,15 @@ import pytest
 from sitl_harness import running_sitl
 from test_mavproxy import STARTUP_TIMEOUT_S, SYSID, MavProxy, require_mavproxy
 
+from firmware_model.ellipse import Ellipse
 from gcs.operator import FormationMission, Operator
 from gcs.operator.mission_client import same_mission
 from gcs.operator.param_files import read_param_file
 from gcs.operator.wpl import read_wpl, write_wpl
 
 CLI = [sys.executable, "-m", "formation_cli.main"]
-OURS = FormationMission(0.5, -0.25, 3.0, 2.0, 0.25, 1.5, 0.5)  # centre off the origin
-THEIRS = FormationMission(-1.0, 0.75, 2.5, 1.5, -0.5, 1.2, 0.4, failsafe_action="land")
+OURS = FormationMission(Ellipse(0.5, -0.25, 3.0, 2.0, 0.25), 1.5, 0.5)  # centre off the origin
+THEIRS = FormationMission(Ellipse(-1.0, 0.75, 2.5, 1.5, -0.5), 1.2, 0.4, failsafe_action="land")
 
 
 def test_mission_and_parameter_files_work_both_ways_with_mavproxy(tmp_path: Path) -> None:

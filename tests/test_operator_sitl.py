@@ -18,13 +18,14 @@ from operator_helpers import big_mission
 from pymavlink import mavparm
 from sitl_harness import running_sitl
 
+from firmware_model.ellipse import Ellipse
 from firmware_model.mavlink import dialect
 from gcs.operator import FormationMission, Operator, OperatorThread
 from gcs.operator.mission_client import same_mission
 
 SPEED = 4.0
 ALL = [1, 2, 3, 4, 5]
-LAB = FormationMission(0.0, 0.0, 3.0, 2.0, 0.0, 1.5, 0.5)
+LAB = FormationMission(Ellipse(0.0, 0.0, 3.0, 2.0, 0.0), 1.5, 0.5)
 CLI = [sys.executable, "-m", "formation_cli.main"]
 
 

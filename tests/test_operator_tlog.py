@@ -16,12 +16,13 @@ from pathlib import Path
 import pytest
 from sitl_harness import running_sitl
 
+from firmware_model.ellipse import Ellipse
 from firmware_model.mavlink import dialect, make_mav
 from gcs.operator import FormationMission, Operator
 from gcs.operator.tlog import TlogWriter, read_tlog, split_packets
 
 CLI = [sys.executable, "-m", "formation_cli.main"]
-LAB = FormationMission(0.0, 0.0, 3.0, 2.0, 0.0, 1.5, 0.5)
+LAB = FormationMission(Ellipse(0.0, 0.0, 3.0, 2.0, 0.0), 1.5, 0.5)
 TIME_DEPENDENT = {"address", "heartbeat_age_s", "link_ok"}
 WITH_OUR_DIALECT = """
 import runpy, shutil, sys

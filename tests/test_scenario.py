@@ -12,7 +12,7 @@ from sitl.scenario import ScenarioError, load_scenario, scenario_names
 def test_shipped_scenarios_load() -> None:
     assert {"paper", "lab"} <= set(scenario_names())
     paper = load_scenario("paper")
-    assert paper.path.semi_major_m == 120.0
+    assert paper.path.ellipse.semi_major_m == 120.0
     assert len(paper.followers) == 4
     assert [f.lane_m for f in paper.followers] == [0.0, 20.0, 0.0, 20.0]
     assert paper.control_values(1)["FORM_LANE"] == 20.0
@@ -33,7 +33,7 @@ def test_a_scenario_loads_from_a_path(tmp_path: Path) -> None:
         ("wind.gusty=1", "wind.gusty: unknown key"),
         ("wind.scale=-1", "wind.scale: must be >= 0"),
         ("wind.model='storm'", "wind.model"),
-        ("path.semi_minor_m=0", "path.semi_minor_m: must be positive"),
+        ("path.semi_minor_m=0", "path.semi_minor_m: must be >= 0.1"),
         ("path.direction=2", "path.direction"),
         ("FORM_K1=-3", "control.FORM_K1"),
         ("control.FORM_K9=1", "control.FORM_K9: unknown parameter"),

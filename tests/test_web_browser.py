@@ -27,6 +27,7 @@ from browser_harness import SCENE_VEHICLES_JS, chromium_page, scene_labels
 from mav_client import MavClient
 from sitl_harness import free_port_block, running_sitl
 
+from firmware_model.ellipse import Ellipse
 from firmware_model.mavlink import dialect
 from gcs.app import GcsConfig, GroundStation
 from gcs.operator import FormationMission, OperatorThread
@@ -146,7 +147,7 @@ def test_mission_from_the_form_is_on_every_vehicle(live) -> None:
     _wait_for(lambda: all(fields[k].value == float(v) for k, v in values.items()), 10.0)
     page.get_by_role("button", name="Upload mission", exact=True).click()
     _wait_result(page, "Upload mission", "5/5")
-    expected = FormationMission(0.25, 0.0, 3.0, 2.0, 0.0, 1.6, 0.45)
+    expected = FormationMission(Ellipse(0.25, 0.0, 3.0, 2.0, 0.0), 1.6, 0.45)
     ot = OperatorThread.start(api_base=live.sitl.api_base, count=5)
     try:
         for sysid in range(1, 6):

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from firmware_model import geometry as fg
+from firmware_model.ellipse import Ellipse
 from firmware_model.mavlink import dialect, heading_world_to_yaw_ned, make_mav, world_to_ned
 from gcs.operator.tlog import TlogWriter
 from gcs.vehicles import VehicleRegistry
@@ -23,7 +24,7 @@ from gcs.web.history import History
 from gcs.web.panel import fleet_table
 from gcs.web.replay import TlogReplay
 from gcs.web.scene import SceneConfig, link_rgb, topology_listeners
-from gcs.web.state import EllipseView, SnapshotSlot, snapshot_from_registry
+from gcs.web.state import SnapshotSlot, snapshot_from_registry
 from gcs.web.synthetic import lab_slots, synthetic_snapshot
 from gcs.web.view import ViewConfig, WebView
 
@@ -158,8 +159,8 @@ def test_plot_arrays_are_finite_for_uplot() -> None:
 
 
 def test_slots_sit_on_their_lanes_at_their_arc_offsets() -> None:
-    e = EllipseView(0.4, -0.3, 3.0, 2.0, 0.44, 1.5, "fitted")
-    path = fg.make_path(e.cx_m, e.cy_m, e.a_m, e.b_m, e.phi_rad, -1)
+    e = Ellipse(0.4, -0.3, 3.0, 2.0, 0.44, 1.5)
+    path = e.to_path(-1)
     leader = fg.point_at_anomaly(path, 1.1, 1.0)
     slots = {2: (0.0, -0.5), 3: (0.5, -0.5), 4: (0.0, -1.0), 5: (0.5, -1.0)}
     where = slot_points(e, leader, slots, direction=-1)
@@ -252,10 +253,11 @@ def test_tlog_replay_rebuilds_the_fleet_and_fits_the_leaders_ellipse(tmp_path) -
     assert [v.sysid for v in snap.vehicles] == [1, 2]
     assert snap.vehicle(2).position_m == pytest.approx((0.0, -1.0, 1.5))
     replay.advance_to(40.0)
-    e = replay.snapshot(40.0).ellipse
-    assert e is not None and e.source == "fitted"
-    assert (e.a_m, e.b_m) == pytest.approx((3.0, 2.0), abs=0.01)
-    assert (e.cx_m, e.cy_m) == pytest.approx((0.0, 0.0), abs=0.01)
+    snap = replay.snapshot(40.0)
+    e = snap.ellipse
+    assert e is not None and snap.ellipse_source == "fitted"
+    assert (e.semi_major_m, e.semi_minor_m) == pytest.approx((3.0, 2.0), abs=0.01)
+    assert (e.center_x_m, e.center_y_m) == pytest.approx((0.0, 0.0), abs=0.01)
     assert "replay flight.tlog" in replay.snapshot(40.0).note
     with pytest.raises(ValueError, match="no MAVLink packets"):
         empty = tmp_path / "empty.tlog"

@@ -25,6 +25,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from firmware_model.ellipse import Ellipse
 from firmware_model.estimator import (
     HEALTH_DIVERGED,
     HEALTH_FLOW_OK,
@@ -41,7 +42,6 @@ from firmware_model.fc.telemetry import (
     VehicleState,
 )
 from firmware_model.formation import Broadcast, FormationGuidance, GuidanceOutput
-from firmware_model.geometry import make_path
 from firmware_model.mavlink import dialect, mission_local_to_world
 from firmware_model.mission import MissionItem
 from firmware_model.modes import Behaviour
@@ -250,9 +250,8 @@ class FormationFlight:
             if item.command == dialect.MAV_CMD_NAV_FORMATION_ORBIT:
                 cx, cy = mission_local_to_world(item.x, item.y)
                 direction = int(self.guidance.params[P_DIR])
-                self.mission_path = make_path(
-                    cx, cy, item.param1, item.param2, item.param3, direction
-                )
+                ellipse = Ellipse(cx, cy, item.param1, item.param2, item.param3, item.z)
+                self.mission_path = ellipse.to_path(direction)
                 if item.param4 > 0:
                     self.guidance.set_param("FORM_U0", item.param4)
                 if self.target_alt_m <= 0 and item.z > 0:
@@ -287,7 +286,7 @@ class FormationFlight:
             return ""  # the same ellipse again: nothing to recompute
         self._ellipse_values = values
         self._ellipse_direction = direction
-        self.guidance.set_path(make_path(*values, direction))
+        self.guidance.set_path(Ellipse.from_message(msg).to_path(direction))
         return ""
 
     def on_vision_pose(self, msg: Msg, now_s: float) -> str:

@@ -17,12 +17,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import NamedTuple
 
 from firmware_model.geometry import MAX_CENTRE_M, MAX_SEMI_AXIS_M, MIN_SEMI_AXIS_M
 from firmware_model.mavlink import dialect
 from firmware_model.params import CONTROL_PARAM_BY_NAME, PREDICTOR_STRAIGHT, PREDICTOR_TURN
+from firmware_model.ranges import Range
 
 MAX_COORDINATE_M = 10_000.0
 """Largest |x|, |y|, |z| of a position the FC takes from the wire (vision fixes, neighbours)."""
@@ -36,33 +36,6 @@ MAX_ANGLE_RAD = 2.0 * math.pi
 """Largest |angle| (yaw, ellipse rotation) the FC takes: one turn either way."""
 MAX_ALTITUDE_M = 500.0
 """Largest takeoff altitude (the mission model's and TKO_ALT's bound)."""
-
-
-@dataclass(frozen=True)
-class Range:
-    """What one field may hold: finite values in [lo, hi] (NaN too if ``nan_ok``), integral
-    if ``integer``, and one of ``choices`` when given."""
-
-    lo: float
-    hi: float
-    integer: bool = False
-    nan_ok: bool = False
-    choices: frozenset[float] = frozenset()
-
-    def admits(self, value: float) -> bool:
-        if not self.lo <= value <= self.hi:  # (False for NaN)
-            return self.nan_ok and value != value
-        if self.integer and value != int(value):
-            return False
-        return not self.choices or value in self.choices
-
-    def describe(self) -> str:
-        if self.choices:
-            text = "one of " + ", ".join(f"{c:g}" for c in sorted(self.choices))
-        else:
-            kind = "an integer" if self.integer else "finite"
-            text = f"{kind} in [{self.lo:g}, {self.hi:g}]"
-        return text + (" or NaN" if self.nan_ok else "")
 
 
 def _span(limit: float, **kwargs: bool) -> Range:

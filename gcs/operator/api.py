@@ -3,7 +3,7 @@
 ::
 
     op = await Operator.connect()              # SITL defaults: vehicle k at 127.0.0.1:14540+k-1
-    results = await op.upload_mission(FormationMission(0, 0, 3, 2, 0, 1.5, 0.5))
+    results = await op.upload_mission(FormationMission(Ellipse(0, 0, 3, 2), 1.5, 0.5))
     await op.arm(); await op.start_formation()
     await op.close()
 

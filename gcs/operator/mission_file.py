@@ -26,6 +26,7 @@ from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from firmware_model.ellipse import Ellipse
 from firmware_model.mission import (
     FRAME_LOCAL_NED,
     MissionItem,
@@ -51,8 +52,8 @@ LAB_SLOTS_M = (0.0, -0.5, -0.5, -1.0, -1.0)
 """The lab scenario's arc slot p_i by role (leader, F1-F4)."""
 FAILSAFE_ACTIONS = {"continue": 0, "hold": 1, "land": 2}
 WPL_SUFFIXES = (".waypoints", ".txt", ".mission", ".wpl")
-MAX_CENTER_M = 100_000.0
-"""Ellipse centre bound per axis (the MISSION_ITEM_INT int32 x/y hold +-214 km at 1e-4 m)."""
+ELLIPSE_KEYS = ("center_x_m", "center_y_m", "semi_major_m", "semi_minor_m", "rotation_rad")
+"""The ellipse's keys, at the top level of a mission file (its height: ``altitude_m``)."""
 MAX_TOML_BYTES = 1_000_000
 """A formation mission file is a few hundred bytes; a larger file is refused unread."""
 
@@ -80,15 +81,10 @@ def _finite(name: str, value: object) -> float:
 class FormationMission:
     """What the operator plans; every field is checked on construction (ValueError)."""
 
-    center_x_m: float
-    """Ellipse centre, world x (east), m, within +-MAX_CENTER_M."""
-    center_y_m: float
-    """Ellipse centre, world y (north), m, within +-MAX_CENTER_M."""
-    semi_major_m: float
-    """(0, 10000] m, as the FC checks."""
-    semi_minor_m: float
-    rotation_rad: float
-    """Rotation of the semi-major axis, CCW from world +x (east), in [-2 pi, 2 pi]."""
+    ellipse: Ellipse
+    """The ellipse, inside the FC's envelope (``firmware_model.ellipse.ENVELOPE``: centre
+    within 10 km, semi-axes in [0.1, 10000] m, rotation in [-2 pi, 2 pi]); its plane's
+    height is ``altitude_m``."""
     altitude_m: float
     """Take-off and flight altitude above the hall origin, m, positive up."""
     speed_mps: float
@@ -105,24 +101,15 @@ class FormationMission:
     """End the mission with a NAV_LAND item."""
 
     def __post_init__(self) -> None:
-        for name in ("center_x_m", "center_y_m"):
-            value = _finite(name, getattr(self, name))
-            if not abs(value) <= MAX_CENTER_M:
-                raise ValueError(f"{name} must be in [-{MAX_CENTER_M:g}, {MAX_CENTER_M:g}] m")
-            object.__setattr__(self, name, value)
-        rotation = _finite("rotation_rad", self.rotation_rad)
-        if not abs(rotation) <= 2 * math.pi:
-            raise ValueError(f"rotation_rad must be in [-2 pi, 2 pi], got {rotation:g}")
-        object.__setattr__(self, "rotation_rad", rotation)
-        for name in ("semi_major_m", "semi_minor_m"):
-            value = _finite(name, getattr(self, name))
-            if not 0 < value <= 10_000:
-                raise ValueError(f"{name} must be in (0, 10000] m, got {value:g}")
-            object.__setattr__(self, name, value)
+        if not isinstance(self.ellipse, Ellipse):
+            raise ValueError(f"ellipse must be an Ellipse, got {self.ellipse!r}")
         alt = _finite("altitude_m", self.altitude_m)
         if not 0 < alt <= 500:
             raise ValueError(f"altitude_m must be in (0, 500] m (positive up), got {alt:g}")
         object.__setattr__(self, "altitude_m", alt)
+        e = self.ellipse
+        checked = Ellipse.checked(*e.values(), alt)  # (the plane's height: the altitude)
+        object.__setattr__(self, "ellipse", checked)
         speed = _finite("speed_mps", self.speed_mps)
         if speed != 0:
             try:
@@ -163,17 +150,7 @@ class FormationMission:
             slot_item(
                 1, self.lane_m(sysid), self.slot_m(sysid), self.direction, int(self.failsafe_action)
             ),
-            orbit_item(
-                2,
-                self.center_x_m,
-                self.center_y_m,
-                self.semi_major_m,
-                self.semi_minor_m,
-                self.rotation_rad,
-                self.speed_mps,
-                self.altitude_m,
-                frame,
-            ),
+            orbit_item(2, *self.ellipse.values(), self.speed_mps, self.altitude_m, frame),
         ]
         if self.land:
             items.append(land_item(3, frame))
@@ -185,7 +162,7 @@ class FormationMission:
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any]) -> FormationMission:
         """From a TOML-like table (unknown keys: KeyError naming the key)."""
-        names = {f.name for f in fields(cls)}
+        names = ({f.name for f in fields(cls)} - {"ellipse"}) | set(ELLIPSE_KEYS)
         kwargs: dict[str, Any] = {}
         for key, value in data.items():
             if key not in names:
@@ -200,14 +177,15 @@ class FormationMission:
                     table[int(k)] = v
                 value = table
             kwargs[key] = value
-        missing = [
+        required = [*ELLIPSE_KEYS] + [
             f.name
             for f in fields(cls)
-            if f.name not in kwargs and f.default is MISSING and f.default_factory is MISSING
+            if f.name != "ellipse" and f.default is MISSING and f.default_factory is MISSING
         ]
+        missing = [name for name in required if name not in kwargs]
         if missing:
             raise KeyError(f"missing key(s): {', '.join(missing)}")
-        return cls(**kwargs)
+        return cls(Ellipse(*(kwargs.pop(name) for name in ELLIPSE_KEYS)), **kwargs)
 
 
 # ---------------------------------------------------------------- TOML file
@@ -272,9 +250,13 @@ def format_mission_toml(mission: FormationMission) -> str:
     """The TOML text of ``mission`` (round-trips through :func:`parse_mission_toml`)."""
     actions = {v: k for k, v in FAILSAFE_ACTIONS.items()}
     lines = ["# formation mission (docs/operator.md)"]
+    lines += [
+        f"{name} = {value!r}"
+        for name, value in zip(ELLIPSE_KEYS, mission.ellipse.values(), strict=True)
+    ]
     for f in fields(mission):
         value = getattr(mission, f.name)
-        if f.name in ("lanes_m", "slots_m"):
+        if f.name in ("ellipse", "lanes_m", "slots_m"):
             continue
         if f.name == "failsafe_action":
             lines.append(f'failsafe_action = "{actions[int(value)]}"')

@@ -196,15 +196,18 @@ class ControlPanel:
 
     def form_mission(self):
         """The formation mission of the form's fields."""
+        from firmware_model.ellipse import Ellipse
         from gcs.operator import FormationMission
 
         f = {k: h.value for k, h in self.mission_fields.items()}
         return FormationMission(
-            center_x_m=f["center_x_m"],
-            center_y_m=f["center_y_m"],
-            semi_major_m=f["semi_major_m"],
-            semi_minor_m=f["semi_minor_m"],
-            rotation_rad=math.radians(f["rotation_deg"]),
+            ellipse=Ellipse(
+                f["center_x_m"],
+                f["center_y_m"],
+                f["semi_major_m"],
+                f["semi_minor_m"],
+                math.radians(f["rotation_deg"]),
+            ),
             altitude_m=f["altitude_m"],
             speed_mps=f["speed_mps"],
         )

@@ -1,6 +1,6 @@
 """Drawing geometry of the formation path: the ellipse, the lanes and the formation slots.
 
-Pure numpy on an :class:`gcs.web.state.EllipseView`. Conventions of
+Pure numpy on a :class:`firmware_model.ellipse.Ellipse`. Conventions of
 ``firmware_model.geometry``: the lane ``gamma = s_d`` is the ellipse scaled about its centre
 by ``1 + s_d / R0`` (R0 = sqrt(a b)); the arc coordinate of a point is the arc length, in the
 direction of travel (lambda = -1 clockwise), from eccentric anomaly 0 to the point's radial
@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from firmware_model.ellipse import Ellipse
 
 SAMPLES = 256
 """Points per closed curve."""
@@ -81,7 +83,7 @@ def anomaly_of_point(
 
 
 def slot_points(
-    ellipse,
+    ellipse: Ellipse,
     leader_xy_m: tuple[float, float],
     slots: dict[int, tuple[float, float]],
     direction: int = -1,
@@ -89,14 +91,15 @@ def slot_points(
 ) -> dict[int, tuple[float, float, float]]:
     """Where each follower should be: sysid -> (x, y, z) for ``slots`` sysid -> (lane, p)."""
     e = ellipse
-    table = table if table is not None else ArcTable(e.a_m, e.b_m)
-    ecc0 = anomaly_of_point(e.cx_m, e.cy_m, e.a_m, e.b_m, e.phi_rad, *leader_xy_m)
+    a, b = e.semi_major_m, e.semi_minor_m
+    table = table if table is not None else ArcTable(a, b)
+    ecc0 = anomaly_of_point(*e.values(), *leader_xy_m)
     arc0 = table.arc_of_anomaly(ecc0, direction)
-    c, s = math.cos(e.phi_rad), math.sin(e.phi_rad)
+    c, s = math.cos(e.rotation_rad), math.sin(e.rotation_rad)
     out = {}
     for sysid, (lane_m, slot_m) in slots.items():
         ecc = table.anomaly_of_arc(arc0 + slot_m, direction)
-        k = lane_scale(e.a_m, e.b_m, lane_m)
-        p, q = k * e.a_m * math.cos(ecc), k * e.b_m * math.sin(ecc)
-        out[sysid] = (e.cx_m + c * p - s * q, e.cy_m + s * p + c * q, e.cz_m)
+        k = lane_scale(a, b, lane_m)
+        p, q = k * a * math.cos(ecc), k * b * math.sin(ecc)
+        out[sysid] = (e.center_x_m + c * p - s * q, e.center_y_m + s * p + c * q, e.center_z_m)
     return out

@@ -93,7 +93,9 @@ def fleet_table(snap: Snapshot, history: History) -> str:
 def status_line(snap: Snapshot) -> str:
     """Clock, ellipse source and the build stamp (the latency probe reads ``data-built``)."""
     e = snap.ellipse
-    ell = "-" if e is None else f"{e.source} a={e.a_m:.2f} b={e.b_m:.2f}"
+    ell = (
+        "-" if e is None else f"{snap.ellipse_source} a={e.semi_major_m:.2f} b={e.semi_minor_m:.2f}"
+    )
     note = f" | {html.escape(snap.note)}" if snap.note else ""
     return (
         f'<div class="gcs-status" data-built="{snap.built_wall_s * 1000.0:.1f}" '

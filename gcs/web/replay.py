@@ -15,15 +15,17 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
+from firmware_model.ellipse import Ellipse
 from firmware_model.mavlink import ned_to_world
 from gcs.ellipse_fit import EllipseFitError, fit_ellipse_direct
 from gcs.operator.tlog import REPLAY_ADDRESS, TlogRecord, read_tlog
 from gcs.vehicles import VehicleRegistry
-from gcs.web.state import EllipseView, SnapshotSlot, snapshot_from_registry
+from gcs.web.state import SnapshotSlot, snapshot_from_registry
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +70,7 @@ class TlogReplay:
         self._thread: threading.Thread | None = None
         self._leader_xy: list[tuple[float, float, float]] = []
         self._last_leader_msg = None
-        self._ellipse: EllipseView | None = None
+        self._ellipse: Ellipse | None = None
         self._next_fit = 0
 
     @property
@@ -101,9 +103,8 @@ class TlogReplay:
                 p = fit_ellipse_direct(pts[:, 0], pts[:, 1]).normalised()
             except (EllipseFitError, ValueError, np.linalg.LinAlgError):
                 return
-            if all(math.isfinite(v) for v in (p.cx_m, p.cy_m, p.a_m, p.b_m, p.phi_rad)):
-                z = float(np.mean(pts[:, 2]))
-                self._ellipse = EllipseView(p.cx_m, p.cy_m, p.a_m, p.b_m, p.phi_rad, z, "fitted")
+            if all(math.isfinite(v) for v in p.values()):
+                self._ellipse = replace(p, center_z_m=float(np.mean(pts[:, 2])))
 
     def snapshot(self, rel_s: float):
         note = f"replay {self.path.name} {rel_s:.1f}/{self.duration_s:.1f} s"
@@ -113,6 +114,7 @@ class TlogReplay:
             self.registry,
             rel_s,
             ellipse=self._ellipse,
+            ellipse_source="fitted",
             leader_sysid=self.leader_sysid,
             clock_source="replay",
             note=note,

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import viser
 
+from firmware_model.ellipse import Ellipse
 from gcs.web.geometry import (
     ArcTable,
     ellipse_points,
@@ -24,7 +25,7 @@ from gcs.web.geometry import (
     slot_points,
 )
 from gcs.web.history import History
-from gcs.web.state import EllipseView, Snapshot
+from gcs.web.state import Snapshot
 
 LEADER_RGB = (230, 57, 70)
 FOLLOWER_RGBS = ((29, 120, 240), (40, 170, 90), (250, 160, 20), (150, 80, 210))
@@ -313,13 +314,13 @@ class FleetScene:
             self._path.visible = False
             self._lanes.visible = False
             return
-        key = (e.cx_m, e.cy_m, e.a_m, e.b_m, e.phi_rad, e.cz_m, e.source)
+        key = (e, snap.ellipse_source)
         if key != self._ellipse_key:
             self._ellipse_key = key
-            self._arc_table = ArcTable(e.a_m, e.b_m)
-            pts = ellipse_points(e.cx_m, e.cy_m, e.a_m, e.b_m, e.phi_rad, e.cz_m)
+            self._arc_table = ArcTable(e.semi_major_m, e.semi_minor_m)
+            pts = ellipse_points(*e.values(), e.center_z_m)
             self._path.points = polyline_segments(pts)
-            rgb = PATH_RGB if e.source != "mission" else MISSION_RGB
+            rgb = PATH_RGB if snap.ellipse_source != "mission" else MISSION_RGB
             self._path.colors = np.array(rgb, dtype=np.uint8)
             self._path.visible = True
             lanes = sorted({lane for lane, _ in self.config.slots.values() if lane != 0.0})
@@ -327,13 +328,9 @@ class FleetScene:
                 segs = [
                     polyline_segments(
                         ellipse_points(
-                            e.cx_m,
-                            e.cy_m,
-                            e.a_m,
-                            e.b_m,
-                            e.phi_rad,
-                            e.cz_m,
-                            lane_scale(e.a_m, e.b_m, lane),
+                            *e.values(),
+                            e.center_z_m,
+                            lane_scale(e.semi_major_m, e.semi_minor_m, lane),
                         )
                     )
                     for lane in lanes
@@ -342,7 +339,7 @@ class FleetScene:
                 self._lanes.visible = True
         self._update_slots(snap, e)
 
-    def _update_slots(self, snap: Snapshot, e: EllipseView) -> None:
+    def _update_slots(self, snap: Snapshot, e: Ellipse) -> None:
         leader = snap.vehicle(snap.leader_sysid)
         slots = {s: v for s, v in self.config.slots.items() if snap.vehicle(s) is not None}
         if leader is None or leader.position_m is None or not slots:

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from firmware_model.ellipse import Ellipse
 from firmware_model.mavlink import dialect, ned_to_world, yaw_ned_to_heading_world
 
 HEALTH_VISION_OK = dialect.FORMATION_ESTIMATOR_HEALTH_VISION_OK
@@ -119,20 +120,6 @@ class VehicleView:
 
 
 @dataclass(frozen=True)
-class EllipseView:
-    """The ellipse the GCS publishes (fit, or the mission until a fit is good)."""
-
-    cx_m: float
-    cy_m: float
-    a_m: float
-    b_m: float
-    phi_rad: float
-    cz_m: float
-    source: str
-    """"fitted", "mission" (names of ``gcs.ellipse_fit.EllipseSource``) or "telemetry"."""
-
-
-@dataclass(frozen=True)
 class Snapshot:
     """Everything the view draws in one frame."""
 
@@ -143,7 +130,10 @@ class Snapshot:
     source_wall_s: float
     """``time.time()`` at which the newest datum in it reached the GCS (<= built_wall_s)."""
     vehicles: tuple[VehicleView, ...]
-    ellipse: EllipseView | None = None
+    ellipse: Ellipse | None = None
+    """The ellipse the GCS publishes (fit, or the mission until a fit is good)."""
+    ellipse_source: str = "-"
+    """Where it came from: "fitted", "from_mission" (``gcs.ellipse_fit.EllipseSource``)."""
     leader_sysid: int = 1
     clock_source: str = "-"
     note: str = ""
@@ -252,7 +242,8 @@ def snapshot_from_registry(
     now_s: float,
     *,
     trackers: Mapping[int, object] | None = None,
-    ellipse: EllipseView | None = None,
+    ellipse: Ellipse | None = None,
+    ellipse_source: str = "-",
     leader_sysid: int = 1,
     clock_source: str = "-",
     source_wall_s: float | None = None,
@@ -278,6 +269,7 @@ def snapshot_from_registry(
         source_wall_s=built if source_wall_s is None else min(source_wall_s, built),
         vehicles=vehicles,
         ellipse=ellipse,
+        ellipse_source=ellipse_source if ellipse is not None else "-",
         leader_sysid=leader_sysid,
         clock_source=clock_source,
         note=note,
@@ -286,24 +278,17 @@ def snapshot_from_registry(
     )
 
 
-def ellipse_from_fitter(fitter) -> EllipseView | None:
-    """The ellipse a :class:`gcs.ellipse_fit.SlidingEllipseFitter` currently publishes."""
-    cur = fitter.current_ellipse()
-    p = cur.params
-    if p is None:
-        return None
-    return EllipseView(p.cx_m, p.cy_m, p.a_m, p.b_m, p.phi_rad, p.cz_m, cur.source.value)
-
-
 def snapshot_of_gcs(gcs, wall: Callable[[], float] = time.time) -> Snapshot:
     """A snapshot of a running :class:`gcs.app.GroundStation`; call it in the GCS thread."""
     now = gcs.now_s()
     trackers = gcs.vicon.receiver.trackers if gcs.vicon is not None else {}
+    current = gcs.fitter.current_ellipse()
     return snapshot_from_registry(
         gcs.registry,
         now,
         trackers=trackers,
-        ellipse=ellipse_from_fitter(gcs.fitter),
+        ellipse=current.ellipse,
+        ellipse_source=current.source.value,
         leader_sysid=gcs.config.leader_sysid,
         clock_source=gcs.timebase.source(gcs._wall()).value,
         source_wall_s=getattr(gcs, "last_input_time_s", None),

@@ -11,9 +11,10 @@ from __future__ import annotations
 import math
 import time
 
-from gcs.web.state import EllipseView, LinkView, Snapshot, VehicleView, pack_positions
+from firmware_model.ellipse import Ellipse
+from gcs.web.state import LinkView, Snapshot, VehicleView, pack_positions
 
-LAB_ELLIPSE = EllipseView(0.0, 0.0, 3.0, 2.0, 0.0, 1.5, "fitted")
+LAB_ELLIPSE = Ellipse(0.0, 0.0, 3.0, 2.0, 0.0, 1.5)
 LAP_S = 31.7
 
 
@@ -64,6 +65,7 @@ def synthetic_snapshot(
         source_wall_s=wall if source_wall is None else source_wall,
         vehicles=vehicles_t,
         ellipse=LAB_ELLIPSE,
+        ellipse_source="fitted",
         clock_source="synthetic",
         positions_m=pos,
         headings_rad=hdg,

@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from firmware_model.geometry import make_path, point_at_anomaly  # noqa: E402
+from firmware_model.geometry import point_at_anomaly  # noqa: E402
 from sitl.batch import kernel as k  # noqa: E402
 from sitl.batch.run import BatchResult  # noqa: E402
 
@@ -38,18 +38,11 @@ def _series(result: BatchResult, field: int, title: str, ylabel: str, path: Path
 
 def _paths(result: BatchResult, path: Path) -> Path:
     s = result.scenario
-    ellipse = make_path(
-        s.path.center_x_m,
-        s.path.center_y_m,
-        s.path.semi_major_m,
-        s.path.semi_minor_m,
-        s.path.rotation_rad,
-        s.path.direction,
-    )
+    ellipse = s.path.to_path()
     anomalies = np.linspace(0, 2 * np.pi, 361)
     fig, ax = plt.subplots(figsize=(7, 6))
     lanes = sorted({f.lane_m for f in s.followers} | {0.0})
-    r0 = float(np.sqrt(s.path.semi_major_m * s.path.semi_minor_m))
+    r0 = float(np.sqrt(s.path.ellipse.semi_major_m * s.path.ellipse.semi_minor_m))
     for lane in lanes:
         pts = np.array([point_at_anomaly(ellipse, e, 1.0 + lane / r0) for e in anomalies])
         ax.plot(pts[:, 0], pts[:, 1], color="grey", ls="--", lw=0.8)

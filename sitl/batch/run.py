@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from firmware_model.controller import new_state
-from firmware_model.geometry import anomaly_of, arc_coordinate, leader_track, make_path
+from firmware_model.geometry import anomaly_of, arc_coordinate, leader_track
 from firmware_model.slots import B_SIZE, P_U0, P_UMAX, P_UMIN, P_WMAX, param_vector
 from firmware_model.topology import Topology
 from sitl.batch import kernel
@@ -78,15 +78,7 @@ class KernelInputs:
 def prepare(scenario: Scenario, runs: int, rng: np.random.Generator) -> KernelInputs:
     """Arrays for ``runs`` runs; with ``runs > 1`` initial poses and wind phases are random."""
     n = len(scenario.followers)
-    spec = scenario.path
-    path = make_path(
-        spec.center_x_m,
-        spec.center_y_m,
-        spec.semi_major_m,
-        spec.semi_minor_m,
-        spec.rotation_rad,
-        spec.direction,
-    )
+    path = scenario.path.to_path()
     params = np.stack([param_vector(scenario.control_values(i)) for i in range(n)])
     topology = scenario.topology.build(n)
     limits = limit_vector(

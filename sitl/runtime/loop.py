@@ -25,7 +25,6 @@ component 240).
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import gc
 import json
 import logging
@@ -44,7 +43,8 @@ from sitl.links.medium import BridgeReporter, Delivery, DeliveryKind, WifiMedium
 from sitl.mocap.stream import ViconStreamer
 from sitl.runtime.clock import SimClock
 from sitl.runtime.control import SitlControl
-from sitl.runtime.fleet import Fleet, build_fleet, warm_up_compiled_code
+from sitl.runtime.fleet import METRICS_PERIOD_S, Fleet, build_fleet, warm_up_compiled_code
+from sitl.runtime.truth_metrics import TruthMetrics
 from sitl.runtime.udp import UdpLink
 from sitl.runtime.vicon_feed import fleet_poses, vicon_config
 from sitl.scenario import LinksSpec, Scenario
@@ -54,7 +54,6 @@ log = logging.getLogger(__name__)
 TICK_S = 0.005  # world, sensors and estimator: 200 Hz
 ENDPOINT_EVERY = 4  # FC services and telemetry: 50 Hz (the fastest stream rate)
 NEIGHBOUR_MSG_ID = dialect.MAVLINK_MSG_ID_FORMATION_NEIGHBOUR_STATE
-METRICS_PERIOD_S = 0.01  # the fleet's truth metrics sample period
 LINK_STATS_PERIOD_S = 1.0  # FORMATION_LINK_STATS from every bridge
 MAX_TICKS_PER_RECEIVE = 4  # a late loop still reads its sockets every 20 ms of sim time
 EARLY_WALL_S = 0.001  # a wake-up runs ticks up to this far ahead (at least one tick)
@@ -188,14 +187,13 @@ class Sitl:
         # Metric windows: the fleet's own (formation start + metrics_after_s) and, with
         # metrics_from_s, a copy accumulating from that time; for each, the broadcast
         # deliveries of every follower when its window opened (sysid -> count).
-        self._windows: list[tuple[Fleet, dict[int, int]]] = [(self.fleet, {})]
-        self._from_fleet: Fleet | None = None
+        fleet = self.fleet
+        self._windows: list[tuple[TruthMetrics, dict[int, int]]] = [(fleet.metrics, {})]
+        self._from_window: TruthMetrics | None = None
         self._next_from_s = 0.0
         if config.metrics_from_s is not None:
-            self._from_fleet = dataclasses.replace(
-                self.fleet, truth={}, estimates={}, _formation_start={}, metrics_after_s=0.0
-            )
-            self._windows.append((self._from_fleet, {}))
+            self._from_window = TruthMetrics(fleet.units, fleet.physics, fleet.truth_path, 0.0)
+            self._windows.append((self._from_window, {}))
         self._followers = sum(1 for u in self.fleet.units if not u.flight.guidance.is_leader)
         self.selector = selectors.DefaultSelector()
         self.links: list[tuple[UdpLink, UdpLink]] = []
@@ -316,17 +314,17 @@ class Sitl:
         """The metrics-from window's samples, and the delivery counts when windows open."""
         if not self.config.truth_metrics:
             return
-        view = self._from_fleet
+        window = self._from_window
         if (
-            view is not None
+            window is not None
             and now_s + 1e-9 >= self.config.metrics_from_s
             and now_s + 1e-9 >= self._next_from_s
         ):
             self._next_from_s = now_s + METRICS_PERIOD_S
-            view.sample_truth(now_s)  # the same sampler, on a copy with its own window
-        for fleet, marks in self._windows:
+            window.sample_truth(now_s)  # the same sampler, with its own window
+        for metrics, marks in self._windows:
             if len(marks) < self._followers:
-                for sysid in fleet.truth:
+                for sysid in metrics.followers:
                     if sysid not in marks:
                         marks[sysid] = self.medium.broadcast_deliveries(
                             sysid - self.config.first_sysid
@@ -406,7 +404,7 @@ class Sitl:
                 "achieved_speed": self.clock.achieved_speed,
             },
             "followers": self._follower_rows(0),
-            "estimators": self.fleet.estimate_metrics(),
+            "estimators": self.fleet.metrics.estimate_rows(),
             "endpoints": [
                 {
                     "sysid": unit.endpoint.sysid,
@@ -439,7 +437,7 @@ class Sitl:
             if self.control is None
             else {"requests": self.control.requests, "errors": self.control.errors},
         }
-        if self._from_fleet is not None:
+        if self._from_window is not None:
             report["followers_from"] = {
                 "from_s": self.config.metrics_from_s,
                 "followers": self._follower_rows(1),
@@ -450,8 +448,8 @@ class Sitl:
         """Truth metrics of one window, with each follower's broadcast delivery next to its
         trigger rate: ``delivered_rate_hz`` is the mean rate at which one of its listeners
         receives its broadcasts, ``delivered_to_listeners_hz`` the sum over its listeners."""
-        fleet, marks = self._windows[window]
-        rows = fleet.truth_metrics()
+        metrics, marks = self._windows[window]
+        rows = metrics.follower_rows()
         for row in rows:
             index = row["id"] - self.config.first_sysid
             listeners = len(self._listeners[index])
