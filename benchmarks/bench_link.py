@@ -13,7 +13,8 @@ import time
 
 import numpy as np
 
-from sitl.links.link import Direction, Link, load_profile
+from sitl.links.link import Direction, Link
+from sitl.links.profile import load_profile
 
 CASES: tuple[tuple[str, Direction, float], ...] = (
     ("ideal", Direction.FC_TO_NET, 1e-3),

@@ -23,6 +23,7 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
+from firmware_model.config import ConfigError, number
 from firmware_model.geometry import (
     PATH_A,
     PATH_B,
@@ -83,17 +84,16 @@ class Ellipse:
         rotation_rad: float = 0.0,
         center_z_m: float = 0.0,
     ) -> Ellipse:
-        """An ellipse from outside: ValueError ``"<field>: <problem>"`` for the first field
+        """An ellipse from outside: ``ConfigError`` (a ValueError) naming the first field
         that is not a number inside :data:`ENVELOPE`."""
         values = (center_x_m, center_y_m, semi_major_m, semi_minor_m, rotation_rad, center_z_m)
         numbers = []
         for name, value in zip(ENVELOPE, values, strict=True):
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f"{name}: expected a number, got {str(value)[:40]!r}")
-            if isinstance(value, int) and not -(2**63) <= value < 2**63:
-                raise ValueError(f"{name}: {str(value)[:12]}... is out of range")
-            ENVELOPE[name].check(name, float(value))
-            numbers.append(float(value))
+            checked = number(value, name)
+            problem = ENVELOPE[name].problem(checked)
+            if problem is not None:
+                raise ConfigError(name, problem)
+            numbers.append(checked)
         return cls(*numbers)
 
     def check(self) -> Ellipse:

@@ -112,18 +112,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def _config_table(args: argparse.Namespace) -> dict[str, Any]:
     table: dict[str, Any] = {}
     if args.config is not None:
-        try:
-            import tomllib
-        except ModuleNotFoundError:  # Python 3.10
-            import tomli as tomllib  # type: ignore[no-redef]
+        from firmware_model.config import ConfigError, parse_toml
+
         with open(args.config, "rb") as handle:
             raw = handle.read(MAX_CONFIG_BYTES + 1)
         if len(raw) > MAX_CONFIG_BYTES:
             raise ValueError(f"{args.config}: larger than {MAX_CONFIG_BYTES} bytes")
         try:
-            table = dict(tomllib.loads(raw.decode("utf-8")))
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError) as exc:
+            table = dict(parse_toml(raw.decode("utf-8"), str(args.config)))
+        except UnicodeDecodeError as exc:
             raise ValueError(f"{args.config}: not a TOML configuration: {exc}") from None
+        except ConfigError as exc:
+            raise ValueError(f"{args.config}: not a TOML configuration: {exc.problem}") from None
     if args.bodies:
         table["bodies"] = dict(args.bodies)
     if args.mission is not None:

@@ -16,14 +16,16 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import os
 import selectors
 import threading
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
+from firmware_model.config import ConfigError, convert, converted, from_table, internal, table
 from firmware_model.ellipse import Ellipse
 from firmware_model.mavlink import dialect
 from gcs.ellipse_fit import SlidingEllipseFitter, SlidingFitterConfig
@@ -53,18 +55,43 @@ LAB_MISSION = Ellipse(0.0, 0.0, 3.0, 2.0, 0.0, center_z_m=1.5)
 take-off altitude)."""
 
 
-def mission_ellipse(table: Mapping[str, Any]) -> Ellipse:
+def mission_ellipse(values: Mapping[str, Any]) -> Ellipse:
     """The mission ellipse of a ``[mission]`` table (or ``--mission``): its keys on top of
     :data:`LAB_MISSION`, checked against the FC's envelope (ValueError naming the key)."""
     known = [f.name for f in fields(Ellipse)]
-    for key in table:
+    for key in values:
         if key not in known:
-            raise ValueError(f"mission.{key}: unknown key (known: {known})")
-    values = {**LAB_MISSION.to_dict(), **table}
+            raise ConfigError(f"mission.{key}", f"unknown key (known: {', '.join(known)})")
+    merged = {**LAB_MISSION.to_dict(), **values}
     try:
-        return Ellipse.checked(**values)
-    except ValueError as exc:
-        raise ValueError(f"mission.{exc}") from None
+        return Ellipse.checked(**merged)
+    except ConfigError as exc:
+        raise exc.within("mission") from None
+
+
+def _bodies(value: Any, key: str) -> dict[str, int]:
+    """The ``bodies`` table: Vicon body name -> system id (checked by the receiver's rule)."""
+    return body_map_from_config({"bodies": table(value, key)})
+
+
+def _mission(value: Any, key: str) -> Ellipse | None:
+    """``mission = false`` (none) or a table of the ellipse's fields."""
+    if value is False:
+        return None
+    return mission_ellipse(table(value, key))
+
+
+def _modes(value: Any, key: str) -> tuple[int, ...] | None:
+    """``fit_leader_modes``: custom mode numbers, or "any"."""
+    if value == "any":
+        return None
+    return convert(value, tuple[int, ...], key)
+
+
+def _path(value: Any, key: str) -> Path:
+    if not isinstance(value, (str, os.PathLike)):
+        raise ConfigError(key, f"expected a file path, got {value!r}")
+    return Path(value)
 
 
 def _check_port(name: str, value: object) -> None:
@@ -89,7 +116,7 @@ class GcsConfig:
     port: int = 14550
     vicon_host: str = "127.0.0.1"
     vicon_port: int = 51001
-    bodies: Mapping[str, int] = field(default_factory=lambda: dict(DEFAULT_BODIES))
+    bodies: Mapping[str, int] = converted(_bodies, default_factory=lambda: dict(DEFAULT_BODIES))
     """Vicon body name -> MAVLink system id."""
     leader_sysid: int = 1
     targets: tuple[int, ...] | None = None
@@ -99,8 +126,9 @@ class GcsConfig:
     pose_rate_hz: float = 40.0
     """VISION_POSITION_ESTIMATE rate per vehicle (30-50 Hz per PX4's guidance); 0 = off."""
     heartbeat_rate_hz: float = 1.0
-    mission: Ellipse | None = LAB_MISSION
-    """Published (FROM_MISSION) until a good fit exists; inside the FC's envelope."""
+    mission: Ellipse | None = converted(_mission, default=LAB_MISSION)
+    """Published (FROM_MISSION) until a good fit exists; inside the FC's envelope (a
+    ``[mission]`` table of its fields on top of :data:`LAB_MISSION`, or false)."""
     mocap_rate_hz: float = 120.0
     mocap_timeout_wall_s: float = 0.5
     """Wall time without a Vicon frame after which the GCS clock falls back to the wall."""
@@ -110,7 +138,7 @@ class GcsConfig:
     max_other_vehicles: int = 16
     """Vehicles outside the configured ones (body map and targets) the registry lists; they
     get nothing from the GCS (docs/gcs.md, "Vehicle registry")."""
-    fit_leader_modes: tuple[int, ...] | None = (FORMATION_MODE,)
+    fit_leader_modes: tuple[int, ...] | None = converted(_modes, default=(FORMATION_MODE,))
     """Leader custom modes in which its poses feed the fit; None = always (no MAVLink)."""
     fit_max_leader_path_error_m: float | None = 0.05
     """A leader that reports FORMATION_STATUS feeds the fit only while its path error is
@@ -122,11 +150,11 @@ class GcsConfig:
     followers get the fit, so that the leader does not chase the fit of its own track (a
     feedback loop that drifts; docs/gcs.md, section 3). False, or no mission: every FC
     gets the same."""
-    vicon: ViconReceiverConfig = field(default_factory=ViconReceiverConfig)
-    fitter: SlidingFitterConfig = field(default_factory=SlidingFitterConfig)
+    vicon: ViconReceiverConfig = internal(default_factory=ViconReceiverConfig)
+    fitter: SlidingFitterConfig = internal(default_factory=SlidingFitterConfig)
     sysid: int = 255
     compid: int = dialect.MAV_COMP_ID_MISSIONPLANNER
-    tlog_path: Path | None = None
+    tlog_path: Path | None = converted(_path, default=None)
     """Record every MAVLink packet sent and received to this .tlog (None: no log)."""
 
     def __post_init__(self) -> None:
@@ -183,29 +211,10 @@ class GcsConfig:
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], **overrides: Any) -> GcsConfig:
-        """From a TOML-like table; unknown keys are errors naming the key."""
-        simple = {f.name for f in fields(cls)} - {"mission", "vicon", "fitter", "bodies"}
-        kwargs: dict[str, Any] = {}
-        for key, value in data.items():
-            if key == "bodies":
-                kwargs["bodies"] = body_map_from_config({"bodies": value})
-            elif key == "mission":
-                if value is False:
-                    kwargs["mission"] = None
-                    continue
-                if not isinstance(value, Mapping):
-                    raise ValueError("mission must be a table (or false)")
-                kwargs["mission"] = mission_ellipse(value)
-            elif key == "fit_leader_modes":
-                kwargs[key] = None if value in ("any", None) else tuple(int(v) for v in value)
-            elif key == "targets":
-                kwargs[key] = tuple(value)
-            elif key in simple:
-                kwargs[key] = value
-            else:
-                raise ValueError(f"{key}: unknown GCS configuration key")
-        kwargs.update({k: v for k, v in overrides.items() if v is not None})
-        return cls(**kwargs)
+        """From a configuration table (``formation gcs --config``) with the command line's
+        ``overrides`` (None: not given) on top; ConfigError naming the key."""
+        table = {**data, **{k: v for k, v in overrides.items() if v is not None}}
+        return from_table(cls, table)
 
 
 @dataclass

@@ -1,22 +1,19 @@
 """Scenarios: TOML files loaded into typed, validated dataclasses.
 
-A scenario is found by name (shipped in ``sitl/scenarios/``) or by path. Every key is
-checked: an unknown key, a wrong type or a bad value raises ``ScenarioError`` naming the
-file and the dotted key. Every number has a documented range (``bounded`` fields,
-docs/scenarios.md), checked once by :meth:`Scenario.check`, and a batch run's size is
-capped (:data:`MAX_FOLLOWER_STEPS`), so no scenario can overflow a float or allocate
-absurd arrays. ``--set key=value`` overrides use the same dotted keys
+A scenario is found by name (shipped in ``sitl/scenarios/``) or by path and loaded by the
+project's configuration loader (``firmware_model.config``): an unknown key, a wrong type or
+a bad value raises ``ScenarioError`` naming the file and the dotted key. Every number has a
+documented range (``bounded`` fields, docs/scenarios.md), checked when its table is built,
+and a batch run's size is capped (:data:`MAX_FOLLOWER_STEPS`), so no scenario can overflow
+a float or allocate absurd arrays. ``--set key=value`` overrides use the same dotted keys
 (``wind.scale=0.5``, ``followers.2.lane_m=1``, ``control.FORM_K1=0.05`` or just
 ``FORM_K1=0.05``).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import sys
-import types
-import typing
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -30,15 +27,47 @@ else:  # pragma: no cover
 import numpy as np
 
 from firmware_model import topology as topo
+from firmware_model.config import (
+    ConfigError,
+    bounded,
+    check_fields,
+    check_ranges,
+    construct,
+    converted,
+    from_table,
+    integer,
+    join,
+    number,
+    table,
+)
+from firmware_model.config import parse_toml as parse_config
 from firmware_model.ellipse import Ellipse
 from firmware_model.params import CONTROL_PARAM_BY_NAME, validate_values
-from sitl.links.link import LinkProfile, load_profile, override_profile
+from firmware_model.ranges import Range
+from sitl.links.profile import LinkProfile, apply_overrides, load_profile
+
+__all__ = [
+    "MAX_FOLLOWER_STEPS",
+    "CameraSpec",
+    "FollowerSpec",
+    "LinksSpec",
+    "PathSpec",
+    "PoseSpec",
+    "Scenario",
+    "ScenarioError",
+    "TopologySpec",
+    "ViconSpec",
+    "check_ranges",
+    "load_scenario",
+    "parse_scenario",
+    "scenario_names",
+]
 
 TAU = 2 * math.pi
-MAX_CENTER_M = 10_000.0
-"""Path centre, per axis."""
 MAX_POSITION_M = 20_000.0
 """Initial positions, per axis (the centre plus the largest semi-axis)."""
+MAX_SPREAD_M = 10_000.0
+"""Monte-Carlo spreads and pass/fail thresholds, m."""
 MAX_DURATION_S = 86_400.0
 MAX_FOLLOWERS = 64
 MAX_FOLLOWER_STEPS = 20_000_000
@@ -51,67 +80,13 @@ MAX_HALL_M = 1000.0
 MAX_CAMERAS = 64
 MAX_FILE_BYTES = 1_000_000
 """A scenario is a few kB; a larger file is refused unread."""
+ELLIPSE_KEYS = ("center_x_m", "center_y_m", "semi_major_m", "semi_minor_m", "rotation_rad")
+"""The ``[path]`` table's ellipse keys (its plane's height is the flight altitude's, not the
+scenario's)."""
 
 
 class ScenarioError(ValueError):
     """A scenario file or override is invalid; the message names the key."""
-
-
-@dataclass(frozen=True)
-class Range:
-    """The allowed values of a numeric key: [low, high], (low, high] with ``low_open``."""
-
-    low: float
-    high: float
-    low_open: bool = False
-    unit: str = ""
-
-    def check(self, key: str, value: float) -> None:
-        """Raise ScenarioError naming ``key`` unless ``value`` is finite and inside."""
-        span = f"{'(' if self.low_open else '['}{self.low:g}, {self.high:g}]"
-        span += f" {self.unit}" if self.unit else ""
-        if not math.isfinite(value):
-            raise ScenarioError(f"{key}: must be finite, got {value} (range {span})")
-        if value < self.low or (self.low_open and value == self.low):
-            bound = f"> {self.low:g}" if self.low_open else f">= {self.low:g}"
-            bound = "positive" if bound == "> 0" else bound
-            raise ScenarioError(f"{key}: must be {bound}, got {value:.6g} (range {span})")
-        if value > self.high:
-            raise ScenarioError(f"{key}: must be <= {self.high:g}, got {value:.6g} (range {span})")
-
-
-def bounded(
-    low: float,
-    high: float,
-    default: Any = dataclasses.MISSING,
-    *,
-    low_open: bool = False,
-    unit: str = "",
-) -> Any:
-    """A dataclass field whose value must lie in a :class:`Range` (checked by
-    :func:`check_ranges`)."""
-    return field(default=default, metadata={"range": Range(low, high, low_open, unit)})
-
-
-def check_ranges(spec: Any, prefix: str = "") -> None:
-    """Check every ``bounded`` field of ``spec`` and of the dataclasses (and tuples of
-    them) it holds; errors name the dotted key (array items 1-based)."""
-    for f in dataclasses.fields(spec):
-        value = getattr(spec, f.name)
-        key = prefix + f.name
-        if "range" in f.metadata:
-            f.metadata["range"].check(key, value)
-        elif dataclasses.is_dataclass(value):
-            check_ranges(value, key + ".")
-        elif isinstance(value, tuple):
-            for n, item in enumerate(value, start=1):
-                if dataclasses.is_dataclass(item):
-                    check_ranges(item, f"{key}.{n}.")
-
-
-ELLIPSE_KEYS = ("center_x_m", "center_y_m", "semi_major_m", "semi_minor_m", "rotation_rad")
-"""The ``[path]`` table's ellipse keys (its plane's height is the flight altitude's, not the
-scenario's)."""
 
 
 @dataclass(frozen=True)
@@ -121,35 +96,34 @@ class PathSpec:
     ellipse: Ellipse
     direction: int = -1  # -1 clockwise, +1 counter-clockwise
 
-    def check(self) -> None:
+    def __post_init__(self) -> None:
         if self.direction not in (-1, 1):
-            raise ScenarioError(f"path.direction: must be -1 or 1, got {self.direction}")
+            raise ConfigError("direction", f"must be -1 or 1, got {self.direction}")
 
     def to_path(self) -> np.ndarray:
         """The control core's path array."""
         return self.ellipse.to_path(self.direction)
 
     @classmethod
-    def from_table(cls, data: Any, key: str = "path") -> PathSpec:
+    def from_config(cls, data: Any, key: str = "path") -> PathSpec:
         """From the flat ``[path]`` table (the ellipse's keys and ``direction``); the ellipse
         is checked against its envelope (``firmware_model.ellipse.ENVELOPE``)."""
-        if not isinstance(data, dict):
-            raise ScenarioError(f"{key}: expected a table, got {data!r}")
+        data = table(data, key)
         for name in data:
             if name not in (*ELLIPSE_KEYS, "direction"):
-                raise ScenarioError(f"{key}.{name}: unknown key")
+                raise ConfigError(join(key, str(name)), "unknown key")
         values = {}
         for name in ELLIPSE_KEYS:
             if name in data:
-                values[name] = _convert(data[name], float, f"{key}.{name}")
+                values[name] = number(data[name], join(key, name))
             elif name != "rotation_rad":
-                raise ScenarioError(f"{key}.{name}: missing")
+                raise ConfigError(join(key, name), "missing")
         try:
             ellipse = Ellipse.checked(**values)
-        except ValueError as exc:
-            raise ScenarioError(f"{key}.{exc}") from None
-        direction = _convert(data.get("direction", -1), int, f"{key}.direction")
-        return cls(ellipse, direction)
+        except ConfigError as exc:
+            raise exc.within(key) from None
+        direction = integer(data.get("direction", -1), join(key, "direction"))
+        return construct(cls, {"ellipse": ellipse, "direction": direction}, key)
 
 
 @dataclass(frozen=True)
@@ -159,6 +133,9 @@ class PoseSpec:
     x_m: float = bounded(-MAX_POSITION_M, MAX_POSITION_M, unit="m")
     y_m: float = bounded(-MAX_POSITION_M, MAX_POSITION_M, unit="m")
     heading_rad: float = bounded(-TAU, TAU, 0.0, unit="rad")
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -171,12 +148,13 @@ class FollowerSpec:
     lane_m: float = 0.0  # s_d: lane offset, level-set units (~m), > 0 outside (FORM_LANE)
     slot_m: float = 0.0  # p_i: arc position relative to the leader, < 0 behind (FORM_SLOT)
 
-    def check(self, key: str) -> None:
+    def __post_init__(self) -> None:
+        check_fields(self)
         for name, param in (("lane_m", "FORM_LANE"), ("slot_m", "FORM_SLOT")):
             try:
                 CONTROL_PARAM_BY_NAME[param].validate(getattr(self, name))
             except ValueError as exc:
-                raise ScenarioError(f"{key}.{name}: {exc}") from None
+                raise ConfigError(name, str(exc)) from None
 
 
 @dataclass(frozen=True)
@@ -190,32 +168,36 @@ class TopologySpec:
     def build(self, n_followers: int) -> topo.Topology:
         if not self.edges:
             if self.name not in topo.NAMED:
-                raise ScenarioError(
-                    f"topology.name: unknown topology {self.name!r}; "
-                    f"choose one of {sorted(topo.NAMED)} or give edges"
+                raise ConfigError(
+                    "topology.name",
+                    f"unknown topology {self.name!r}; "
+                    f"choose one of {sorted(topo.NAMED)} or give edges",
                 )
             built = topo.by_name(self.name)
         else:
             edges = []
+            weight_range = Range(0.0, MAX_EDGE_WEIGHT, low_open=True)
             for k, edge in enumerate(self.edges, start=1):
                 key = f"topology.edges.{k}"
                 if len(edge) not in (2, 3):
-                    raise ScenarioError(f"{key}: expected [i, j] or [i, j, weight]")
+                    raise ConfigError(key, "expected [i, j] or [i, j, weight]")
                 for end in edge[:2]:
                     if not (end.is_integer() and 0 <= end <= n_followers):
-                        raise ScenarioError(
-                            f"{key}: {end:g} is not a vehicle (0 = leader, 1..{n_followers})"
+                        raise ConfigError(
+                            key, f"{end:g} is not a vehicle (0 = leader, 1..{n_followers})"
                         )
                 weight = edge[2] if len(edge) == 3 else 1.0
-                Range(0.0, MAX_EDGE_WEIGHT, low_open=True).check(f"{key}.3", weight)
+                problem = weight_range.problem(weight)
+                if problem is not None:
+                    raise ConfigError(f"{key}.3", problem)
                 edges.append((int(edge[0]) - 1, int(edge[1]) - 1, weight))
             try:
                 built = topo.from_edges(self.name, n_followers, edges, self.directed)
             except ValueError as exc:
-                raise ScenarioError(f"topology: {exc}") from None
+                raise ConfigError("topology", str(exc)) from None
         if built.size != n_followers:
-            raise ScenarioError(
-                f"topology: {built.name} has {built.size} followers, scenario has {n_followers}"
+            raise ConfigError(
+                "topology", f"{built.name} has {built.size} followers, scenario has {n_followers}"
             )
         return built
 
@@ -227,6 +209,9 @@ class VehicleSpec:
     speed_lag_s: float = bounded(0.0, 10.0, 0.0, unit="s")
     turn_lag_s: float = bounded(0.0, 10.0, 0.0, unit="s")
 
+    def __post_init__(self) -> None:
+        check_fields(self)
+
 
 @dataclass(frozen=True)
 class WindSpec:
@@ -237,9 +222,10 @@ class WindSpec:
     gust_std_mps: float = bounded(0.0, 10.0, 0.0, unit="m/s")
     gust_tau_s: float = bounded(1e-3, 3600.0, 2.0, unit="s")
 
-    def check(self) -> None:
+    def __post_init__(self) -> None:
+        check_fields(self)
         if self.model not in ("paper", "none"):
-            raise ScenarioError(f"wind.model: must be 'paper' or 'none', got {self.model!r}")
+            raise ConfigError("model", f"must be 'paper' or 'none', got {self.model!r}")
 
 
 @dataclass(frozen=True)
@@ -250,24 +236,33 @@ class NoiseSpec:
     heading_std_rad: float = bounded(0.0, math.pi, 0.0, unit="rad")
     velocity_std_mps: float = bounded(0.0, 10.0, 0.0, unit="m/s")
 
+    def __post_init__(self) -> None:
+        check_fields(self)
+
 
 @dataclass(frozen=True)
 class MonteCarloSpec:
     """Randomisation of a Monte-Carlo sweep (uniform, +- spread around the nominal)."""
 
-    position_spread_m: float = bounded(0.0, MAX_CENTER_M, 5.0, unit="m")
+    position_spread_m: float = bounded(0.0, MAX_SPREAD_M, 5.0, unit="m")
     heading_spread_rad: float = bounded(0.0, TAU, 0.5, unit="rad")
     wind_phase_spread_s: float = bounded(0.0, 100_000.0, 100.0, unit="s")
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass(frozen=True)
 class ThresholdSpec:
     """Pass/fail thresholds of a run (the paper's claims by default)."""
 
-    path_error_m: float = bounded(0.0, MAX_CENTER_M, 0.3, low_open=True, unit="m")
-    arc_error_m: float = bounded(0.0, MAX_CENTER_M, 0.5, low_open=True, unit="m")
-    neighbour_error_m: float = bounded(0.0, MAX_CENTER_M, 0.2, low_open=True, unit="m")
+    path_error_m: float = bounded(0.0, MAX_SPREAD_M, 0.3, low_open=True, unit="m")
+    arc_error_m: float = bounded(0.0, MAX_SPREAD_M, 0.5, low_open=True, unit="m")
+    neighbour_error_m: float = bounded(0.0, MAX_SPREAD_M, 0.2, low_open=True, unit="m")
     min_mean_interval_s: float = bounded(0.0, 3600.0, 0.15, unit="s")
+
+    def __post_init__(self) -> None:
+        check_fields(self)
 
 
 @dataclass(frozen=True)
@@ -286,89 +281,105 @@ class LinksSpec:
     overrides: dict[str, Any] = field(default_factory=dict)
     vehicles: dict[int, dict[str, Any]] = field(default_factory=dict)
     partitions: tuple[tuple[int, float, float], ...] = ()
-    seed_offset: int = bounded(0, 2**32 - 1, 0)
+    seed_offset: int = bounded(0, 2**32 - 1, 0, integer=True)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        for sysid in self.vehicles:
+            if not 1 <= sysid <= MAX_SYSID:
+                raise ConfigError(f"vehicles.{sysid}", f"system ids are 1..{MAX_SYSID}")
+        for sysid in (0, *self.vehicles):  # 0: the fleet's profile
+            self._profile(sysid)
+        for k, (sysid, start, end) in enumerate(self.partitions, start=1):
+            if not (1 <= sysid <= MAX_SYSID and 0.0 <= start < end <= MAX_DURATION_S):
+                raise ConfigError(
+                    f"partitions.{k}",
+                    f"expected [sysid 1..{MAX_SYSID}, start_s >= 0, start_s < end_s <= "
+                    f"{MAX_DURATION_S:g}], got {[sysid, start, end]}",
+                )
 
     def profile_for(self, sysid: int) -> LinkProfile:
         """The validated link profile of vehicle ``sysid`` (raises ScenarioError)."""
+        try:
+            return self._profile(sysid)
+        except ConfigError as exc:
+            raise ScenarioError(str(exc.within("links"))) from None
+
+    def _profile(self, sysid: int) -> LinkProfile:
         own = dict(self.vehicles.get(sysid, {}))
         name = own.pop("profile", self.profile)
-        key = f"links.vehicles.{sysid}" if sysid in self.vehicles else "links"
+        key = f"vehicles.{sysid}" if sysid in self.vehicles else ""
         try:
             profile = load_profile(name)
         except (ValueError, OSError) as exc:
-            raise ScenarioError(f"{key}.profile: {exc}") from None
+            raise ConfigError(join(key, "profile"), str(exc)) from None
         try:
             if self.overrides:
-                profile = override_profile(profile, self.overrides, "links.overrides")
-            if own:
-                profile = override_profile(profile, own, key)
-        except ValueError as exc:
-            raise ScenarioError(str(exc)) from None
+                profile = apply_overrides(profile, self.overrides)
+        except ConfigError as exc:
+            raise exc.within("overrides") from None
+        if own:
+            try:
+                profile = apply_overrides(profile, own)
+            except ConfigError as exc:
+                raise exc.within(key) from None
         return profile
 
-    def check(self) -> None:
-        for sysid in self.vehicles:
-            if not 1 <= sysid <= MAX_SYSID:
-                raise ScenarioError(f"links.vehicles.{sysid}: system ids are 1..{MAX_SYSID}")
-        for sysid in (0, *self.vehicles):  # 0: the fleet's profile
-            self.profile_for(sysid)
-        for k, (sysid, start, end) in enumerate(self.partitions, start=1):
-            if not (1 <= sysid <= MAX_SYSID and 0.0 <= start < end <= MAX_DURATION_S):
-                raise ScenarioError(
-                    f"links.partitions.{k}: expected [sysid 1..{MAX_SYSID}, start_s >= 0, "
-                    f"start_s < end_s <= {MAX_DURATION_S:g}], got {[sysid, start, end]}"
-                )
-
     @classmethod
-    def from_table(cls, data: Any, key: str = "links") -> LinksSpec:
-        """Build from the raw ``[links]`` table; errors name the dotted key."""
-        if not isinstance(data, dict):
-            raise ScenarioError(f"{key}: expected a table, got {data!r}")
-        names = {f.name for f in dataclasses.fields(cls)}
-        for name in data:
-            if name not in names:
-                raise ScenarioError(f"{key}.{name}: unknown key")
+    def from_config(cls, data: Any, key: str = "links") -> LinksSpec:
+        """From the raw ``[links]`` table; errors name the dotted key."""
+        data = table(data, key)
         kwargs: dict[str, Any] = {}
-        if "profile" in data:
-            kwargs["profile"] = _convert(data["profile"], str, f"{key}.profile")
-        if "seed_offset" in data:
-            kwargs["seed_offset"] = _convert(data["seed_offset"], int, f"{key}.seed_offset")
-        if "overrides" in data:
-            if not isinstance(data["overrides"], dict):
-                raise ScenarioError(f"{key}.overrides: expected a table")
-            kwargs["overrides"] = dict(data["overrides"])
-        if "vehicles" in data:
-            table = data["vehicles"]
-            if not isinstance(table, dict):
-                raise ScenarioError(f"{key}.vehicles: expected a table keyed by system id")
-            vehicles = {}
-            for sysid, own in table.items():
-                if not (str(sysid).isdecimal() and len(str(sysid)) <= 3):
-                    raise ScenarioError(f"{key}.vehicles.{sysid}: expected a system id (1, 2, ...)")
-                if not isinstance(own, dict):
-                    raise ScenarioError(f"{key}.vehicles.{sysid}: expected a table")
-                if "profile" in own:
-                    _convert(own["profile"], str, f"{key}.vehicles.{sysid}.profile")
-                vehicles[int(sysid)] = dict(own)
-            kwargs["vehicles"] = vehicles
-        if "partitions" in data:
-            raw = data["partitions"]
-            if not isinstance(raw, list):
-                raise ScenarioError(f"{key}.partitions: expected [[sysid, start_s, end_s], ...]")
-            parts = []
-            for k, item in enumerate(raw, start=1):
-                where = f"{key}.partitions.{k}"
-                if not isinstance(item, list) or len(item) != 3:
-                    raise ScenarioError(f"{where}: expected [sysid, start_s, end_s], got {item!r}")
-                parts.append(
-                    (
-                        _convert(item[0], int, f"{where}.1"),
-                        _convert(item[1], float, f"{where}.2"),
-                        _convert(item[2], float, f"{where}.3"),
-                    )
-                )
-            kwargs["partitions"] = tuple(parts)
-        return cls(**kwargs)
+        for name, value in data.items():
+            where = join(key, str(name))
+            if name == "profile":
+                if not isinstance(value, str):
+                    raise ConfigError(where, f"expected a string, got {value!r}")
+                kwargs[name] = value
+            elif name == "seed_offset":
+                kwargs[name] = integer(value, where)
+            elif name == "overrides":
+                kwargs[name] = dict(table(value, where))
+            elif name == "vehicles":
+                kwargs[name] = _link_vehicles(value, where)
+            elif name == "partitions":
+                kwargs[name] = _partitions(value, where)
+            else:
+                raise ConfigError(where, "unknown key")
+        return construct(cls, kwargs, key)
+
+
+def _link_vehicles(value: Any, key: str) -> dict[int, dict[str, Any]]:
+    if not isinstance(value, dict):
+        raise ConfigError(key, "expected a table keyed by system id")
+    vehicles = {}
+    for sysid, own in value.items():
+        where = f"{key}.{sysid}"
+        if not (str(sysid).isdecimal() and len(str(sysid)) <= 3):
+            raise ConfigError(where, "expected a system id (1, 2, ...)")
+        own = table(own, where)
+        if "profile" in own and not isinstance(own["profile"], str):
+            raise ConfigError(f"{where}.profile", f"expected a string, got {own['profile']!r}")
+        vehicles[int(sysid)] = dict(own)
+    return vehicles
+
+
+def _partitions(value: Any, key: str) -> tuple[tuple[int, float, float], ...]:
+    if not isinstance(value, list):
+        raise ConfigError(key, "expected [[sysid, start_s, end_s], ...]")
+    parts = []
+    for k, item in enumerate(value, start=1):
+        where = f"{key}.{k}"
+        if not isinstance(item, list) or len(item) != 3:
+            raise ConfigError(where, f"expected [sysid, start_s, end_s], got {item!r}")
+        parts.append(
+            (
+                integer(item[0], f"{where}.1"),
+                number(item[1], f"{where}.2"),
+                number(item[2], f"{where}.3"),
+            )
+        )
+    return tuple(parts)
 
 
 @dataclass(frozen=True)
@@ -384,11 +395,12 @@ class CameraSpec:
     look_at_z_m: float = bounded(-MAX_HALL_M, MAX_HALL_M, 0.5, unit="m")
     fov_deg: float = bounded(0.0, 180.0, 90.0, low_open=True, unit="deg")
 
-    def check(self, key: str) -> None:
+    def __post_init__(self) -> None:
+        check_fields(self)
         if self.fov_deg == 180:
-            raise ScenarioError(f"{key}.fov_deg: must be in (0, 180), got {self.fov_deg}")
+            raise ConfigError("fov_deg", f"must be in (0, 180), got {self.fov_deg}")
         if (self.x_m, self.y_m, self.z_m) == (self.look_at_x_m, self.look_at_y_m, self.look_at_z_m):
-            raise ScenarioError(f"{key}: the camera looks at its own position")
+            raise ConfigError("", "the camera looks at its own position")
 
 
 @dataclass(frozen=True)
@@ -408,18 +420,25 @@ class ViconSpec:
     latency_min_s: float = bounded(0.0, 1.0, 0.005, unit="s")
     latency_max_s: float = bounded(0.0, 1.0, 0.010, unit="s")
     dropout_start_prob: float = bounded(0.0, 1.0, 0.01)
-    dropout_max_frames: int = bounded(1, 10_000, 3)
+    dropout_max_frames: int = bounded(1, 10_000, 3, integer=True)
 
-    def check(self) -> None:
+    def __post_init__(self) -> None:
+        check_fields(self)
         if self.latency_max_s < self.latency_min_s:
-            raise ScenarioError("vicon.latency_max_s: must be >= vicon.latency_min_s")
+            raise ConfigError("latency_max_s", "must be >= latency_min_s")
         if len(self.cameras) > MAX_CAMERAS:
-            raise ScenarioError(f"vicon.cameras: at most {MAX_CAMERAS} cameras")
+            raise ConfigError("cameras", f"at most {MAX_CAMERAS} cameras")
         names = [c.name for c in self.cameras]
         for k, camera in enumerate(self.cameras, start=1):
-            camera.check(f"vicon.cameras.{k}")
             if names.count(camera.name) > 1:
-                raise ScenarioError(f"vicon.cameras.{k}: duplicate camera name {camera.name!r}")
+                raise ConfigError(f"cameras.{k}", f"duplicate camera name {camera.name!r}")
+
+
+def _topology(value: Any, key: str) -> TopologySpec:
+    """``topology = "name"`` (short form) or a ``[topology]`` table."""
+    if isinstance(value, str):
+        return construct(TopologySpec, {"name": value}, key)
+    return from_table(TopologySpec, value, key)
 
 
 @dataclass(frozen=True)
@@ -435,7 +454,7 @@ class Scenario:
     control_dt_s: float = bounded(1e-4, 0.05, 0.01, unit="s")
     metrics_after_s: float = bounded(0.0, MAX_DURATION_S, 30.0, unit="s")
     usde_after_s: float = bounded(0.0, MAX_DURATION_S, 5.0, unit="s")
-    topology: TopologySpec = field(default_factory=TopologySpec)
+    topology: TopologySpec = converted(_topology, default_factory=TopologySpec)
     control: dict[str, float] = field(default_factory=dict)
     vehicle: VehicleSpec = field(default_factory=VehicleSpec)
     wind: WindSpec = field(default_factory=WindSpec)
@@ -445,33 +464,28 @@ class Scenario:
     links: LinksSpec = field(default_factory=LinksSpec)
     vicon: ViconSpec = field(default_factory=ViconSpec)
 
-    def check(self) -> None:
-        """Every range (:func:`check_ranges`), then the rules across keys."""
-        check_ranges(self)
+    def __post_init__(self) -> None:
+        """Its ranges, then the rules across keys (each table checked itself already)."""
+        check_fields(self)
         if not 1 <= len(self.followers) <= MAX_FOLLOWERS:
-            raise ScenarioError(
-                f"followers: 1..{MAX_FOLLOWERS} followers, got {len(self.followers)}"
+            raise ConfigError(
+                "followers", f"1..{MAX_FOLLOWERS} followers, got {len(self.followers)}"
             )
         steps = self.duration_s / self.control_dt_s * len(self.followers)
         if steps > MAX_FOLLOWER_STEPS:
-            raise ScenarioError(
-                f"duration_s: {self.duration_s:g} s at control_dt_s {self.control_dt_s:g} s "
+            raise ConfigError(
+                "duration_s",
+                f"{self.duration_s:g} s at control_dt_s {self.control_dt_s:g} s "
                 f"with {len(self.followers)} followers is {steps:.3g} follower steps, more "
-                f"than a run may take ({MAX_FOLLOWER_STEPS:.0e})"
+                f"than a run may take ({MAX_FOLLOWER_STEPS:.0e})",
             )
-        for k, follower in enumerate(self.followers, start=1):
-            follower.check(f"followers.{k}")
         for name, value in self.control.items():
             if name not in CONTROL_PARAM_BY_NAME:
-                raise ScenarioError(f"control.{name}: unknown parameter")
+                raise ConfigError(f"control.{name}", "unknown parameter")
             try:
                 validate_values({name: value})
             except ValueError as exc:
-                raise ScenarioError(f"control.{name}: {exc}") from None
-        self.path.check()
-        self.wind.check()
-        self.links.check()
-        self.vicon.check()
+                raise ConfigError(f"control.{name}", str(exc)) from None
         self.topology.build(len(self.followers))
 
     def control_values(self, follower: int) -> dict[str, float]:
@@ -482,83 +496,6 @@ class Scenario:
         values["FORM_SLOT"] = spec.slot_m
         values["FORM_DIR"] = self.path.direction
         return validate_values(values)
-
-
-INT64 = 2**63
-"""TOML integers are 64-bit (tomllib reads larger ones too: refused here)."""
-
-
-def _short(value: float) -> str:
-    return f"{value:.6g}" if abs(value) < 1e300 else f"{str(value)[:12]}..."
-
-
-def _convert(value: Any, hint: Any, key: str) -> Any:
-    """Convert a TOML value to the annotated type, or raise naming the key."""
-    origin = typing.get_origin(hint)
-    if dataclasses.is_dataclass(hint):
-        if not isinstance(value, dict):
-            raise ScenarioError(f"{key}: expected a table, got {value!r}")
-        return _build(hint, value, key + ".")
-    if origin is tuple and hint is not tuple:
-        args = typing.get_args(hint)
-        if not isinstance(value, list):
-            raise ScenarioError(f"{key}: expected an array, got {value!r}")
-        item_hint = args[0]
-        return tuple(_convert(v, item_hint, f"{key}.{n + 1}") for n, v in enumerate(value))
-    if origin is dict:
-        if not isinstance(value, dict):
-            raise ScenarioError(f"{key}: expected a table, got {value!r}")
-        return {k: _convert(v, float, f"{key}.{k}") for k, v in value.items()}
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ScenarioError(f"{key}: expected a number, got {value!r}")
-        if isinstance(value, int) and not -INT64 <= value < INT64:
-            raise ScenarioError(f"{key}: {_short(value)} is out of range")
-        if not math.isfinite(value):
-            raise ScenarioError(f"{key}: must be finite, got {value!r}")
-        return float(value)
-    if hint is int:
-        if isinstance(value, bool) or not (
-            isinstance(value, int) or (isinstance(value, float) and value.is_integer())
-        ):
-            raise ScenarioError(f"{key}: expected an integer, got {value!r}")
-        if not -INT64 <= value < INT64:
-            raise ScenarioError(f"{key}: {_short(value)} is out of range")
-        return int(value)
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise ScenarioError(f"{key}: expected true or false, got {value!r}")
-        return value
-    if hint is str:
-        if not isinstance(value, str):
-            raise ScenarioError(f"{key}: expected a string, got {value!r}")
-        return value
-    if isinstance(hint, types.UnionType) or origin is typing.Union:
-        return value
-    raise ScenarioError(f"{key}: unsupported type {hint}")  # pragma: no cover
-
-
-def _build(cls: type, data: dict[str, Any], prefix: str = "") -> Any:
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    for key in data:
-        if key not in names:
-            raise ScenarioError(f"{prefix}{key}: unknown key")
-    kwargs = {}
-    for f in dataclasses.fields(cls):
-        key = prefix + f.name
-        if f.name not in data:
-            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise ScenarioError(f"{key}: missing")
-            continue
-        value = data[f.name]
-        if cls is Scenario and f.name == "topology" and isinstance(value, str):
-            value = {"name": value}
-        if cls is Scenario and f.name in ("links", "path"):
-            kwargs[f.name] = hints[f.name].from_table(value, key)
-            continue
-        kwargs[f.name] = _convert(value, hints[f.name], key)
-    return cls(**kwargs)
 
 
 def scenario_names() -> list[str]:
@@ -596,11 +533,9 @@ def _read(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
 def parse_toml(text: str, source: str) -> dict[str, Any]:
     """The TOML table of ``text`` (ScenarioError naming ``source`` and the line)."""
     try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{source}: {exc}") from None
-    except RecursionError:
-        raise ScenarioError(f"{source}: arrays or tables nested too deeply") from None
+        return parse_config(text, source)
+    except ConfigError as exc:
+        raise ScenarioError(str(exc)) from None
 
 
 def parse_override(text: str) -> tuple[list[str], Any]:
@@ -668,8 +603,6 @@ def _scenario(data: dict[str, Any], source: str, overrides: list[str] | None) ->
         parts, value = parse_override(text)
         apply_override(data, parts, value)
     try:
-        scenario = _build(Scenario, data)
-        scenario.check()
-    except ScenarioError as exc:
+        return from_table(Scenario, data)
+    except ConfigError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
-    return scenario

@@ -38,7 +38,7 @@ def test_the_envelope_is_the_fcs_formation_ellipse_envelope() -> None:
         ((0, 0, 3, 2, 0, math.inf), "center_z_m: must be finite"),
         ((0, 0, "3", 2, 0), "semi_major_m: expected a number, got '3'"),
         ((0, 0, 3, True, 0), "semi_minor_m: expected a number"),
-        ((2**64, 0, 3, 2, 0), "center_x_m: 184467440737... is out of range"),
+        ((2**64, 0, 3, 2, 0), "center_x_m: 1.84467e+19 is out of range"),
     ],
 )
 def test_checked_names_the_field_and_the_problem(values: tuple, message: str) -> None:

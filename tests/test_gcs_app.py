@@ -434,7 +434,7 @@ def test_config_validation_names_the_field() -> None:
         GcsConfig.from_mapping({"mission": {"semi_major_m": 1e300}})  # not just "finite"
     with pytest.raises(ValueError, match="mission.center_x_m: must be <= 10000"):
         GcsConfig.from_mapping({"mission": {"center_x_m": 2e4}})
-    with pytest.raises(ValueError, match="colour: unknown GCS configuration key"):
+    with pytest.raises(ValueError, match="colour: unknown key"):
         GcsConfig.from_mapping({"colour": "red"})
     with pytest.raises(ValueError, match="mission.radius"):
         GcsConfig.from_mapping({"mission": {"radius": 2}})

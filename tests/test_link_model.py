@@ -17,11 +17,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sitl.links.link import (
-    Channel,
-    Link,
+from sitl.links.link import Channel, Link, duplex_links
+from sitl.links.profile import (
     LinkProfile,
-    duplex_links,
     jitter_quantile_ms,
     load_profile,
     override_profile,
@@ -125,7 +123,7 @@ def test_bad_profile_file_names_file_and_key(tmp_path: Path, line: str, key: str
     with pytest.raises(ValueError) as err:
         load_profile(path)
     assert str(path) in str(err.value)
-    assert repr(key) in str(err.value)
+    assert f"{key}: " in str(err.value)
 
 
 def test_invalid_toml_and_unknown_name(tmp_path: Path) -> None:
@@ -147,14 +145,14 @@ def test_override_profile() -> None:
     )
     with pytest.raises(
         ValueError,
-        match=r"vehicle 3: unknown key 'reorder_probability' \(did you mean 'reorder_prob'",
+        match=r"vehicle 3: reorder_probability: unknown key \(did you mean 'reorder_prob'",
     ):
         override_profile(base, {"reorder_probability": 0.1}, source="vehicle 3")
     # Cross-field rules see the base profile: awake window must stay below the interval.
     ps = load_profile("esp32-powersave")
     with pytest.raises(ValueError, match="powersave_awake_window_ms"):
         override_profile(ps, {"powersave_dtim_interval_ms": 5.0})
-    with pytest.raises(ValueError, match="LinkProfile: key 'duplicate_prob'"):
+    with pytest.raises(ValueError, match=r"duplicate_prob: must be <= 1, got 2 \(range \[0, 1\]\)"):
         LinkProfile(duplicate_prob=2.0)
     assert profile_from_mapping({"base_latency_ms": 3}).base_latency_ms == 3.0
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from firmware_model.mavlink import dialect, make_mav
-from sitl.links.link import Direction, jitter_quantile_ms, load_profile, shipped_profiles
+from sitl.links.link import Direction
 from sitl.links.medium import (
     BRIDGE_COMPONENT_ID,
     BridgeReporter,
@@ -20,6 +20,7 @@ from sitl.links.medium import (
     WifiMedium,
     split_frames,
 )
+from sitl.links.profile import jitter_quantile_ms, load_profile, shipped_profiles
 from sitl.runtime.loop import build_medium
 from sitl.scenario import ScenarioError, load_scenario
 
@@ -493,8 +494,8 @@ def test_scenario_links_section_and_overrides() -> None:
         ("links.profil=esp32", "links.profil: unknown key"),
         ("links.profile=wifi7", "links.profile: unknown link profile 'wifi7'"),
         ("links.vehicles.3.profile=nope", "links.vehicles.3.profile: unknown link profile"),
-        ("links.vehicles.3.ge_p=0.1", "links.vehicles.3: unknown key 'ge_p'"),
-        ("links.overrides.ge_loss_bad=2", "links.overrides: key 'ge_loss_bad'"),
+        ("links.vehicles.3.ge_p=0.1", "links.vehicles.3.ge_p: unknown key"),
+        ("links.overrides.ge_loss_bad=2", "links.overrides.ge_loss_bad: must be <= 1"),
         ("links.partitions=[[3, 45, 40]]", "links.partitions.1"),
         ("links.partitions=[[3, 45]]", "links.partitions.1"),
         ("links.vehicles.x.profile=ideal", "links.vehicles.x"),

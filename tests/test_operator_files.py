@@ -155,7 +155,7 @@ def test_formation_mission_file_with_lanes_slots_and_failsafe(tmp_path: Path) ->
         ("speed_mps = 0.5", "speed_mps = 99.0", 8, "speed_mps"),
         ("", "foo = 1\n", 9, "foo: unknown key"),
         ("", 'failsafe_action = "panic"\n', 9, "failsafe_action"),
-        ("", "direction = 0\n", 9, "direction must be"),
+        ("", "direction = 0\n", 9, "direction: must be"),
         ("", "[lanes_m]\n2 = 0.0\n4 = 5000.0\n", 11, r"lanes_m\.4: FORM_LANE"),
         ("", "[slots_m]\nfour = 1.0\n", 10, "slots_m.four: key must be a system id"),
         ("", "altitude_m = 2.0\n", 9, "TOML syntax"),  # a duplicate key

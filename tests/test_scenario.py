@@ -43,7 +43,7 @@ def test_a_scenario_loads_from_a_path(tmp_path: Path) -> None:
         ("topology='ring'", "topology.name: unknown topology 'ring'"),
         ("control_dt_s=0.5", "control_dt_s"),
         ("duration_s", "expected key=value"),
-        ("vicon.latency_max_s=0.001", "vicon.latency_max_s: must be >= vicon.latency_min_s"),
+        ("vicon.latency_max_s=0.001", "vicon.latency_max_s: must be >= latency_min_s"),
         ("vicon.hall_x_m=0", "vicon.hall_x_m: must be positive"),
         ("vicon.cameras=[{name='a', x_m=1, y_m=1, z_m=3, fov_deg=200}]", "vicon.cameras.1.fov_deg"),
         ("vicon.cameras=[{name='a', x_m=1}]", "vicon.cameras.1.y_m: missing"),

@@ -19,13 +19,23 @@ file (``.waypoints``, ``.txt``, ``.mission``).
 
 from __future__ import annotations
 
-import math
 import re
 from collections.abc import Mapping
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from firmware_model.config import (
+    ConfigError,
+    construct,
+    convert,
+    from_table,
+    integer,
+    join,
+    number,
+    parse_toml,
+)
+from firmware_model.config import table as config_table
 from firmware_model.ellipse import Ellipse
 from firmware_model.mission import (
     FRAME_LOCAL_NED,
@@ -39,11 +49,6 @@ from firmware_model.mission import (
 from firmware_model.params import CONTROL_PARAM_BY_NAME
 from gcs.operator.mission_limits import MISSION_CAPACITY
 from gcs.operator.wpl import MissionFileError, read_wpl
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
 
 GROUP = 5
 LAB_LANES_M = (0.0, 0.0, 0.5, 0.0, 0.5)
@@ -65,16 +70,6 @@ def failsafe_number(action: str | int) -> int:
     if not isinstance(action, bool) and isinstance(action, int) and action in (0, 1, 2):
         return action
     raise ValueError(f"failsafe_action {action!r}: use continue, hold or land (0, 1, 2)")
-
-
-def _finite(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ValueError(f"{name} must be a finite number, got {str(value)[:40]!r}")
-    if isinstance(value, int) and not -(2**63) <= value < 2**63:
-        raise ValueError(f"{name} {str(value)[:12]}... is out of range")
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-    return float(value)
 
 
 @dataclass(frozen=True)
@@ -102,38 +97,45 @@ class FormationMission:
 
     def __post_init__(self) -> None:
         if not isinstance(self.ellipse, Ellipse):
-            raise ValueError(f"ellipse must be an Ellipse, got {self.ellipse!r}")
-        alt = _finite("altitude_m", self.altitude_m)
+            raise ConfigError("ellipse", f"must be an Ellipse, got {self.ellipse!r}")
+        alt = number(self.altitude_m, "altitude_m")
         if not 0 < alt <= 500:
-            raise ValueError(f"altitude_m must be in (0, 500] m (positive up), got {alt:g}")
+            raise ConfigError("altitude_m", f"must be in (0, 500] m (positive up), got {alt:g}")
         object.__setattr__(self, "altitude_m", alt)
         e = self.ellipse
         checked = Ellipse.checked(*e.values(), alt)  # (the plane's height: the altitude)
         object.__setattr__(self, "ellipse", checked)
-        speed = _finite("speed_mps", self.speed_mps)
+        speed = number(self.speed_mps, "speed_mps")
         if speed != 0:
             try:
                 CONTROL_PARAM_BY_NAME["FORM_U0"].validate(speed)
             except ValueError as exc:
-                raise ValueError(f"speed_mps: {exc} (or 0 = keep FORM_U0)") from None
+                raise ConfigError("speed_mps", f"{exc} (or 0 = keep FORM_U0)") from None
         object.__setattr__(self, "speed_mps", speed)
         if isinstance(self.direction, bool) or self.direction not in (-1, 1):
-            raise ValueError(f"direction must be -1 (clockwise) or +1, got {self.direction!r}")
-        object.__setattr__(self, "failsafe_action", failsafe_number(self.failsafe_action))
+            raise ConfigError("direction", f"must be -1 (clockwise) or +1, got {self.direction!r}")
+        try:
+            action = failsafe_number(self.failsafe_action)
+        except ValueError as exc:
+            raise ConfigError("failsafe_action", str(exc)) from None
+        object.__setattr__(self, "failsafe_action", action)
         if not isinstance(self.land, bool):
-            raise ValueError(f"land must be true or false, got {self.land!r}")
+            raise ConfigError("land", f"must be true or false, got {self.land!r}")
         for table, param in (("lanes_m", "FORM_LANE"), ("slots_m", "FORM_SLOT")):
-            checked = {}
+            checked_values = {}
             for sysid, value in dict(getattr(self, table)).items():
                 if isinstance(sysid, bool) or not isinstance(sysid, int) or not 1 <= sysid <= 254:
-                    raise ValueError(f"{table}: key {sysid!r} is not a system id 1-254")
+                    raise ConfigError(f"{table}.{sysid}", "not a system id 1-254")
+                where = f"{table}.{sysid}"
                 try:
-                    checked[sysid] = CONTROL_PARAM_BY_NAME[param].validate(
-                        _finite(f"{table}.{sysid}", value)
+                    checked_values[sysid] = CONTROL_PARAM_BY_NAME[param].validate(
+                        number(value, where)
                     )
+                except ConfigError:
+                    raise
                 except ValueError as exc:
-                    raise ValueError(f"{table}.{sysid}: {exc}") from None
-            object.__setattr__(self, table, checked)
+                    raise ConfigError(where, str(exc)) from None
+            object.__setattr__(self, table, checked_values)
 
     def lane_m(self, sysid: int) -> float:
         """Lane of ``sysid`` (the lab default by role when not given)."""
@@ -161,31 +163,49 @@ class FormationMission:
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any]) -> FormationMission:
-        """From a TOML-like table (unknown keys: KeyError naming the key)."""
-        names = ({f.name for f in fields(cls)} - {"ellipse"}) | set(ELLIPSE_KEYS)
-        kwargs: dict[str, Any] = {}
-        for key, value in data.items():
-            if key not in names:
-                raise KeyError(f"{key}: unknown key (known: {', '.join(sorted(names))})")
-            if key in ("lanes_m", "slots_m"):
-                if not isinstance(value, Mapping):
-                    raise ValueError(f"{key} must be a table of system id = metres")
-                table = {}
-                for k, v in value.items():
-                    if not (str(k).isdecimal() and len(str(k)) <= 3):
-                        raise ValueError(f"{key}.{str(k)[:20]}: key must be a system id 1-254")
-                    table[int(k)] = v
-                value = table
-            kwargs[key] = value
-        required = [*ELLIPSE_KEYS] + [
-            f.name
-            for f in fields(cls)
-            if f.name != "ellipse" and f.default is MISSING and f.default_factory is MISSING
-        ]
-        missing = [name for name in required if name not in kwargs]
+        """From a mission file's table (the loader's rules; ConfigError naming the key)."""
+        return from_table(cls, data)
+
+    @classmethod
+    def from_config(cls, data: Any, key: str = "") -> FormationMission:
+        """The file's layout: the ellipse's keys at the top level with the other fields,
+        ``[lanes_m]`` / ``[slots_m]`` tables keyed by system id."""
+        data = config_table(data, key)
+        names = [*ELLIPSE_KEYS, *(f.name for f in fields(cls) if f.name != "ellipse")]
+        for name in data:
+            if name not in names:
+                raise ConfigError(join(key, str(name)), f"unknown key (known: {', '.join(names)})")
+        required = [*ELLIPSE_KEYS, "altitude_m", "speed_mps"]
+        missing = [name for name in required if name not in data]
         if missing:
-            raise KeyError(f"missing key(s): {', '.join(missing)}")
-        return cls(Ellipse(*(kwargs.pop(name) for name in ELLIPSE_KEYS)), **kwargs)
+            raise ConfigError(key, f"missing key(s): {', '.join(missing)}")
+        kwargs: dict[str, Any] = {}
+        for name, value in data.items():
+            where = join(key, name)
+            if name in ("lanes_m", "slots_m"):
+                kwargs[name] = _by_sysid(value, where)
+            elif name == "direction":
+                kwargs[name] = integer(value, where)
+            elif name == "land":
+                kwargs[name] = convert(value, bool, where)
+            elif name == "failsafe_action":
+                kwargs[name] = value  # (a name or a number: __post_init__'s rule)
+            else:
+                kwargs[name] = number(value, where)
+        ellipse = Ellipse(*(kwargs.pop(name) for name in ELLIPSE_KEYS))
+        return construct(cls, {"ellipse": ellipse, **kwargs}, key)
+
+
+def _by_sysid(value: Any, key: str) -> dict[int, Any]:
+    """A ``[lanes_m]`` / ``[slots_m]`` table: system id (as a key) -> metres."""
+    if not isinstance(value, Mapping):
+        raise ConfigError(key, "must be a table of system id = metres")
+    out = {}
+    for k, v in value.items():
+        if not (str(k).isdecimal() and len(str(k)) <= 3):
+            raise ConfigError(f"{key}.{str(k)[:20]}", "key must be a system id 1-254")
+        out[int(k)] = v
+    return out
 
 
 # ---------------------------------------------------------------- TOML file
@@ -199,41 +219,39 @@ def _key_line(text: str, table: str, key: str) -> int:
     (or 1) when the key is not written out."""
     current = ""
     header_line = None
-    for number, line in enumerate(text.splitlines(), start=1):
+    for line_no, line in enumerate(text.splitlines(), start=1):
         head = _HEADER.match(line)
         if head:
             current = head.group(1).strip().strip('"')
             if current == (table or key) and header_line is None:
-                header_line = number
+                header_line = line_no
             continue
         match = _KEY.match(line)
         if match and current == table and match.group(1) == key:
-            return number
+            return line_no
     return header_line or 1
 
 
-def _error_line(text: str, message: str) -> int:
-    """The line an error message is about: its leading ``key`` or ``table.key``."""
-    head = message.split(":", 1)[0].split(" ", 1)[0]
-    if "." in head:
-        table, key = head.split(".", 1)
-        return _key_line(text, table, key)
-    if message.startswith("missing key"):
+def _error_line(text: str, key: str) -> int:
+    """The line of a (dotted) key: ``name`` at the top level or ``table.name``."""
+    if not key:
         return 1
-    return _key_line(text, "", head)
+    table_name, _, name = key.rpartition(".")
+    return _key_line(text, table_name, name)
 
 
 def parse_mission_toml(text: str, source: str = "<mission>") -> FormationMission:
     """A FormationMission from TOML text; MissionFileError naming ``source:line``."""
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        match = re.search(r"line (\d+)", str(exc))
+        data = parse_toml(text, source)
+    except ConfigError as exc:
+        match = re.search(r"line (\d+)", exc.problem)
         end = max(1, len(text.splitlines()))  # "at end of document"
-        line = match.group(1) if match else str(end if "end of document" in str(exc) else 1)
-        raise MissionFileError(f"{source}:{line}: TOML syntax: {exc}") from None
-    except RecursionError:
-        raise MissionFileError(f"{source}:1: TOML arrays or tables nested too deeply") from None
+        what = exc.problem
+        line = match.group(1) if match else str(end if "end of document" in what else 1)
+        if "nested too deeply" in what:
+            raise MissionFileError(f"{source}:1: TOML arrays or tables nested too deeply") from None
+        raise MissionFileError(f"{source}:{line}: TOML syntax: {what}") from None
     if not data:
         raise MissionFileError(
             f"{source}:1: empty mission file (nothing is sent; formation mission clear "
@@ -241,9 +259,8 @@ def parse_mission_toml(text: str, source: str = "<mission>") -> FormationMission
         )
     try:
         return FormationMission.from_mapping(data)
-    except (KeyError, ValueError, TypeError) as exc:
-        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
-        raise MissionFileError(f"{source}:{_error_line(text, str(message))}: {message}") from None
+    except ConfigError as exc:
+        raise MissionFileError(f"{source}:{_error_line(text, exc.key)}: {exc}") from None
 
 
 def format_mission_toml(mission: FormationMission) -> str:

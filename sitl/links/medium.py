@@ -55,7 +55,8 @@ from typing import NamedTuple
 import numpy as np
 
 from firmware_model.mavlink import dialect, encode, make_mav
-from sitl.links.link import Channel, Direction, Link, LinkProfile, LinkStats, duplex_links
+from sitl.links.link import Channel, Direction, Link, LinkStats, duplex_links
+from sitl.links.profile import LinkProfile
 
 __all__ = [
     "BRIDGE_COMPONENT_ID",

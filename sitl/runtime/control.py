@@ -46,7 +46,8 @@ from typing import Any
 import numpy as np
 
 from firmware_model.warn_once import WarnOnce
-from sitl.links.link import Direction, Link, duplex_links, load_profile
+from sitl.links.link import Direction, Link, duplex_links
+from sitl.links.profile import load_profile
 from sitl.world.dynamics import W_SCALE
 
 log = logging.getLogger(__name__)
