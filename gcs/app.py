@@ -28,10 +28,11 @@ from typing import Any
 from firmware_model.config import ConfigError, convert, converted, from_table, internal, table
 from firmware_model.ellipse import Ellipse
 from firmware_model.mavlink import dialect
+from firmware_model.schedule import Periodic, ticks_per_period
 from gcs.ellipse_fit import SlidingEllipseFitter, SlidingFitterConfig
 from gcs.mavlink_link import Address, MavlinkLink
 from gcs.operator.tlog import TlogWriter
-from gcs.scheduler import ClockSource, Periodic, TimeBase
+from gcs.scheduler import ClockSource, TimeBase
 from gcs.uplink import EllipseUplink, PoseForwarder
 from gcs.vehicles import VehicleRegistry
 from gcs.vicon_client import ViconReceiverConfig, body_map_from_config
@@ -92,6 +93,11 @@ def _path(value: Any, key: str) -> Path:
     if not isinstance(value, (str, os.PathLike)):
         raise ConfigError(key, f"expected a file path, got {value!r}")
     return Path(value)
+
+
+def _task(rate_hz: float) -> Periodic:
+    """A task on the grid ``k / rate_hz`` of the GCS clock (from its zero)."""
+    return Periodic(rate_hz=rate_hz, start_s=0.0)
 
 
 def _check_port(name: str, value: object) -> None:
@@ -182,6 +188,11 @@ class GcsConfig:
         _check_rate("pose_rate_hz", self.pose_rate_hz, self.mocap_rate_hz, allow_zero=True)
         _check_rate("heartbeat_rate_hz", self.heartbeat_rate_hz, 10.0)
         _check_rate("mocap_rate_hz", self.mocap_rate_hz, 10_000.0)
+        frame_s = 1.0 / self.mocap_rate_hz
+        for name in ("ellipse_rate_hz", "pose_rate_hz", "heartbeat_rate_hz"):
+            rate = getattr(self, name)
+            if rate > 0:  # (the mocap frames are the GCS clock's tick)
+                ticks_per_period(1.0 / rate, frame_s, name)
         for name in ("mocap_timeout_wall_s", "leader_stale_s", "link_timeout_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
@@ -254,9 +265,9 @@ class GroundStation:
         )
         self.stats = LoopStats()
         self._leader_seen_s: float | None = None
-        self._ellipse_task = Periodic(cfg.ellipse_rate_hz)
-        self._pose_task = Periodic(cfg.pose_rate_hz) if cfg.pose_rate_hz > 0 else None
-        self._heartbeat_task = Periodic(cfg.heartbeat_rate_hz)
+        self._ellipse_task = _task(cfg.ellipse_rate_hz)
+        self._pose_task = _task(cfg.pose_rate_hz) if cfg.pose_rate_hz > 0 else None
+        self._heartbeat_task = _task(cfg.heartbeat_rate_hz)
         self.heartbeats_sent = 0
         self._fit_request_s: float | None = None
         self._fit_requested_since_s: float | None = None

@@ -8,9 +8,11 @@
   at whatever pace the frames come (1x, 10x, a real Vicon). When no frame has arrived for
   ``mocap_timeout_wall_s`` of wall time it falls back to the wall clock, continuing from the
   last frame time; the next frame snaps it back to the mocap clock.
-* :class:`Periodic` fires on the grid ``k * period_s`` of the GCS clock: at the first clock
-  value at or past each grid point, once, skipping (and counting) grid points the clock
-  jumped over and re-anchoring when the clock goes backwards (a restarted Tracker or SITL).
+* The tasks on this clock (the ellipse cycle, the pose forwarding, the heartbeat) are
+  ``firmware_model.schedule.Periodic`` on the grid ``k * period_s`` of the GCS clock: due
+  at the first clock value at or past each grid point, once, skipping (and counting) grid
+  points the clock jumped over and re-anchoring when the clock goes backwards (a
+  restarted Tracker or SITL).
 
 Nothing here reads a clock: wall times are passed in.
 """
@@ -25,8 +27,6 @@ from dataclasses import dataclass
 FRAME_WRAP = 2**32
 _HISTORY_EVERY_WALL_S = 0.1
 _HISTORY_SAMPLES = 21
-_GRID_EPS = 1e-6
-"""Tolerance of the grid test in periods (frame times are k/120 in binary floating point)."""
 
 
 class MocapClock:
@@ -154,53 +154,3 @@ class TimeBase:
             return self.now(wall_s)
         elapsed = max(0.0, wall_s - self._last_frame_wall_s) * self.speed_estimate()
         return self._last_frame_t_s + latency_s + min(elapsed, self.frame_period_s)
-
-
-@dataclass
-class PeriodicStats:
-    """How a periodic task fired."""
-
-    fired: int = 0
-    skipped: int = 0
-    """Grid points the clock jumped over (no firing for them)."""
-    reanchored: int = 0
-    """The clock went backwards and the grid was restarted."""
-
-
-class Periodic:
-    """A task on the grid ``k * period_s`` of the GCS clock (module docstring)."""
-
-    def __init__(self, rate_hz: float) -> None:
-        if not rate_hz > 0 or not math.isfinite(rate_hz):
-            raise ValueError(f"rate must be a positive finite number of Hz, got {rate_hz}")
-        self.period_s = 1.0 / rate_hz
-        self._last_k: int | None = None
-        self.stats = PeriodicStats()
-
-    def _k(self, now_s: float) -> int:
-        return math.floor(now_s / self.period_s + _GRID_EPS)
-
-    def due(self, now_s: float) -> bool:
-        """True once per grid point reached; call with the current GCS time."""
-        k = self._k(now_s)
-        if self._last_k is not None:
-            if k == self._last_k:
-                return False
-            if k < self._last_k:
-                self.stats.reanchored += 1
-            else:
-                self.stats.skipped += k - self._last_k - 1
-        self._last_k = k
-        self.stats.fired += 1
-        return True
-
-    def reset(self) -> None:
-        """Forget the grid position: the next call fires (e.g. the clock changed source)."""
-        self._last_k = None
-
-    def next_time_s(self, now_s: float) -> float:
-        """GCS time of the next firing (``now_s`` itself if due now)."""
-        k = self._k(now_s)
-        if self._last_k is None or k != self._last_k:
-            return now_s
-        return (k + 1) * self.period_s

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from gcs.scheduler import ClockSource, MocapClock, Periodic, TimeBase
+from firmware_model.schedule import Periodic
+from gcs.scheduler import ClockSource, MocapClock, TimeBase
 
 
 def test_mocap_clock_is_frame_number_over_rate_and_unwraps() -> None:
@@ -27,17 +28,19 @@ def test_mocap_clock_is_frame_number_over_rate_and_unwraps() -> None:
 
 
 def test_periodic_fires_once_per_grid_point_on_frame_times() -> None:
-    task = Periodic(20.0)
+    task = Periodic(rate_hz=20.0, start_s=0.0)
     fired = [k for k in range(0, 1201) if task.due(k / 120.0)]  # 10 s of 120 Hz frames
     assert fired == list(range(0, 1201, 6))  # exactly every 6th frame: 20 Hz of mocap time
     assert task.stats.skipped == 0
-    pose = Periodic(50.0)  # 2.4 frames: fires on the first frame at or past each grid point
+    pose = Periodic(
+        rate_hz=50.0, start_s=0.0
+    )  # 2.4 frames: fires on the first frame at or past each grid point
     hits = [k for k in range(0, 1200) if pose.due(k / 120.0)]
     assert len(hits) == 500 and set(np.diff(hits).tolist()) == {2, 3}
 
 
 def test_periodic_skips_and_reanchors() -> None:
-    task = Periodic(20.0)
+    task = Periodic(rate_hz=20.0, start_s=0.0)
     assert task.due(1.0)
     assert not task.due(1.02)
     assert task.due(1.2)  # jumped over 1.05, 1.10, 1.15
@@ -47,14 +50,14 @@ def test_periodic_skips_and_reanchors() -> None:
     assert not task.due(0.52) and task.due(0.55)
     assert task.next_time_s(0.56) == pytest.approx(0.6)
     with pytest.raises(ValueError, match="rate"):
-        Periodic(0.0)
+        Periodic(rate_hz=0.0, start_s=0.0)
 
 
 def test_time_base_follows_frames_10x_faster_than_wall() -> None:
     """Frames arriving 10x faster than wall time: the GCS clock is the frame clock, so a
     20 Hz task fires 20 times per mocap second, i.e. 200 times per wall second."""
     tb = TimeBase(start_wall_s=100.0, mocap_timeout_wall_s=0.5)
-    task = Periodic(20.0)
+    task = Periodic(rate_hz=20.0, start_s=0.0)
     fired_at_wall = []
     for k in range(0, 1200):  # 10 mocap seconds in 1 wall second
         wall = 100.0 + k / 1200.0

@@ -388,10 +388,12 @@ def test_bridge_reports_are_formation_link_stats_from_component_240() -> None:
         m.poll(k * 0.01)
     drain(m, 2.0)
     reporter = BridgeReporter(2, 3, period_s=1.0, phase_s=0.4)
-    assert not reporter.due(0.3) and reporter.due(0.4)
+    assert not reporter.due(0.3) and reporter.due(0.4) and not reporter.due(0.5)
+    assert reporter.schedule.next_s == pytest.approx(1.4)
+    assert reporter.due(2.5) and reporter.schedule.stats.skipped == 1  # late: keeps the grid
+    assert reporter.schedule.next_s == pytest.approx(3.4) and not reporter.due(3.39)
     up, down, group = m.stats(2)
     packets = reporter.packets(2.5, up, down, group)
-    assert reporter.next_s == pytest.approx(2.5) and not reporter.due(2.4)
     mav = make_mav(255, 190)
     msgs = [mav.parse_char(bytes([b])) for p in packets for b in p]
     msgs = [x for x in msgs if x is not None]

@@ -45,6 +45,7 @@ from firmware_model.mavlink import dialect, encode, make_mav, parse_datagram
 from firmware_model.mavlink.envelope import check_message
 from firmware_model.mission import MissionItem
 from firmware_model.modes import Behaviour, FailsafeAction, FormationMode
+from firmware_model.schedule import Anchor, Periodic
 from firmware_model.warn_once import WarnOnce
 
 __all__ = [
@@ -64,6 +65,8 @@ Msg = dialect.MAVLink_message
 
 MODE_CHECK_PERIOD_S = 0.02
 """The mode machine's own checks (altitude reached, landed, timeouts) run at 50 Hz."""
+TIMESYNC_PERIOD_S = 1.0
+"""The FC's TIMESYNC requests: one a second."""
 NAVIGATION_CHECK_PERIOD_S = 0.1
 """The vehicle's navigation fault is asked for at 10 Hz while armed (it costs an estimator
 health evaluation; the vehicle itself stops steering at once on a non-finite state)."""
@@ -152,18 +155,14 @@ class TimeSync:
         self.max_rtt_ns = max_rtt_ns
         self.offset_ns: int | None = None
         self.rtt_ns: int | None = None
-        self._next_s: float | None = None
+        self._requests = Periodic(period_s=period_s) if period_s > 0 else None
+        """On the grid of the first tick (the FC's boot) + k * period_s."""
         self._pending: list[int] = []
 
     def tick(self, now_s: float, clock_ns: Callable[[float], int]) -> list[Msg]:
         """A request when one is due; ``clock_ns(now_s)`` is the FC's clock (read only then)."""
-        if self.period_s <= 0:
+        if self._requests is None or not self._requests.due(now_s):
             return []
-        if self._next_s is None:
-            self._next_s = now_s
-        if now_s + 1e-9 < self._next_s:
-            return []
-        self._next_s = max(self._next_s + self.period_s, now_s)
         own_ns = clock_ns(now_s)
         self._pending = [*self._pending[-4:], own_ns]
         return [dialect.MAVLink_timesync_message(0, own_ns)]
@@ -257,7 +256,7 @@ class FlightControllerEndpoint:
         mission_retries: int = 5,
         send_param_error: bool = False,
         geodetic_origin: tm.GeodeticOrigin | None = None,
-        timesync_period_s: float = 1.0,
+        timesync_period_s: float = TIMESYNC_PERIOD_S,
         param_defaults: Mapping[str, float] | None = None,
     ) -> None:
         if not 1 <= sysid <= 254:
@@ -339,8 +338,12 @@ class FlightControllerEndpoint:
         self._mode = modes.initial_state(now_s)
         self._quiet_for: tuple[modes.ModeState | None, modes.ModeConfig | None] = (None, None)
         self._quiet_until_s = 0.0  # ticks before this cannot change _quiet_for's state
-        self._next_mode_check_s = now_s
-        self._next_navigation_check_s = now_s
+        self._mode_checks = Periodic(
+            period_s=MODE_CHECK_PERIOD_S, anchor=Anchor.FIRING, start_s=now_s
+        )
+        self._navigation_checks = Periodic(
+            period_s=NAVIGATION_CHECK_PERIOD_S, anchor=Anchor.FIRING, start_s=now_s
+        )
         self._now_s = now_s
         self._home = self.vehicle.state(now_s).position_m
         for name, value in self.params.values.items():
@@ -626,9 +629,8 @@ class FlightControllerEndpoint:
         return outcome
 
     def _update_mode(self, now_s: float) -> list[Msg]:
-        if now_s < self._next_mode_check_s:
+        if not self._mode_checks.due(now_s):
             return []
-        self._next_mode_check_s = now_s + MODE_CHECK_PERIOD_S
         out = self._check_navigation(now_s)
         state, config = self._mode, self._mode_config
         judged_state, judged_config = self._quiet_for
@@ -658,9 +660,8 @@ class FlightControllerEndpoint:
     def _check_navigation(self, now_s: float) -> list[Msg]:
         """While armed, hand a change of the vehicle's navigation fault to the mode machine
         (a failsafe cause, modes.NavigationFault) and announce it; [] or one STATUSTEXT."""
-        if not self._mode.armed or now_s + 1e-9 < self._next_navigation_check_s:
+        if not self._mode.armed or not self._navigation_checks.due(now_s):
             return []
-        self._next_navigation_check_s = now_s + NAVIGATION_CHECK_PERIOD_S
         fault = self.vehicle.navigation_fault(now_s)
         previous = self._mode.navigation_fault
         if fault == previous:

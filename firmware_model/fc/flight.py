@@ -46,6 +46,7 @@ from firmware_model.mavlink import dialect, mission_local_to_world
 from firmware_model.mission import MissionItem
 from firmware_model.modes import Behaviour
 from firmware_model.params import CONTROL_PARAM_BY_NAME
+from firmware_model.schedule import TOLERANCE_S, Anchor, Periodic
 from firmware_model.slots import O_DHAT, O_EH_BAR, O_ETH, O_FW_HAT, O_PATH_M, P_DIR
 
 GUIDANCE_PERIOD_S = 0.01
@@ -80,7 +81,7 @@ class FormationFlight:
         self._outbound: list[Msg] = []
         self._reached: list[int] = []
         self._mission: Sequence[MissionItem] = ()
-        self._next_guidance_s = 0.0
+        self._guidance = Periodic(period_s=GUIDANCE_PERIOD_S, anchor=Anchor.FIRING)
         self._state_cache: tuple[float, VehicleState] | None = None
         self._ellipse_values: tuple[float, ...] = ()
         self._ellipse_direction = 0
@@ -117,10 +118,9 @@ class FormationFlight:
     def step(self, t_s: float) -> None:
         """After the world moved (every tick): vision fixes, and guidance when due."""
         navigation = self.navigation
-        if t_s + 1e-9 >= navigation.next_event_s:  # (most ticks have no vision fix to take)
+        if t_s + TOLERANCE_S >= navigation.next_event_s:  # (most ticks: no vision fix to take)
             navigation.poll_vision(t_s)
-        if self.phase is Behaviour.FORMATION and t_s + 1e-9 >= self._next_guidance_s:
-            self._next_guidance_s = t_s + GUIDANCE_PERIOD_S
+        if self.phase is Behaviour.FORMATION and self._guidance.due(t_s):
             self._guide(t_s)
 
     def _guide(self, t_s: float) -> None:
@@ -239,7 +239,7 @@ class FormationFlight:
         self.guidance.start(now_s, est.x_m, est.y_m)
         altitude = max(self.airframe.altitude_m(), self.target_alt_m)
         self._set_phase(Behaviour.FORMATION, altitude)
-        self._next_guidance_s = now_s
+        self._guidance.restart(now_s)
         for item in self._mission:
             if item.command == dialect.MAV_CMD_NAV_TAKEOFF:
                 self._reached.append(item.seq)

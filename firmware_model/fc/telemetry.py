@@ -11,9 +11,9 @@ Every number that comes from the vehicle's models is clamped to its wire type he
 state, however absurd, makes a message the encoder cannot pack.
 
 The scheduler streams each message at its own interval in simulated time (default rates in
-``DEFAULT_RATES_HZ``, changed by SET_MESSAGE_INTERVAL or REQUEST_DATA_STREAM), plus
-one-shot requests (REQUEST_MESSAGE). A message is sent at most once per ``due`` call, so
-the tick rate caps the achievable rate.
+``DEFAULT_RATES_HZ``, changed by SET_MESSAGE_INTERVAL or REQUEST_DATA_STREAM; each stream
+a ``firmware_model.schedule.Periodic``), plus one-shot requests (REQUEST_MESSAGE). A
+message is sent at most once per ``due`` call, so the tick rate caps the achievable rate.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from typing import NamedTuple
 
 from firmware_model import modes
 from firmware_model.mavlink import dialect, heading_world_to_yaw_ned, world_to_ned
+from firmware_model.schedule import TOLERANCE_S, Periodic
 
 Msg = dialect.MAVLink_message
 
@@ -381,13 +382,20 @@ class ProtocolVersionMessage(_S.MAVLink_message):
 
 
 class TelemetryScheduler:
-    """Per-message intervals in simulated time, plus one-shot requests."""
+    """Per-message intervals in simulated time, plus one-shot requests.
+
+    Each streamed message is a ``firmware_model.schedule.Periodic`` on its own grid (a late
+    tick keeps it): the first one ``phase`` (a fraction of 0.1 s, or of the interval when
+    shorter) after the stream starts, so FCs that boot together do not send in lockstep; a
+    new interval (SET_MESSAGE_INTERVAL) restarts the stream at once.
+    """
 
     def __init__(self, available: Iterable[int], defaults_hz: Mapping[int, float]) -> None:
         self._available = frozenset(available)
         self._defaults = {m: float(hz) for m, hz in defaults_hz.items() if m in self._available}
         self._override: dict[int, float] = {}  # msg id -> interval s (inf = disabled)
-        self._next: dict[int, float] = {}
+        self._streams: dict[int, Periodic] = {}
+        self._restart: dict[int, float] = {}  # msg id -> when its stream (re)started at once
         self._once: list[int] = []
         self._order = sorted(self._available)
         self.phase = 0.0  # start offset of this FC's streams, as a fraction of 0.1 s
@@ -397,7 +405,8 @@ class TelemetryScheduler:
     def reset(self) -> None:
         """Back to the default rates (reboot)."""
         self._override.clear()
-        self._next.clear()
+        self._streams.clear()
+        self._restart.clear()
         self._once.clear()
         self._earliest = -math.inf
         self._intervals = None
@@ -408,7 +417,8 @@ class TelemetryScheduler:
     def set_default_rate(self, msg_id: int, rate_hz: float) -> None:
         """Change a default rate (FC parameters SR_*); 0 = off by default."""
         self._defaults[msg_id] = max(0.0, float(rate_hz))
-        self._next.pop(msg_id, None)
+        self._streams.pop(msg_id, None)
+        self._restart.pop(msg_id, None)
         self._earliest = -math.inf
         self._intervals = None
 
@@ -432,7 +442,8 @@ class TelemetryScheduler:
             self._override[msg_id] = interval_us * 1e-6
         else:
             return False
-        self._next[msg_id] = now_s
+        self._streams.pop(msg_id, None)
+        self._restart[msg_id] = now_s  # (the new stream starts at once)
         self._earliest = -math.inf
         self._intervals = None
         return True
@@ -473,22 +484,25 @@ class TelemetryScheduler:
 
     def due(self, now_s: float) -> list[int]:
         """Ids to send now: pending one-shots first, then streams whose time has come."""
-        if not self._once and now_s + 1e-9 < self._earliest:
+        if not self._once and now_s + TOLERANCE_S < self._earliest:
             return []
         out = list(dict.fromkeys(self._once))
         self._once.clear()
         if self._intervals is None:
             self._intervals = [(msg_id, self.interval_s(msg_id)) for msg_id in self._order]
+        streams = self._streams
         for msg_id, interval in self._intervals:
             if math.isinf(interval):
-                self._next.pop(msg_id, None)
+                streams.pop(msg_id, None)
+                self._restart.pop(msg_id, None)
                 continue
-            nxt = self._next.setdefault(msg_id, now_s + self.phase * min(interval, 0.1))
-            if now_s + 1e-9 < nxt:
-                continue
-            if msg_id not in out:
+            stream = streams.get(msg_id)
+            if stream is None:
+                start = self._restart.pop(msg_id, None)
+                if start is None:
+                    start = now_s + self.phase * min(interval, 0.1)
+                stream = streams[msg_id] = Periodic(period_s=interval, start_s=start)
+            if stream.due(now_s) and msg_id not in out:
                 out.append(msg_id)
-            nxt += interval
-            self._next[msg_id] = nxt if nxt > now_s else now_s + interval
-        self._earliest = min(self._next.values(), default=math.inf)
+        self._earliest = min((p.next_s for p in streams.values()), default=math.inf)
         return out

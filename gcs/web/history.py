@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from firmware_model.schedule import Periodic
 from gcs.web.state import Snapshot
 
 
@@ -24,12 +25,11 @@ class Trail:
         self.period_s = period_s
         self.size = 0
         self.head = 0
-        self.next_s = -math.inf
+        self.sampling = Periodic(period_s=period_s)
 
     def add(self, t: float, pos: tuple[float, float, float]) -> None:
-        if t < self.next_s:
+        if not self.sampling.due(t):
             return
-        self.next_s = max(self.next_s + self.period_s, t)
         self.points[self.head] = pos
         self.head = (self.head + 1) % len(self.points)
         self.size = min(self.size + 1, len(self.points))
@@ -73,13 +73,13 @@ class History:
         self.plot_period_s = plot_period_s
         self.rate_window_s = rate_window_s
         self.series: dict[int, VehicleSeries] = {}
-        self._next_plot_s = -math.inf
+        self._plot_sampling = Periodic(period_s=plot_period_s)
         self._last_t: float | None = None
 
     def reset(self) -> None:
         """Forget everything (the clock went backwards: a restart or a replay seek)."""
         self.series.clear()
-        self._next_plot_s = -math.inf
+        self._plot_sampling.reset()
         self._last_t = None
 
     def update(self, snap: Snapshot) -> list[int]:
@@ -88,9 +88,7 @@ class History:
         if self._last_t is not None and t < self._last_t - 1.0:
             self.reset()
         self._last_t = t
-        plot_due = t >= self._next_plot_s
-        if plot_due:
-            self._next_plot_s = max(self._next_plot_s + self.plot_period_s, t)
+        plot_due = self._plot_sampling.due(t)
         fired = []
         for v in snap.vehicles:
             s = self.series.get(v.sysid)

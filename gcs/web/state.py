@@ -24,6 +24,7 @@ import numpy as np
 
 from firmware_model.ellipse import Ellipse
 from firmware_model.mavlink import dialect, ned_to_world, yaw_ned_to_heading_world
+from firmware_model.schedule import Periodic
 
 HEALTH_VISION_OK = dialect.FORMATION_ESTIMATOR_HEALTH_VISION_OK
 HEALTH_FLOW_OK = dialect.FORMATION_ESTIMATOR_HEALTH_FLOW_OK
@@ -348,15 +349,13 @@ class GcsSnapshotPublisher:
         self.slot = slot
         self.period_s = 1.0 / rate_hz
         self._clock = clock
-        self._next_s = -math.inf
+        self._sampling = Periodic(rate_hz=rate_hz)
         self.cpu_s = 0.0
         self.built = 0
 
     def __call__(self, gcs) -> None:
-        now = self._clock()
-        if now < self._next_s:
+        if not self._sampling.due(self._clock()):
             return
-        self._next_s = max(self._next_s + self.period_s, now)
         cpu0 = time.thread_time()
         self.slot.put(snapshot_of_gcs(gcs))
         self.cpu_s += time.thread_time() - cpu0

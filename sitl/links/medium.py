@@ -55,6 +55,7 @@ from typing import NamedTuple
 import numpy as np
 
 from firmware_model.mavlink import dialect, encode, make_mav
+from firmware_model.schedule import Periodic
 from sitl.links.link import Channel, Direction, Link, LinkStats, duplex_links
 from sitl.links.profile import LinkProfile
 
@@ -460,18 +461,18 @@ class BridgeReporter:
     def __init__(self, index: int, sysid: int, period_s: float = 1.0, phase_s: float = 0.0):
         self.index = index
         self.sysid = sysid
-        self.period_s = period_s
-        self.next_s = phase_s
+        self.schedule = Periodic(period_s=period_s, start_s=phase_s)
+        """On the grid ``phase_s + k * period_s`` (a late report keeps it)."""
         self._mav = make_mav(sysid, BRIDGE_COMPONENT_ID)
 
     def due(self, now_s: float) -> bool:
-        return now_s + 1e-9 >= self.next_s
+        """True (once per grid point) when the reports are due."""
+        return self.schedule.due(now_s)
 
     def packets(
         self, now_s: float, up: LinkStats, down: LinkStats, group: LinkStats
     ) -> list[bytes]:
-        """The three reports at ``now_s``; schedules the next."""
-        self.next_s = max(self.next_s + self.period_s, now_s)
+        """The three reports at ``now_s``."""
         to_vehicle = dialect.FORMATION_LINK_DIRECTION_TO_VEHICLE
         halves = (
             (up, dialect.FORMATION_LINK_DIRECTION_FROM_VEHICLE, self.sysid, 0),

@@ -8,7 +8,7 @@ group is the lab; more groups exist to load-test the SITL.
 from __future__ import annotations
 
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +22,7 @@ from firmware_model.geometry import (
     wrap_arc,
 )
 from firmware_model.modes import Behaviour
+from firmware_model.schedule import Anchor, Periodic
 from firmware_model.slots import (
     B_SIZE,
     B_VALID,
@@ -68,14 +69,15 @@ class Fleet:
     """The truth metrics of the formation (its window: formation start + metrics_after_s)."""
     measure_truth: bool = True
     """Sample the truth metrics (100 Hz); off when nobody will read them."""
-    _next_metrics_s: float = 0.0
+    _sampling: Periodic = field(
+        default_factory=lambda: Periodic(period_s=METRICS_PERIOD_S, anchor=Anchor.FIRING)
+    )
 
     def advance(self, now_s: float, dt_s: float) -> None:
         self.physics.step(now_s, dt_s)
         for unit in self.units:
             unit.flight.step(now_s)
-        if self.measure_truth and now_s + 1e-9 >= self._next_metrics_s:
-            self._next_metrics_s = now_s + METRICS_PERIOD_S
+        if self.measure_truth and self._sampling.due(now_s):
             self.metrics.sample_truth(now_s)
             self.metrics.sample_estimates(now_s)
 

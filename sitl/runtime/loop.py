@@ -38,7 +38,15 @@ from typing import Protocol
 import numpy as np
 
 from firmware_model import modes
+from firmware_model.fc.endpoint import (
+    MODE_CHECK_PERIOD_S,
+    NAVIGATION_CHECK_PERIOD_S,
+    TIMESYNC_PERIOD_S,
+)
+from firmware_model.fc.flight import GUIDANCE_PERIOD_S
+from firmware_model.fc.telemetry import DEFAULT_RATES_HZ
 from firmware_model.mavlink import dialect
+from firmware_model.schedule import TOLERANCE_S, Anchor, Periodic, ticks_per_period
 from sitl.links.medium import BridgeReporter, Delivery, DeliveryKind, WifiMedium
 from sitl.mocap.stream import ViconStreamer
 from sitl.runtime.clock import SimClock
@@ -48,6 +56,7 @@ from sitl.runtime.truth_metrics import TruthMetrics
 from sitl.runtime.udp import UdpLink
 from sitl.runtime.vicon_feed import fleet_poses, vicon_config
 from sitl.scenario import LinksSpec, Scenario
+from sitl.world.navigation import INTERNAL_VISION_RATE_HZ
 
 log = logging.getLogger(__name__)
 
@@ -132,10 +141,30 @@ def message_id(packet: bytes) -> int:
     return -1
 
 
+def check_loop_rates() -> None:
+    """Every periodic job of the loop is a whole number of its ticks (ValueError naming the
+    job otherwise): the world's at the 200 Hz tick, the FCs' at their endpoints' 50 Hz."""
+    endpoint_s = TICK_S * ENDPOINT_EVERY
+    jobs = [
+        ("the truth metrics", METRICS_PERIOD_S, TICK_S),
+        ("the FC guidance", GUIDANCE_PERIOD_S, TICK_S),
+        ("the emulated vision fixes", 1.0 / INTERNAL_VISION_RATE_HZ, TICK_S),
+        ("the bridges' link reports", LINK_STATS_PERIOD_S, TICK_S),
+        ("the FC mode checks", MODE_CHECK_PERIOD_S, endpoint_s),
+        ("the FC navigation checks", NAVIGATION_CHECK_PERIOD_S, endpoint_s),
+        ("the FC TIMESYNC requests", TIMESYNC_PERIOD_S, endpoint_s),
+    ]
+    for msg_id, rate_hz in DEFAULT_RATES_HZ.items():
+        jobs.append((f"the FC stream of message {msg_id}", 1.0 / rate_hz, endpoint_s))
+    for what, period_s, tick_s in jobs:
+        ticks_per_period(period_s, tick_s, what)
+
+
 class Sitl:
     """The running SITL: fleet, clock and sockets."""
 
     def __init__(self, config: SitlConfig) -> None:
+        check_loop_rates()
         config.ports.check(config.total_vehicles)
         if config.first_vehicle + config.vehicles > config.total_vehicles:
             raise ValueError(
@@ -190,7 +219,7 @@ class Sitl:
         fleet = self.fleet
         self._windows: list[tuple[TruthMetrics, dict[int, int]]] = [(fleet.metrics, {})]
         self._from_window: TruthMetrics | None = None
-        self._next_from_s = 0.0
+        self._from_sampling = Periodic(period_s=METRICS_PERIOD_S, anchor=Anchor.FIRING)
         if config.metrics_from_s is not None:
             self._from_window = TruthMetrics(fleet.units, fleet.physics, fleet.truth_path, 0.0)
             self._windows.append((self._from_window, {}))
@@ -317,10 +346,9 @@ class Sitl:
         window = self._from_window
         if (
             window is not None
-            and now_s + 1e-9 >= self.config.metrics_from_s
-            and now_s + 1e-9 >= self._next_from_s
+            and now_s + TOLERANCE_S >= self.config.metrics_from_s
+            and self._from_sampling.due(now_s)
         ):
-            self._next_from_s = now_s + METRICS_PERIOD_S
             window.sample_truth(now_s)  # the same sampler, with its own window
         for metrics, marks in self._windows:
             if len(marks) < self._followers:

@@ -15,6 +15,7 @@ from collections import deque
 import numpy as np
 
 from firmware_model.estimator import OnboardEstimator
+from firmware_model.schedule import Anchor, Periodic
 from sitl.world.fleet_physics import FleetPhysics
 from sitl.world.sensors import (
     SensorConfig,
@@ -48,20 +49,19 @@ class InternalVision:
         self.body = body
         self.rng = rng
         self._pending: deque[VisionPose] = deque()
-        self._next_fix_s = 0.0
+        self._fixes = Periodic(rate_hz=INTERNAL_VISION_RATE_HZ, anchor=Anchor.FIRING)
         self.next_event_s = 0.0
         """Before this (less 1e-9 s), ``poll`` has nothing to do."""
 
     def reset(self, now_s: float) -> None:
         self._pending.clear()
-        self._next_fix_s = now_s
+        self._fixes.restart(now_s)
         self.next_event_s = now_s
 
     def poll(self, t_s: float) -> list[VisionPose]:
         """A fix every 25 ms, 10 ms late: the ones that arrived by ``t_s``."""
         pending = self._pending
-        if t_s + 1e-9 >= self._next_fix_s:
-            self._next_fix_s = t_s + 1.0 / INTERNAL_VISION_RATE_HZ
+        if self._fixes.due(t_s):
             body = self.body
             pending.append(
                 vision_pose_from_truth(
@@ -71,7 +71,6 @@ class InternalVision:
         arrived = []
         while pending and pending[0].t_arrival_s <= t_s + 1e-9:
             arrived.append(pending.popleft())
-        self.next_event_s = (
-            min(self._next_fix_s, pending[0].t_arrival_s) if pending else self._next_fix_s
-        )
+        next_fix_s = self._fixes.next_s
+        self.next_event_s = min(next_fix_s, pending[0].t_arrival_s) if pending else next_fix_s
         return arrived
