@@ -27,10 +27,17 @@ from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 
+from formation_cli.ports import check_port, resolve
+
 log = logging.getLogger("formation.demo")
 
 READY_TIMEOUT_S = 120.0
+TRUTH_PERIOD_S = 0.01
+"""The SITL samples its truth and estimator metrics at 100 Hz."""
 EXIT_FAILED = 1
+EXIT_INTERRUPTED = 130
+ELLIPSE_RATE_HZ = 20.0
+HEARTBEAT_RATE_HZ = 1.0
 METRIC_COLUMNS = (
     ("max_path_error_m", "path max m", "{:.3f}"),
     ("rms_path_error_m", "path rms m", "{:.3f}"),
@@ -61,18 +68,43 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="link profile of every vehicle (lab: esp32; paper: the scenario's, ideal)",
     )
     p.add_argument("--speed", type=float, default=1.0, help="simulated/wall time factor (1)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of every random stream (0)")
     p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
     p.add_argument("--headless", action="store_true", help="no web view")
     p.add_argument("--view-host", default="127.0.0.1", help="web view address (127.0.0.1)")
-    p.add_argument("--view-port", type=int, default=8080, help="web view port (8080; 0: any)")
+    p.add_argument(
+        "--view-port",
+        type=int,
+        help="web view TCP port; 0: any free one (8080, or $FORMATION_VIEW_PORT)",
+    )
+    ports = p.add_argument_group(
+        "ports",
+        "Every UDP socket of the demo (the SITL's, the ground station's, the operator's) on "
+        "127.0.0.1; with --api-base P and N vehicles they are P .. P+2N+5 (docs/web_view.md, "
+        "section 1); without it, a free block.",
+    )
+    ports.add_argument(
+        "--api-base", type=int, help="API port of vehicle 1 (vehicle s at +s-1); the block's start"
+    )
+    ports.add_argument(
+        "--local-base", type=int, help="the FCs' telemetry source ports (API_BASE+N)"
+    )
+    ports.add_argument(
+        "--gcs-port", type=int, help="the ground station's MAVLink port (API_BASE+2N)"
+    )
+    ports.add_argument(
+        "--vicon-port", type=int, help="the Vicon stream's port at the GCS (API_BASE+2N+1)"
+    )
+    ports.add_argument("--control-port", type=int, help="the SITL control channel (API_BASE+2N+2)")
     p.add_argument(
         "--allow-remote-view",
         action="store_true",
         help="let --view-host be beyond loopback (the view is then reachable from the network)",
     )
     p.add_argument("--replay", type=Path, metavar="FILE", help="play a .tlog into the view")
-    p.add_argument("--replay-speed", type=float, default=1.0)
+    p.add_argument(
+        "--replay-speed", type=float, default=1.0, help="replay time factor of --replay (1)"
+    )
     p.add_argument("--tlog", type=Path, help="record the operator's MAVLink traffic here")
     p.add_argument("--metrics-json", type=Path, help="write the SITL's truth metrics here")
     p.add_argument(
@@ -80,8 +112,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="upload the mission but do not arm/start (use the view's buttons)",
     )
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("-v", "--verbose", action="store_true")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario value, repeatable (as formation sitl --set)",
+    )
+    p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     p.set_defaults(func=run)
 
 
@@ -109,32 +148,136 @@ def free_udp_block(count: int, start: int = 20000, stop: int = 60000) -> int:
 
 @dataclass(frozen=True)
 class DemoPorts:
-    """The UDP ports of one demo (all on 127.0.0.1)."""
+    """The UDP ports of one demo, all on 127.0.0.1: the SITL's (API, telemetry source,
+    Vicon source, control channel), the ground station's (MAVLink, Vicon) and the demo's own
+    client sockets (operator, SITL control client). With N vehicles the default layout from
+    ``api_base`` is: API N, local N, then gcs, vicon, control, vicon_source, operator,
+    control_client (2N + 6 ports)."""
 
     api_base: int
     local_base: int
     gcs: int
     vicon: int
     control: int
+    vicon_source: int
+    operator: int
+    control_client: int
+    vehicles: int
+
+    @classmethod
+    def block_size(cls, vehicles: int) -> int:
+        return 2 * vehicles + 6
+
+    @classmethod
+    def layout(cls, base: int, vehicles: int, **given: int | None) -> DemoPorts:
+        """The default layout from ``base``; ``given`` (not None) replaces single ports."""
+        n = vehicles
+        ports = {
+            "api_base": base,
+            "local_base": base + n,
+            "gcs": base + 2 * n,
+            "vicon": base + 2 * n + 1,
+            "control": base + 2 * n + 2,
+            "vicon_source": base + 2 * n + 3,
+            "operator": base + 2 * n + 4,
+            "control_client": base + 2 * n + 5,
+        }
+        ports.update({k: v for k, v in given.items() if v is not None})
+        return cls(vehicles=n, **ports)
 
     @classmethod
     def free(cls, vehicles: int) -> DemoPorts:
-        base = free_udp_block(2 * vehicles + 3, start=21000 + (int(time.time()) % 200) * 100)
-        return cls(base, base + vehicles, base + 2 * vehicles, base + 2 * vehicles + 1,
-                   base + 2 * vehicles + 2)  # fmt: skip
+        start = 21000 + (int(time.time()) % 200) * 100
+        return cls.layout(free_udp_block(cls.block_size(vehicles), start=start), vehicles)
+
+    def udp_ports(self) -> dict[str, range]:
+        """Every UDP port of the demo, by role (the vehicles' ranges as ranges)."""
+        n = self.vehicles
+        one = {
+            name: range(getattr(self, name), getattr(self, name) + 1)
+            for name in ("gcs", "vicon", "control", "vicon_source", "operator", "control_client")
+        }
+        return {
+            "api": range(self.api_base, self.api_base + n),
+            "local": range(self.local_base, self.local_base + n),
+            **one,
+        }
+
+    def check(self) -> None:
+        """Every port is a port, no two roles share one, and each is free (ValueError /
+        OSError naming the port, before anything starts)."""
+        owner: dict[int, str] = {}
+        for name, ports in self.udp_ports().items():
+            if ports.start < 1 or ports.stop > 65536:
+                raise ValueError(
+                    f"demo ports: {name} {ports.start}-{ports.stop - 1} is not in 1-65535"
+                )
+            for port in ports:
+                if port in owner:
+                    raise ValueError(
+                        f"demo ports: {port} is both the {owner[port]} and the {name} port"
+                    )
+                owner[port] = name
+        for port, name in owner.items():
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError as exc:
+                raise OSError(exc.errno, f"demo ports: the {name} port {port} is taken") from None
+            finally:
+                s.close()
+
+
+def demo_ports(args: argparse.Namespace, vehicles: int) -> DemoPorts:
+    """The demo's ports from the options (a free block without --api-base), checked."""
+    given = {
+        "local_base": args.local_base,
+        "gcs": args.gcs_port,
+        "vicon": args.vicon_port,
+        "control": args.control_port,
+    }
+    if args.api_base is None:
+        if any(v is not None for v in given.values()):
+            raise ValueError(
+                "--local-base, --gcs-port, --vicon-port, --control-port need --api-base"
+            )
+        return DemoPorts.free(vehicles)
+    ports = DemoPorts.layout(args.api_base, vehicles, **given)
+    ports.check()
+    return ports
 
 
 # --------------------------------------------------------------------------- SITL process
 
 
+def _child_setup() -> None:
+    """In the SITL child before exec: SIGTERM when the demo dies (Linux), so that a killed
+    demo never leaves a SITL behind on its ports."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL(None).prctl(pr_set_pdeathsig, signal.SIGTERM)
+
+
 class SitlProcess:
-    """``formation sitl`` as a child process, its output kept."""
+    """``formation sitl`` as a child process, its output kept.
+
+    It runs in a session of its own, so the terminal's Ctrl-C (SIGINT to the foreground
+    process group) reaches only the demo, which then stops the SITL with one SIGINT of its
+    own: the SITL writes its metrics and exits 0 (a second SIGINT could end it before).
+    """
 
     def __init__(self, cmd: list[str]) -> None:
         self.cmd = cmd
         self.lines: list[str] = []
         self.process = subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+            cmd,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            start_new_session=True,
+            preexec_fn=_child_setup,
         )
         self._ready = threading.Event()
         threading.Thread(target=self._read, daemon=True).start()
@@ -148,10 +291,19 @@ class SitlProcess:
                 self._ready.set()
         self._ready.set()
 
-    def wait_ready(self, timeout_s: float = READY_TIMEOUT_S) -> None:
-        if not self._ready.wait(timeout_s) or self.process.poll() is not None:
+    def wait_ready(self, stop: threading.Event, timeout_s: float = READY_TIMEOUT_S) -> bool:
+        """True once the SITL is ready; False if ``stop`` was set first (Ctrl-C while it
+        starts); RuntimeError with its output if it exited or took too long."""
+        deadline = time.monotonic() + timeout_s
+        while not self._ready.wait(0.1):
+            if stop.is_set():
+                return False
+            if time.monotonic() > deadline:
+                break
+        if not self._ready.is_set() or self.process.poll() is not None:
             self.stop()
             raise RuntimeError("the SITL did not start:\n" + "\n".join(self.lines[-20:]))
+        return True
 
     def stop(self, timeout_s: float = 30.0) -> int:
         if self.process.poll() is None:
@@ -218,8 +370,18 @@ def scene_config(scenario, lab_scale: bool):
     )
 
 
+def formation_seconds(metrics: dict) -> dict[int, float]:
+    """Each FC's time in formation (its estimator samples while in formation, 100 Hz)."""
+    return {int(e["id"]): e["samples"] * TRUTH_PERIOD_S for e in metrics.get("estimators", [])}
+
+
 def print_metrics(metrics: dict, thresholds, after_s: float, out=sys.stdout) -> list[str]:
-    """The truth metrics table and the threshold check; returns the failures."""
+    """The truth metrics table and the threshold check; returns the failures.
+
+    A follower that flew in formation for less than ``after_s`` (the run was stopped before
+    its metrics began) has nothing to check: it is listed as not checked, not as failed;
+    one that never got into formation fails.
+    """
     from sitl.metrics import check_sitl_rows
 
     rows = metrics.get("followers", [])
@@ -243,16 +405,29 @@ def print_metrics(metrics: dict, thresholds, after_s: float, out=sys.stdout) -> 
         f"{th.min_mean_interval_s} s",
         file=out,
     )
-    failures = check_sitl_rows(rows, th, after_s)
+    flown = formation_seconds(metrics)
+    early = [r for r in rows if not r.get("samples") and flown.get(int(r["id"]), 0.0) > 0.0]
+    failures = check_sitl_rows([r for r in rows if r not in early], th, after_s)
     deadlines = metrics.get("deadlines", {})
     print(
         f"SITL deadlines: {deadlines.get('missed', '?')} missed of {deadlines.get('ticks', '?')}",
         file=out,
     )
+    if early:
+        print(
+            "not checked (stopped before the metrics began): "
+            + ", ".join(
+                f"vehicle {r['id']} flew {flown[int(r['id'])]:.1f} s in formation, < {after_s:g} s"
+                for r in early
+            ),
+            file=out,
+        )
     if failures:
         print("FAILED:\n  " + "\n  ".join(failures), file=out)
+    elif early and len(early) == len(rows):
+        print("no threshold checked: fly longer than that for a verdict", file=out)
     else:
-        print("all thresholds met", file=out)
+        print("all thresholds met" + (" by the followers checked" if early else ""), file=out)
     return failures
 
 
@@ -297,6 +472,18 @@ def _report(action: str, results: dict) -> bool:
 # --------------------------------------------------------------------------- run
 
 
+def wall_clock_rates(speed: float) -> dict[str, float]:
+    """GcsConfig rates for a ground station without mocap (paper scale): its clock is then
+    the wall clock, so the 20 Hz ellipse and the 1 Hz heartbeat are multiplied by the
+    SITL's speed factor to stay 20 Hz and 1 Hz of simulated time (capped at 120 Hz and
+    10 Hz: above 6x the ellipse is 120 / speed Hz of simulated time, still well inside the
+    FCs' 1 s FS_ELL_TIMEOUT up to about 50x)."""
+    return {
+        "ellipse_rate_hz": min(120.0, ELLIPSE_RATE_HZ * speed),
+        "heartbeat_rate_hz": min(10.0, HEARTBEAT_RATE_HZ * speed),
+    }
+
+
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
@@ -304,6 +491,7 @@ def run(args: argparse.Namespace) -> int:
     )
     if not args.verbose:  # the fitter's start-up notices are expected; keep the console clean
         logging.getLogger("gcs.ellipse_fit").setLevel(logging.ERROR)
+    args.view_port = check_port("--view-port", resolve(args.view_port, "FORMATION_VIEW_PORT"), True)
     if not args.headless:  # before the SITL starts
         from gcs.web.access import check_view_host
 
@@ -365,7 +553,7 @@ def run_live(args: argparse.Namespace) -> int:
     lab_scale = max(scenario.path.semi_major_m, scenario.path.semi_minor_m) < 5.0
     links = args.links or ("esp32" if lab_scale else None)
     n = 1 + len(scenario.followers)
-    ports = DemoPorts.free(n)
+    ports = demo_ports(args, n)
     stop = threading.Event()
     _install_stop(stop)
     failures: list[str] = []
@@ -383,6 +571,7 @@ def run_live(args: argparse.Namespace) -> int:
             "--local-base", str(ports.local_base),
             "--gcs-port", str(ports.gcs),
             "--control-port", str(ports.control),
+            "--vicon-source-port", str(ports.vicon_source),
             "--flash-dir", str(tmp / "flash"),
             "--metrics-json", str(metrics_path),
         ]  # fmt: skip
@@ -396,25 +585,29 @@ def run_live(args: argparse.Namespace) -> int:
             cmd += ["--duration", str(args.duration)]
         for override in args.overrides:
             cmd += ["--set", override]
+        print("starting the SITL (its first run on a machine compiles the kernels, about "
+              "15 s) ...", flush=True)  # fmt: skip
         sitl = SitlProcess(cmd)
         stack.callback(sitl.stop)
-        sitl.wait_ready()
+        if not sitl.wait_ready(stop):
+            print("interrupted before the SITL was ready", file=sys.stderr)
+            return EXIT_INTERRUPTED
         print(sitl.lines[-1], flush=True)
 
         p = scenario.path
         mission = MissionEllipse(
             p.center_x_m, p.center_y_m, 1.5, p.semi_major_m, p.semi_minor_m, p.rotation_rad
         )
-        gcs_config = GcsConfig(
-            port=ports.gcs,
-            vicon_port=ports.vicon,
-            mission=mission,
-            targets=None if lab_scale else (),  # paper scale: no mocap, the FCs fly the mission
-        )
+        gcs_config = GcsConfig(port=ports.gcs, vicon_port=ports.vicon, mission=mission,
+                               **({} if lab_scale else wall_clock_rates(args.speed)))  # fmt: skip
         gcs = GroundStation(gcs_config)
         stack.callback(gcs.close)
         op = OperatorThread.start(
-            api_host="127.0.0.1", api_base=ports.api_base, count=n, tlog_path=args.tlog
+            api_host="127.0.0.1",
+            api_base=ports.api_base,
+            count=n,
+            tlog_path=args.tlog,
+            bind=("127.0.0.1", ports.operator),
         )
         stack.callback(op.close)
         if not args.headless:
@@ -429,6 +622,7 @@ def run_live(args: argparse.Namespace) -> int:
                 operator=op,
                 vehicles=tuple(range(1, n + 1)),
                 sitl_control_port=ports.control,
+                sitl_client_port=ports.control_client,
                 mission_defaults={
                     "center_x_m": p.center_x_m,
                     "center_y_m": p.center_y_m,
@@ -467,7 +661,8 @@ def run_live(args: argparse.Namespace) -> int:
               f" (or after {args.duration:g} s simulated)"), flush=True)  # fmt: skip
         while not stop.is_set() and sitl.process.poll() is None:
             stop.wait(0.2)
-        # shut down in order: view, operator, GCS, then the SITL (which writes the metrics)
+        # the SITL first (it writes the metrics); leaving the stack then closes the view,
+        # the GCS's loop and sockets, and the operator
         code = sitl.stop()
         if code != 0:
             print(f"the SITL exited with {code}:\n" + "\n".join(sitl.lines[-20:]), file=sys.stderr)

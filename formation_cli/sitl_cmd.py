@@ -7,6 +7,11 @@ import logging
 import sys
 from pathlib import Path
 
+from formation_cli.ports import port_help, resolve
+
+MAX_VEHICLES = 250
+"""System ids 1..250 (MAVLink system ids end at 254; 255 is the ground station)."""
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -20,7 +25,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--scenario", default="lab", help="scenario name or TOML path (lab)")
     p.add_argument("--speed", type=float, default=1.0, help="simulated/wall time factor (1)")
-    p.add_argument("--vehicles", type=int, default=5, help="number of FCs, groups of 5 (5)")
+    p.add_argument(
+        "--vehicles",
+        type=vehicle_count,
+        default=5,
+        help=f"number of FCs: groups of one leader and four followers, a multiple of 5 in "
+        f"5-{MAX_VEHICLES} (5)",
+    )
     p.add_argument(
         "--workers",
         type=int,
@@ -28,25 +39,59 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="processes sharing the groups, one Wi-Fi cell each (docs/sitl.md); "
         "more than 1 needs --vicon-port 0 (1)",
     )
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    p.add_argument("--host", default="127.0.0.1", help="address the FC sockets bind to")
-    p.add_argument("--gcs-host", default="127.0.0.1")
-    p.add_argument("--gcs-port", type=int, default=14550)
-    p.add_argument("--api-base", type=int, default=14540)
-    p.add_argument("--local-base", type=int, default=18570)
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of every random stream: wind, sensors, links (0)"
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario value, repeatable (e.g. --set control.FORM_K1=1.0)",
+    )
+    p.add_argument("--host", default="127.0.0.1", help="address the FC sockets bind to (127.0.0.1)")
+    p.add_argument("--gcs-host", default="127.0.0.1", help="where the telemetry goes (127.0.0.1)")
+    p.add_argument(
+        "--gcs-port",
+        type=int,
+        help=port_help("FORMATION_GCS_PORT", "UDP port of the ground station's telemetry link"),
+    )
+    p.add_argument(
+        "--api-base",
+        type=int,
+        help=port_help("FORMATION_API_BASE", "API port of vehicle 1; vehicle s at API_BASE+s-1"),
+    )
+    p.add_argument(
+        "--local-base",
+        type=int,
+        help=port_help(
+            "FORMATION_LOCAL_BASE", "source port of vehicle 1's telemetry; vehicle s at +s-1"
+        ),
+    )
     p.add_argument(
         "--vision",
         choices=("internal", "mavlink"),
         default="internal",
-        help="internal: the SITL feeds mocap fixes to each FC; mavlink: only from the GCS",
+        help="internal: the SITL feeds mocap fixes to each FC; mavlink: only from the GCS "
+        "(internal)",
     )
-    p.add_argument("--vicon-host", default="127.0.0.1", help="where the Vicon stream goes")
+    p.add_argument(
+        "--vicon-host", default="127.0.0.1", help="where the Vicon stream goes (127.0.0.1)"
+    )
     p.add_argument(
         "--vicon-port",
         type=int,
-        default=51001,
-        help="UDP port of the emulated Vicon Tracker's Object Stream (120 Hz); 0: off (51001)",
+        help=port_help(
+            "FORMATION_VICON_PORT",
+            "UDP port of the emulated Vicon Tracker's Object Stream (120 Hz); 0: off",
+        ),
+    )
+    p.add_argument(
+        "--vicon-source-port",
+        type=int,
+        default=0,
+        help="local port the Vicon stream is sent from (0: any free one)",
     )
     p.add_argument(
         "--control-port",
@@ -55,7 +100,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="UDP port of the SITL control channel (JSON: wind, links, cameras; "
         "docs/web_view.md); default off",
     )
-    p.add_argument("--flash-dir", type=Path, default=Path(".sitl-flash"))
+    p.add_argument(
+        "--flash-dir",
+        type=Path,
+        default=Path(".sitl-flash"),
+        help="directory of the FCs' parameter flash files, kept between runs (.sitl-flash)",
+    )
     p.add_argument("--duration", type=float, help="stop after this much simulated time [s]")
     p.add_argument("--metrics-json", type=Path, help="write truth metrics here on exit")
     p.add_argument(
@@ -91,11 +141,31 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="T",
         help="also report truth metrics accumulated from simulated time T (e.g. a recovery)",
     )
-    p.add_argument("-v", "--verbose", action="store_true")
+    p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     p.set_defaults(func=run)
 
 
+def vehicle_count(text: str) -> int:
+    """``--vehicles``: a multiple of 5 (whole formations) in 5..MAX_VEHICLES."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 5 or value > MAX_VEHICLES or value % 5:
+        raise argparse.ArgumentTypeError(
+            f"{value}: the SITL flies whole formations of one leader and four followers, so "
+            f"the count must be a multiple of 5 in 5-{MAX_VEHICLES} (e.g. 5, 10, 100)"
+        )
+    return value
+
+
 def run(args: argparse.Namespace) -> int:
+    print(
+        "SITL starting: loading the compiled kernels (the first run on a machine compiles "
+        "them, about 15 s) ...",
+        file=sys.stderr,
+        flush=True,
+    )
     from sitl.runtime import (
         PortConfig,
         Sitl,
@@ -110,6 +180,10 @@ def run(args: argparse.Namespace) -> int:
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
+    args.api_base = resolve(args.api_base, "FORMATION_API_BASE")
+    args.local_base = resolve(args.local_base, "FORMATION_LOCAL_BASE")
+    args.gcs_port = resolve(args.gcs_port, "FORMATION_GCS_PORT")
+    args.vicon_port = resolve(args.vicon_port, "FORMATION_VICON_PORT")
     ports = PortConfig(args.host, args.gcs_host, args.gcs_port, args.api_base, args.local_base)
     overrides = list(args.overrides)
     bypass = args.links is not None and args.links.lower() == "none"
@@ -135,6 +209,7 @@ def run(args: argparse.Namespace) -> int:
         vicon_host=args.vicon_host,
         vicon_port=args.vicon_port or None,
         control_port=args.control_port,
+        vicon_source_port=args.vicon_source_port,
     )
     if args.workers == 1:
         sitl = Sitl(config)

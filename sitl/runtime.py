@@ -108,6 +108,7 @@ class SitlConfig:
     vicon_host: str = "127.0.0.1"
     vicon_port: int | None = None  # the Vicon Object Stream goes here at 120 Hz; None: off
     control_port: int | None = None  # the SITL control channel (sitl/control.py); None: off
+    vicon_source_port: int = 0  # the Vicon stream's local port (0: any free one)
     truth_metrics: bool = True  # sample the truth metrics (the CLI: only for --metrics-json)
     first_vehicle: int = 0  # a worker of a larger fleet (sitl/workers.py): its first index
     fleet_vehicles: int | None = None  # that fleet's size (None: this SITL is the fleet)
@@ -195,6 +196,7 @@ class Sitl:
                     config.vicon_port,
                     np.random.default_rng([VICON_SEED_TAG, config.seed]),
                     vicon_config(config.scenario.vicon),
+                    source_port=config.vicon_source_port,
                 )
             for index in range(config.vehicles):
                 slot = config.first_vehicle + index  # the port scheme is the whole fleet's

@@ -97,6 +97,7 @@ class ViconStreamer:
         *,
         max_datagram_bytes: int = DEFAULT_MAX_DATAGRAM_BYTES,
         pad: bool = False,
+        source_port: int = 0,
     ) -> None:
         self.address = (host, port)
         self.rng = rng if rng is not None else np.random.default_rng(0)
@@ -106,6 +107,13 @@ class ViconStreamer:
         self.pad = pad
         self.stats = StreamerStats()
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        source = ("127.0.0.1" if host.startswith("127.") else "0.0.0.0", source_port)
+        try:  # loopback for a loopback stream, never an unbound (0.0.0.0) socket by default
+            self.sock.bind(source)
+        except OSError as exc:
+            self.sock.close()
+            raise OSError(exc.errno, f"Vicon stream: cannot bind {source[0]}:{source_port}: "
+                          f"{exc.strerror}") from None  # fmt: skip
         self.sock.setblocking(False)
         self._queue: deque[tuple[float, float, list[bytes]]] = deque()
         self._next_k: int | None = None

@@ -4,7 +4,8 @@
 the ground station's loop, serves the :class:`gcs.web.view.WebView` and gives every operator
 client (one that opened ``view.url``, with the token) the operator controls (an
 ``OperatorThread`` on the vehicles' API ports, or the one given) and, with
-``sitl_control_port``, the SITL-only controls. :meth:`close` undoes all of it.
+``sitl_control_port``, the SITL-only controls (its client socket on ``sitl_client_port``,
+0: any free one). :meth:`close` undoes all of it.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ class GcsViewSession:
         api_base: int = 14540,
         vehicles: tuple[int, ...] = (1, 2, 3, 4, 5),
         sitl_control_port: int | None = None,
+        sitl_client_port: int = 0,
         mission_defaults: dict[str, float] | None = None,
     ) -> GcsViewSession:
         slot = SnapshotSlot()
@@ -69,7 +71,7 @@ class GcsViewSession:
             if sitl_control_port is not None:
                 from gcs.web.sitl_client import SitlControlClient
 
-                session.sitl = SitlControlClient(sitl_control_port)
+                session.sitl = SitlControlClient(sitl_control_port, bind_port=sitl_client_port)
                 session._owned.append(session.sitl)
             cameras = tuple(c.name for c in view.config.scene.cameras)
             session.controls = controls = OperatorControls(

@@ -19,16 +19,26 @@ class SitlControlError(RuntimeError):
 
 
 class SitlControlClient:
-    """Requests to one SITL's control port."""
+    """Requests to one SITL's control port, from a socket of its own (``bind_port``; 0: any
+    free one)."""
 
     def __init__(
-        self, port: int, host: str = "127.0.0.1", timeout_s: float = 1.0, retries: int = 3
+        self,
+        port: int,
+        host: str = "127.0.0.1",
+        timeout_s: float = 1.0,
+        retries: int = 3,
+        bind_port: int = 0,
     ) -> None:
         self.address = (host, port)
         self.timeout_s = timeout_s
         self.retries = retries
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1" if host.startswith("127.") else "0.0.0.0", 0))
+        try:
+            self.sock.bind(("127.0.0.1" if host.startswith("127.") else "0.0.0.0", bind_port))
+        except OSError:
+            self.sock.close()
+            raise
         self._ids = itertools.count(1)
 
     def request(self, cmd: str, **args: Any) -> dict:
