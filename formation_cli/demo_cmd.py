@@ -346,6 +346,11 @@ def scene_config(scenario, lab_scale: bool):
 
     slots = {k + 2: (f.lane_m, f.slot_m) for k, f in enumerate(scenario.followers)}
     listeners = topology_listeners(scenario.topology.build(len(scenario.followers)))
+    p = scenario.path
+    framing = {  # the initial camera frames the path
+        "focus_m": (p.center_x_m, p.center_y_m, 1.2 if lab_scale else 0.0),
+        "view_extent_m": 2.2 * max(p.semi_major_m, p.semi_minor_m) + 1.0,
+    }
     if lab_scale:
         v = scenario.vicon
         cams = tuple(
@@ -353,8 +358,7 @@ def scene_config(scenario, lab_scale: bool):
             for c in vicon_config(v).cameras
         )
         return SceneConfig(v.hall_x_m, v.hall_y_m, v.camera_height_m, cams, slots, listeners,
-                           scenario.path.direction)  # fmt: skip
-    p = scenario.path
+                           scenario.path.direction, **framing)  # fmt: skip
     size = 2.6 * max(p.semi_major_m, p.semi_minor_m) + 2.0 * max(
         abs(p.center_x_m), abs(p.center_y_m)
     )
@@ -367,6 +371,7 @@ def scene_config(scenario, lab_scale: bool):
         listeners=listeners,
         direction=p.direction,
         vehicle_scale=size / 12.0,
+        **framing,
     )
 
 
@@ -395,7 +400,7 @@ def print_metrics(metrics: dict, thresholds, after_s: float, out=sys.stdout) -> 
     for r in rows:
         cells = []
         for key, _, fmt in METRIC_COLUMNS:
-            value = r.get(key)
+            value = r.get(key) if r.get("samples") or key == "samples" else None
             cells.append(f"{'-' if value is None else fmt.format(value):>11}")
         print(f"  {r['id']:>2} " + " ".join(cells), file=out)
     th = thresholds
@@ -414,12 +419,11 @@ def print_metrics(metrics: dict, thresholds, after_s: float, out=sys.stdout) -> 
         file=out,
     )
     if early:
+        times = [flown[int(r["id"])] for r in early]
         print(
-            "not checked (stopped before the metrics began): "
-            + ", ".join(
-                f"vehicle {r['id']} flew {flown[int(r['id'])]:.1f} s in formation, < {after_s:g} s"
-                for r in early
-            ),
+            f"not checked: vehicles {', '.join(str(r['id']) for r in early)} flew "
+            f"{min(times):.1f}-{max(times):.1f} s in formation, less than the {after_s:g} s "
+            "after which the metrics start",
             file=out,
         )
     if failures:

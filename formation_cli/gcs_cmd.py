@@ -12,6 +12,8 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from formation_cli.ports import port_help, resolve
+
 
 def _body(text: str) -> tuple[str, int]:
     name, sep, sysid = text.partition("=")
@@ -48,9 +50,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("--host", default=None, help="MAVLink bind address (127.0.0.1)")
-    p.add_argument("--port", type=int, default=None, help="MAVLink UDP port (14550)")
+    p.add_argument(
+        "--port", type=int, default=None, help=port_help("FORMATION_GCS_PORT", "MAVLink UDP port")
+    )
     p.add_argument("--vicon-host", default=None, help="Vicon bind address (127.0.0.1)")
-    p.add_argument("--vicon-port", type=int, default=None, help="Vicon UDP port (51001)")
+    p.add_argument(
+        "--vicon-port",
+        type=int,
+        default=None,
+        help=port_help("FORMATION_VICON_PORT", "Vicon UDP port"),
+    )
     p.add_argument("--pose-rate", type=float, default=None, help="pose forwarding Hz (40, 0 off)")
     p.add_argument("--ellipse-rate", type=float, default=None, help="ellipse uplink Hz (20)")
     p.add_argument(
@@ -95,8 +104,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--api-base",
         type=int,
-        default=14540,
-        help="the vehicles' API ports for the view's operator controls (14540)",
+        help=port_help("FORMATION_API_BASE", "the vehicles' API ports for the view's controls"),
     )
     p.add_argument("--tlog", type=Path, metavar="FILE", help="record every MAVLink packet here")
     p.add_argument("--duration", type=float, help="stop after this many wall seconds")
@@ -127,6 +135,14 @@ def _config_table(args: argparse.Namespace) -> dict[str, Any]:
     return table
 
 
+def _port(given: int | None, table: dict[str, Any], key: str, variable: str) -> int | None:
+    """The option if given, else the config file's key (None: let the table set it), else
+    the environment variable or the default."""
+    if given is not None or key in table:
+        return given
+    return resolve(None, variable)
+
+
 def _write_json(path: Path, data: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
@@ -145,12 +161,13 @@ def run(args: argparse.Namespace) -> int:
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
+    table = _config_table(args)
     config = GcsConfig.from_mapping(
-        _config_table(args),
+        table,
         host=args.host,
-        port=args.port,
+        port=_port(args.port, table, "port", "FORMATION_GCS_PORT"),
         vicon_host=args.vicon_host,
-        vicon_port=args.vicon_port,
+        vicon_port=_port(args.vicon_port, table, "vicon_port", "FORMATION_VICON_PORT"),
         pose_rate_hz=args.pose_rate,
         ellipse_rate_hz=args.ellipse_rate,
         leader_sysid=args.leader,
@@ -205,7 +222,7 @@ def _start_view(args: argparse.Namespace, gcs, config):
         host=args.view_host,
         port=args.view_port,
         allow_remote=args.allow_remote_view,
-        api_base=args.api_base,
+        api_base=resolve(args.api_base, "FORMATION_API_BASE"),
     )
     print(f"web view: {session.view.url}", flush=True)  # with the operator token
     return session

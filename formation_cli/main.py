@@ -2,12 +2,14 @@
 
 The launcher imports a subcommand's module only when it runs, so ``formation gcs`` never
 loads the SITL and vice versa. Exit codes: 0 success, 1 a run missed its thresholds or an
-operation failed, 2 bad input (scenario, arguments, files), 130 interrupted.
+operation failed, 2 bad input (scenario, arguments, files), 130 interrupted. A closed stdout
+(``formation param diff | head``) ends the command quietly with 0: the reader wants no more.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from formation_cli import (
@@ -46,12 +48,24 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
+    except BrokenPipeError:  # stdout closed by the reader (``| head``): stop quietly
+        _silence_stdout()
+        return 0
     except KeyboardInterrupt:
         return 130
     except (ValueError, KeyError, OSError) as exc:
         message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"formation {args.command}: error: {message}", file=sys.stderr)
         return EXIT_BAD_INPUT
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so that the interpreter's final flush does not fail again."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, sys.stdout.fileno())
+    finally:
+        os.close(devnull)
 
 
 if __name__ == "__main__":

@@ -14,6 +14,8 @@ from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any, TextIO, TypeVar
 
+from formation_cli.ports import port_help, resolve
+
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
@@ -51,7 +53,11 @@ def connection_parent(vehicle_default: str | None = "all") -> argparse.ArgumentP
         + (f"; default {vehicle_default}" if vehicle_default else ""),
     )
     g.add_argument("--api-host", default="127.0.0.1", help="host of the API ports (127.0.0.1)")
-    g.add_argument("--api-base", type=int, default=14540, help="API port of vehicle 1 (14540)")
+    g.add_argument(
+        "--api-base",
+        type=int,
+        help=port_help("FORMATION_API_BASE", "API port of vehicle 1; vehicle k at +k-1"),
+    )
     g.add_argument("--count", type=int, default=5, help="vehicles 1..COUNT in the map (5)")
     g.add_argument(
         "--address",
@@ -68,6 +74,11 @@ def connection_parent(vehicle_default: str | None = "all") -> argparse.ArgumentP
     return p
 
 
+def api_base(args: argparse.Namespace) -> int:
+    """``--api-base``, else $FORMATION_API_BASE, else 14540."""
+    return resolve(args.api_base, "FORMATION_API_BASE")
+
+
 def vehicle_map(args: argparse.Namespace) -> dict[int, tuple[str, int]] | None:
     if args.addresses:
         return dict(args.addresses)
@@ -81,7 +92,7 @@ async def with_operator(args: argparse.Namespace, body: Callable[[Any], Awaitabl
     op = await Operator.connect(
         vehicle_map(args),
         api_host=args.api_host,
-        api_base=args.api_base,
+        api_base=api_base(args),
         count=args.count,
         bind=args.bind,
         tlog_path=args.tlog,
@@ -105,7 +116,7 @@ def selected(args: argparse.Namespace) -> list[int]:
     from gcs.operator.connection import default_vehicles
     from gcs.operator.selection import resolve_vehicles
 
-    table = vehicle_map(args) or default_vehicles(args.api_host, args.api_base, args.count)
+    table = vehicle_map(args) or default_vehicles(args.api_host, api_base(args), args.count)
     return resolve_vehicles(args.vehicle, table)
 
 

@@ -27,10 +27,16 @@ PLOTS = (
     (4, "link loss [%]"),
 )
 TABLE_STYLE = (
-    "<style>.fleet td,.fleet th{padding:1px 3px;font-size:10.5px;text-align:right;"
-    "white-space:nowrap}.fleet th{font-weight:600}.fleet .bad{color:#c0392b}"
-    ".fleet .ok{color:#1e8449}</style>"
+    "<style>.fleet-status{overflow-x:auto}.fleet{border-collapse:collapse}"
+    ".fleet td,.fleet th{padding:1px 2px;font-size:10px;text-align:right;white-space:nowrap}"
+    ".fleet th{font-weight:600}.fleet .bad{color:#c0392b}.fleet .ok{color:#1e8449}"
+    ".fleet-note{font-size:10.5px;color:#c0392b;margin-top:2px}</style>"
 )
+STATE_SHORT = {"IDLE": "idle", "JOINING": "join", "IN_FORMATION": "in", "FAILSAFE": "fail"}
+"""FORMATION_STATE as its cell shows it (the full name is ``data-state`` and the tooltip)."""
+HEALTH_LETTERS = (("vis", "V"), ("flow", "F"), ("imu", "I"))
+RESUMABLE_MODES = ("FAILSAFE", "HOLD")
+"""Modes a vehicle stays in after a link loss until the operator starts it again."""
 
 
 def _num(value: float | None, fmt: str) -> str:
@@ -39,10 +45,19 @@ def _num(value: float | None, fmt: str) -> str:
     return fmt.format(value)
 
 
+def health_letters(words: str) -> str:
+    """``vis flow imu`` as ``VFI`` (a narrow cell); ``DIVERGED`` as ``DIV``."""
+    if words == "DIVERGED":
+        return "DIV"
+    if words in ("-", "none"):
+        return words
+    present = words.split()
+    return "".join(letter for word, letter in HEALTH_LETTERS if word in present)
+
+
 def vehicle_row(v: VehicleView, leader_sysid: int, trigger_rate_hz: float | None) -> str:
     """One table row (HTML) for a vehicle."""
     r, g, b = vehicle_rgb(v.sysid, leader_sysid)
-    armed = "armed" if v.armed else "-"
     loss = v.worst_loss_rate
     p99 = max((x.latency_p99_ms for x in v.links if math.isfinite(x.latency_p99_ms)), default=None)
     state = (
@@ -53,10 +68,13 @@ def vehicle_row(v: VehicleView, leader_sysid: int, trigger_rate_hz: float | None
     link = f"{_num(loss, '{:.1%}')} {_num(p99, '{:.0f}ms')}" if v.link_ok else "LOST"
     cells = [
         f'<td style="color:rgb({r},{g},{b});font-weight:700">{v.sysid}</td>',
-        f'<td class="mode" title="formation state {html.escape(state)}">{html.escape(v.mode)}</td>',
-        f'<td class="{"ok" if v.armed else ""}">{armed}</td>',
+        f'<td class="mode">{html.escape(v.mode)}</td>',
+        f'<td class="state" title="formation state {html.escape(state)}">'
+        f"{html.escape(STATE_SHORT.get(state, state))}</td>",
+        f'<td class="{"ok" if v.armed else ""}">{"yes" if v.armed else "-"}</td>',
         f"<td>{_num(v.battery_pct, '{:.0f}%')}</td>",
-        f'<td class="{"bad" if est_bad else ""}">{html.escape(health)}</td>',
+        f'<td class="{"bad" if est_bad else ""}" title="estimator: {html.escape(health)}">'
+        f"{html.escape(health_letters(health))}</td>",
         f'<td class="{"" if v.link_ok else "bad"}">{link}</td>',
         f"<td>{_num(trigger_rate_hz, '{:.2f}')}</td>",
         f"<td>{_num(v.path_error_m, '{:+.3f}')}</td>",
@@ -70,11 +88,27 @@ def vehicle_row(v: VehicleView, leader_sysid: int, trigger_rate_hz: float | None
     )
 
 
+def resume_note(snap: Snapshot) -> str:
+    """What the operator must do for vehicles left in FAILSAFE / HOLD with their link up
+    (the FC does not resume the formation by itself when the link comes back)."""
+    waiting = [v.sysid for v in snap.vehicles if v.mode in RESUMABLE_MODES and v.link_ok]
+    if not waiting:
+        return ""
+    ids = ", ".join(str(k) for k in waiting)
+    one = f"'start' for vehicle {waiting[0]}" if len(waiting) == 1 else "'start' per vehicle"
+    return (
+        f'<div class="fleet-note" data-waiting="{ids}">vehicle{"s" if len(waiting) > 1 else ""} '
+        f"{ids}: link up, still in {'/'.join(sorted({snap.vehicle(k).mode for k in waiting}))}"
+        f"; the FC does not resume by itself: press Start (all) or {one} to resume</div>"
+    )
+
+
 def fleet_table(snap: Snapshot, history: History) -> str:
-    """The whole table (HTML)."""
+    """The whole table (HTML), and the resume note under it."""
     head = (
-        "<tr><th>id</th><th>mode</th><th>arm</th><th>batt</th><th>estimator</th>"
-        "<th>loss, p99</th><th>trig Hz</th><th>path m</th><th>arc m</th></tr>"
+        "<tr><th>id</th><th>mode</th><th>state</th><th>arm</th><th>batt</th>"
+        '<th title="estimator health: V vision, F flow, I IMU">est</th>'
+        "<th>loss p99</th><th>trig Hz</th><th>path m</th><th>arc m</th></tr>"
     )
     rows = []
     for v in snap.vehicles:
@@ -86,7 +120,9 @@ def fleet_table(snap: Snapshot, history: History) -> str:
         + '<table class="fleet">'
         + head
         + "".join(rows)
-        + "</table></div>"
+        + "</table>"
+        + resume_note(snap)
+        + "</div>"
     )
 
 
@@ -123,7 +159,7 @@ class SidePanel:
         with gui.add_folder("Fleet", expand_by_default=True):
             self.status = gui.add_html('<div class="gcs-status">waiting for the GCS</div>')
             self.table = gui.add_html('<div class="fleet-status" data-vehicles="0"></div>')
-        self._plot_sysids: tuple[int, ...] = ()
+        self._plot_sysids: tuple[int, ...] | None = None
         self._plots: list[viser.GuiUplotHandle] = []
         self._plot_folder = gui.add_folder("Plots", expand_by_default=True)
         self._table_html = ""
@@ -134,6 +170,8 @@ class SidePanel:
             handle.remove()
         self._plots = []
         self._plot_sysids = sysids
+        if not sysids:  # no vehicle known yet: no plots (nothing to draw)
+            return
         empty = tuple(np.zeros(0) for _ in range(len(sysids) + 1))
         series = [uplot.Series(label="t [s]")]
         for s in sysids:
@@ -173,6 +211,8 @@ class SidePanel:
             sysids = sysids[:12]
         if sysids != self._plot_sysids:
             self._rebuild_plots(sysids, snap.leader_sysid)
+        if not self._plots:
+            return
         for handle, (column, _) in zip(self._plots, PLOTS, strict=True):
             t, ys = history.plot_arrays(list(sysids), column)
             handle.data = (t, *ys)

@@ -83,6 +83,11 @@ class SceneConfig:
     ``rate * labels_per_frame / N`` for large ones (one message per label, about 0.2 ms of
     CPU each: 6 keeps 100 vehicles at 30 Hz near 15 % of a core)."""
     vehicle_scale: float = 1.0
+    focus_m: tuple[float, float, float] = (0.0, 0.0, 1.2)
+    """Where the initial camera looks: the path's centre, a little below flight height."""
+    view_extent_m: float = 7.0
+    """Size of what the initial camera frames (the lab ellipse, 6 m x 4 m, and its lanes);
+    the camera's distance scales with it."""
 
 
 def topology_listeners(topology="paper", leader_sysid: int = 1) -> dict[int, tuple[int, ...]]:

@@ -45,9 +45,10 @@ class ViewConfig:
     plot_rate_hz: float = 2.0
     scene: SceneConfig = field(default_factory=SceneConfig)
     title: str = "formation GCS"
-    camera_position_m: tuple[float, float, float] = (2.2, -7.2, 5.6)
-    """Initial camera for the 10 m hall (scaled with the hall's size)."""
-    camera_look_at_m: tuple[float, float, float] = (0.0, 0.4, 0.6)
+    camera_offset_m: tuple[float, float, float] = (1.0, -4.4, 3.3)
+    """Initial camera, from the scene's ``focus_m``, for a ``view_extent_m`` of 7 m (scaled
+    with it): from the south-south-east, 5.6 m from the lab ellipse's centre, which fills
+    the viewport beside the panel."""
     trail_s: float = 35.0
     """Trail length (GCS seconds): about one lap of the lab ellipse."""
     allow_remote: bool = False
@@ -61,6 +62,22 @@ class ViewConfig:
         if not (isinstance(self.rate_hz, (int, float)) and 0 < self.rate_hz <= 240):
             raise ValueError(f"view rate must be in (0, 240] Hz, got {self.rate_hz!r}")
         check_view_host(self.host, self.allow_remote)
+
+
+PANEL_SHIFT = 0.2
+"""The camera looks this fraction of the view extent east of the focus, so that the path
+sits in the part of the page the docked panel leaves free."""
+
+
+def initial_camera(config: ViewConfig) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The camera's start (position, look-at): the scene's focus plus the offset, both
+    scaled to its view extent."""
+    extent = config.scene.view_extent_m
+    k = extent / 7.0
+    fx, fy, fz = config.scene.focus_m
+    look = (fx + PANEL_SHIFT * extent, fy, fz)
+    position = tuple(c + k * o for c, o in zip(look, config.camera_offset_m, strict=True))
+    return position, look
 
 
 @dataclass
@@ -108,9 +125,9 @@ class WebView:
             self.server.gui.configure_theme(control_width="large", show_share_button=False)
             self.server.gui.main_panel.dock_right()
             self.server.gui.set_panel_label(cfg.title)
-            k = max(1.0, cfg.scene.hall_x_m / 10.0)  # frame larger halls (paper scale)
-            self.server.initial_camera.position = tuple(k * c for c in cfg.camera_position_m)
-            self.server.initial_camera.look_at = tuple(k * c for c in cfg.camera_look_at_m)
+            self.server.initial_camera.position, self.server.initial_camera.look_at = (
+                initial_camera(cfg)
+            )
             self.scene = FleetScene(self.server, cfg.scene)
             self.panel = SidePanel(self.server, cfg.plot_rate_hz)
             self.history = History(trail_s=cfg.trail_s)
