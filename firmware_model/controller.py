@@ -1,11 +1,11 @@
-"""One follower's guidance step: heading law, speed law and USDE (SPEC.md sections 4, 5, 7, 8).
+"""One follower's guidance step: heading law, speed law and USDE (docs/control.md, equations).
 
 ``follower_control`` is the whole per-step law of one flight controller, compiled. It sees
 only the FC's own estimate (position, heading, ground velocity), the leader's arc coordinate
 and the neighbours' predicted arc coordinates and rates; it writes the commands and the
 diagnostics into ``out`` and advances the USDE filters in ``state``.
 
-Order inside a step (SPEC 5): USDE estimates from the current filter states, then the
+Order inside a step (docs/control.md, USDE): USDE estimates from the current filter states, then the
 control, then the filter update with the applied (saturated) control.
 """
 
@@ -158,7 +158,7 @@ def follower_control(
     vs_w = params[P_VS_W]
     vs_v = params[P_VS_V]
 
-    # --- speed law (SPEC 7, 8) ---
+    # --- speed law (docs/control.md: cooperative arc error, speed law) ---
     arc, ell_x, ell_y = arc_coordinate(path, x, y)
     e_h_bar = cooperative_arc_error(
         params, path, arc, leader_arc_m, leader_weight, nb_arc_m, nb_weight, nb_slot_m
@@ -184,7 +184,7 @@ def follower_control(
     u = _clip(v_star / c_tilde, params[P_UMIN], params[P_UMAX])
     h2 = degree * c_gain * u - nb_rate_sum - leader_weight * u0
 
-    # --- heading law (SPEC 3, 4) ---
+    # --- heading law (docs/control.md: path error, heading law) ---
     m, h1, e_th, e_p, path_err = sliding_variable(params, path, x, y, heading, vgx, vgy, u)
 
     if state[S_INIT] == 0.0:
@@ -196,7 +196,7 @@ def follower_control(
     wmax = params[P_WMAX]
     omega = _clip(-h1 - params[P_K2] * m - f_w_hat, -wmax, wmax)
 
-    # --- filter updates with the applied commands (SPEC 5) ---
+    # --- filter updates with the applied commands (docs/control.md, USDE) ---
     a_w = dt_s / vs_w
     a_v = dt_s / vs_v
     state[S_MF] = wrap_angle(state[S_MF] + a_w * wrap_angle(m - state[S_MF]))

@@ -7,7 +7,7 @@ kernel, so a fleet of these objects reproduces a batch run to round-off
 (tests/test_formation_fc.py). No I/O and no clock: time is passed in.
 
 The leader term of e_h comes either from a virtual leader (its arc a known function of
-time, SPEC 1) or from the leader vehicle's own broadcasts, predicted like any neighbour.
+time, docs/control.md) or from the leader vehicle's own broadcasts, predicted like any neighbour.
 The leader vehicle itself tracks a virtual reference point moving at u0 from where it
 started the formation.
 """

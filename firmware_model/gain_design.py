@@ -1,4 +1,5 @@
-"""Table 1 gain design: H-infinity state feedback by LMI, observer, linear consensus (SPEC 13).
+"""Table 1 gain design: H-infinity state feedback by LMI, observer, linear consensus
+(docs/gain_design.md).
 
 Per axis the plant is ``x' = A x + B u``, ``y = C x`` with state (position, velocity). The LMI is
 solved with cvxpy; every result can be checked without cvxpy: :func:`hinf_norm` (Hamiltonian
@@ -22,7 +23,8 @@ from scipy.special import ellipe
 
 from firmware_model.topology import Topology, by_name
 
-# Performance channel of SPEC 13: z = C1 x + D12 u, disturbance w enters through B1.
+# Performance channel of Table 1 (docs/control.md, gain design): z = C1 x + D12 u, disturbance
+# w enters through B1.
 C1 = np.eye(2)
 D12 = np.array([[1.0], [1.0]])
 B1 = np.eye(2)
@@ -31,7 +33,7 @@ PREFERRED_SOLVERS = ("CLARABEL", "SCS")
 
 
 class LmiInfeasibleError(ValueError):
-    """The H-infinity LMI of SPEC 13 has no strictly feasible point for the requested data."""
+    """The H-infinity LMI of Table 1 has no strictly feasible point for the requested data."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,8 +96,23 @@ def performance_channel(
 # --------------------------------------------------------------------------- LMI (cvxpy)
 
 
+DESIGN_EXTRA_HINT = (
+    "the H-infinity LMI design needs cvxpy, which is an optional extra: "
+    "pip install 'formation-sitl[design]' (or pip install cvxpy)"
+)
+
+
+def _cvxpy():
+    """cvxpy, or ModuleNotFoundError saying how to install the ``design`` extra."""
+    try:
+        import cvxpy
+    except ImportError:
+        raise ModuleNotFoundError(DESIGN_EXTRA_HINT, name="cvxpy") from None
+    return cvxpy
+
+
 def _pick_solver(solver: str | None) -> str:
-    import cvxpy as cp
+    cp = _cvxpy()
 
     installed = cp.installed_solvers()
     if solver is not None:
@@ -109,8 +126,8 @@ def _pick_solver(solver: str | None) -> str:
 
 
 def _hinf_lmi(A: np.ndarray, B2: np.ndarray, P, Y, gamma):
-    """The symmetric 6x6 block matrix of SPEC 13 (affine in P, Y and gamma)."""
-    import cvxpy as cp
+    """The symmetric 6x6 block matrix of Table 1 (affine in P, Y and gamma)."""
+    cp = _cvxpy()
 
     n, nw, nz = A.shape[0], B1.shape[1], C1.shape[0]
     z = C1 @ P + D12 @ Y
@@ -128,7 +145,7 @@ def _check_plant(A: np.ndarray, B2: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     A = np.asarray(A, dtype=float)
     B2 = np.asarray(B2, dtype=float).reshape(A.shape[0], -1)
     if A.shape != (2, 2) or B2.shape != (2, 1):
-        raise ValueError(f"SPEC 13 LMI needs a 2-state, 1-input plant; got A{A.shape}, B{B2.shape}")
+        raise ValueError(f"Table 1 LMI needs a 2-state, 1-input plant; got A{A.shape}, B{B2.shape}")
     return A, B2
 
 
@@ -139,13 +156,13 @@ def design_hinf_gain(
     gain_bound: float = 10.0,
     solver: str | None = None,
 ) -> HinfDesign:
-    """Feasp-like centred solution of the SPEC 13 LMI for a given ``gamma``.
+    """Feasp-like centred solution of the Table 1 LMI for a given ``gamma``.
 
     Maximises ``t`` subject to ``LMI(P, Y) <= -t I``, ``P >= t I`` and ``||[P; Y]||_F <=
     gain_bound`` (the norm bound keeps the centre finite). Raises :class:`LmiInfeasibleError`
     unless ``t > 0`` (strict feasibility). ``K = Y P^-1``.
     """
-    import cvxpy as cp
+    cp = _cvxpy()
 
     A, B2 = _check_plant(A, B2)
     name = _pick_solver(solver)
@@ -162,11 +179,11 @@ def design_hinf_gain(
     problem.solve(solver=name)
     if problem.status not in ("optimal", "optimal_inaccurate") or t.value is None:
         raise LmiInfeasibleError(
-            f"H-infinity LMI (SPEC 13) with gamma={gamma}: solver {name} returned {problem.status}"
+            f"H-infinity LMI (Table 1) with gamma={gamma}: solver {name} returned {problem.status}"
         )
     if t.value <= 1e-9:
         raise LmiInfeasibleError(
-            f"H-infinity LMI (SPEC 13) is infeasible for gamma={gamma} "
+            f"H-infinity LMI (Table 1) is infeasible for gamma={gamma} "
             f"(best centring margin t={t.value:.3g} <= 0; the infimum of gamma is ~1.75)"
         )
     p, y = np.array(P.value), np.array(Y.value)
@@ -181,7 +198,7 @@ def minimise_gamma(
     y_bound: float = 10.0,
     solver: str | None = None,
 ) -> HinfDesign:
-    """Smallest ``gamma`` of the SPEC 13 LMI with a bounded gain.
+    """Smallest ``gamma`` of the Table 1 LMI with a bounded gain.
 
     Adds ``P >= p_min I`` and ``||Y||_2 <= y_bound``, hence ``||K||_2 <= y_bound / p_min``.
     The unbounded infimum (1.7458 double integrator, 1.7565 oscillator) is *not attained*: the
@@ -189,7 +206,7 @@ def minimise_gamma(
     ``p_min = 0``, where the solver stops). ``p_min = 0`` shows that limit;
     ``p_min = 1e-2`` reaches gamma within 0.05 % of it with ``|K| ~ 71``; ``p_min = 1`` gives 2.48.
     """
-    import cvxpy as cp
+    cp = _cvxpy()
 
     A, B2 = _check_plant(A, B2)
     if p_min < 0 or y_bound <= 0:
@@ -204,7 +221,7 @@ def minimise_gamma(
     problem.solve(solver=name)
     if problem.status not in ("optimal", "optimal_inaccurate") or g.value is None:
         raise LmiInfeasibleError(
-            f"gamma minimisation of the H-infinity LMI (SPEC 13) with p_min={p_min}, "
+            f"gamma minimisation of the H-infinity LMI (Table 1) with p_min={p_min}, "
             f"y_bound={y_bound}: solver {name} returned {problem.status}"
         )
     p, y = np.array(P.value), np.array(Y.value)
@@ -309,7 +326,7 @@ def place_observer(
 ) -> np.ndarray:
     """Luenberger gain ``G_o`` (column) with ``eig(A - G_o C) = poles``, placed on the dual.
 
-    For the SPEC 13 plant this is ``[9, 20 - w0^2]^T``.
+    For the Table 1 plant this is ``[9, 20 - w0^2]^T``.
     """
     res = place_poles(np.asarray(A, dtype=float).T, np.atleast_2d(C).T.astype(float), poles)
     return np.asarray(res.gain_matrix).T
@@ -358,8 +375,8 @@ class ConsensusRun:
 def paper_initial_states(w0_radps: float) -> tuple[np.ndarray, np.ndarray]:
     """Leader and follower states ``(axes=2, 2)`` / ``(4, 2, 2)`` about the ellipse centre.
 
-    Positions are the printed initial conditions (SPEC 12) relative to the centre (10, -70); the
-    leader's velocity ``(a w0, 0)`` makes its free motion the 120 x 80 m ellipse; followers start
+    Positions are the printed initial conditions (docs/control.md, the paper scenario) relative
+    to the centre (10, -70); the leader's velocity ``(a w0, 0)`` makes its free motion the 120 x 80 m ellipse; followers start
     at rest.
     """
     centre = np.array([10.0, -70.0])
@@ -385,7 +402,7 @@ def simulate_linear_consensus(
     sigma_d: float = 0.01,
     sigma_v: float = 0.05,
 ) -> ConsensusRun:
-    """Noisy observer-based linear consensus of SPEC 13, per axis, all followers at once.
+    """Noisy observer-based linear consensus of Table 1, per axis, all followers at once.
 
     ``leader_state`` is ``(axes, n)``, ``follower_states`` ``(N, axes, n)``. Each step:
     ``y_i = C x_i + v`` (``v ~ N(0, sigma_v^2)``); ``u_i = K zeta_i`` from the observer states;

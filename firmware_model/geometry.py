@@ -1,4 +1,4 @@
-"""Ellipse geometry of the formation path (SPEC.md sections 2, 3, 6).
+"""Ellipse geometry of the formation path (docs/control.md: path function, heading, arc).
 
 The path is packed into a small float array (``make_path``) so that compiled control code
 can take it as one argument; ``PATH_*`` name its slots. All functions here are scalar,

@@ -5,7 +5,8 @@ Every tunable of the control core is a named parameter with a MAVLink-legal id
 The flight controllers expose exactly this table (plus their own FC parameters) over the
 MAVLink parameter protocol, and scenarios/``--set`` address the same names.
 
-Defaults are the paper scale (SPEC.md section 11, with the calibrated ETM threshold).
+Defaults are the paper scale (docs/control.md, the paper scenario, with the calibrated ETM
+threshold).
 Integer-valued enums are declared ``kind="int"`` and travel as MAV_PARAM_TYPE_INT32.
 
 The order is the MAVLink param_index and the slot order of the compiled parameter vector:

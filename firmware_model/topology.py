@@ -1,4 +1,4 @@
-"""Communication topologies of the follower graph (SPEC.md section 10).
+"""Communication topologies of the follower graph (docs/control.md, topology).
 
 A topology is the follower adjacency ``A`` (``a_ij`` > 0 when follower i listens to
 follower j) and the leader weights ``b`` (``b_i`` > 0 when follower i knows the leader).

@@ -1,4 +1,4 @@
-"""Neighbour prediction and the event trigger (SPEC.md section 9).
+"""Neighbour prediction and the event trigger (docs/control.md, same section).
 
 Every agent keeps, for itself and for each neighbour, the last broadcast
 ``(xbar, xbar_dot, turn rate, t_k)`` and predicts the position from it. The sender runs the

@@ -65,6 +65,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     clear.set_defaults(func=run_clear)
 
 
+EXAMPLES = Path(__file__).resolve().parent / "examples"
+"""The shipped example missions (package data: also in a pip install)."""
+
+
+def mission_path(path: Path) -> Path:
+    """``path``, or the shipped example of that name when ``path`` does not exist and is
+    written as the README writes it (``examples/NAME`` or a bare ``NAME``): so that
+    ``formation mission upload examples/lab_mission.toml`` works from any directory."""
+    shipped = EXAMPLES / path.name
+    if path.exists() or path.parent not in (Path("."), Path("examples")) or not shipped.is_file():
+        return path
+    print(f"{path}: not here; using the shipped example {shipped}", file=sys.stderr)
+    return shipped
+
+
 def _bad(message: str) -> int:
     print(f"formation mission: error: {message}", file=sys.stderr)
     return EXIT_BAD_INPUT
@@ -76,7 +91,7 @@ def run_upload(args: argparse.Namespace) -> int:
 
     try:
         sysids = selected(args)
-        mission = load_mission_file(args.file)
+        mission = load_mission_file(mission_path(args.file))
         if isinstance(mission, FormationMission):
             for k in sysids:
                 mission.to_items(k)

@@ -133,7 +133,8 @@ def initial_broadcasts(
 ) -> None:
     """Neighbour estimates for the very first control step: the initial poses at airspeed u0.
 
-    Each follower's real first broadcast follows its first control update (SPEC 9).
+    Each follower's real first broadcast follows its first control update (docs/control.md,
+    event trigger).
     """
     n_runs, n_followers = vehicles.shape[0], vehicles.shape[1]
     for r in range(n_runs):

@@ -45,7 +45,8 @@ L_SIZE = 5
 
 @njit(cache=True)
 def paper_wind(index: int, t_s: float) -> tuple[float, float]:
-    """Wind vector of follower ``index`` (0-based, cycled mod 4) at time t (SPEC 12)."""
+    """Wind vector of follower ``index`` (0-based, cycled mod 4) at time t (docs/control.md,
+    the paper scenario)."""
     k = index % 4
     if k == 0:
         v = math.atan(t_s / 100.0) / 2.0

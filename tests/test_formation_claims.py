@@ -27,7 +27,7 @@ def test_paper_mode_w_meets_every_claim(paper_w: list[dict]) -> None:
         assert m["max_arc_error_after_30s_m"] <= 0.5, m
         assert m["neighbour_estimate_error_max_m"] < 0.2, m
         assert m["mean_interval_s"] >= 0.15, m
-        # no Zeno behaviour: a positive minimum, above the analytic bound of SPEC 9
+        # no Zeno behaviour: a positive minimum, above the analytic bound (docs/control.md)
         assert m["min_interval_s"] > 0.0
         assert 0.0 < m["zeno_bound_s"] <= m["min_interval_s"], m
         assert m["reduction_vs_20hz"] > 0.6, m
@@ -35,12 +35,13 @@ def test_paper_mode_w_meets_every_claim(paper_w: list[dict]) -> None:
 
 def test_paper_mode_w_usde_estimates_are_accurate(paper_w: list[dict]) -> None:
     for m in paper_w:
-        assert m["usde_heading_rms"] < 0.01, m  # rad/s (SPEC 15: 0.002-0.010)
-        assert m["usde_speed_rms"] < 0.15, m  # m/s (SPEC 15: 0.02-0.14)
+        assert m["usde_heading_rms"] < 0.01, m  # rad/s (reference: 0.002-0.010)
+        assert m["usde_speed_rms"] < 0.15, m  # m/s (reference: 0.02-0.14)
 
 
 def test_paper_literal_heading_law_cannot_hold_the_lane() -> None:
-    """Mode P: the crosswind leaves a bias ~ v_perp / (k1 u) (SPEC 4), metres for F3."""
+    """Mode P: the crosswind leaves a bias ~ v_perp / (k1 u) (docs/control.md, heading law),
+    metres for F3."""
     literal = _metrics("paper", "FORM_HDG_MODE=1", "ETM_MU=1e-5")
     worst = max(m["max_path_error_after_30s_m"] for m in literal)
     assert worst > 3.0  # F3: 2.5 m/s crosswind / (0.03 * 20) = 4.2 m

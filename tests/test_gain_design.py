@@ -1,4 +1,5 @@
-"""Table 1 gain design (SPEC 13): LMI solve, independent H-inf check, observer, ZOH, consensus."""
+"""Table 1 gain design (docs/gain_design.md): LMI solve, independent H-inf check, observer, ZOH,
+consensus."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from firmware_model.topology import by_name
 W0_LAP = gd.ellipse_lap_rate_radps()  # paper scale: 120 x 80 m ellipse at 20 m/s
 TOPOLOGIES = ("paper", "table1", "chain")
 
-# SPEC 13 reference values (gamma = 2, feasp-like centre, ||[P; Y]||_F <= 10).
+# Reference values of docs/gain_design.md (gamma = 2, feasp-like centre, ||[P; Y]||_F <= 10).
 EXPECTED = {
     0.0: {"K": [-5.145, -7.346], "eig": [-6.562, -0.784], "hinf": 1.760, "inf": 1.7458},
     W0_LAP: {"K": [-5.275, -7.478], "eig": [-6.682, -0.795], "hinf": 1.766, "inf": 1.7565},
@@ -76,7 +77,7 @@ def test_independent_hinf_norm_below_gamma(design):
 
 def test_infeasible_gamma_raises_with_named_problem():
     a, b, _ = gd.plant(0.0)
-    with pytest.raises(gd.LmiInfeasibleError, match=r"SPEC 13.*gamma=1\.5"):
+    with pytest.raises(gd.LmiInfeasibleError, match=r"Table 1.*gamma=1\.5"):
         gd.design_hinf_gain(a, b, gamma=1.5)
 
 

@@ -36,7 +36,7 @@
       </entry>
     </enum>
     <enum name="FORMATION_PREDICTOR">
-      <description>Dead-reckoning model a receiver applies to a FORMATION_NEIGHBOUR_STATE between two broadcasts (SPEC.md section 9). Values equal the FC parameter ETM_PRED.</description>
+      <description>Dead-reckoning model a receiver applies to a FORMATION_NEIGHBOUR_STATE between two broadcasts (docs/control.md, neighbour prediction and event trigger). Values equal the FC parameter ETM_PRED.</description>
       <entry value="0" name="FORMATION_PREDICTOR_STRAIGHT">
         <description>Straight line: x_hat(t) = x_k + (t - t_k) v_k (the paper).</description>
       </entry>
@@ -164,7 +164,7 @@
       <field type="uint8_t" name="flags" enum="FORMATION_ELLIPSE_FLAGS" display="bitmask">Quality and origin of this ellipse.</field>
     </message>
     <message id="52501" name="FORMATION_NEIGHBOUR_STATE">
-      <description>Event-triggered state broadcast of one vehicle (SPEC.md section 9): sent when the vehicle's event-trigger condition fires (and once at formation start), to the WLAN broadcast address; neighbours dead-reckon it until the next one. The sender is the header's system ID; there is no target. World frame: x east, y north.</description>
+      <description>Event-triggered state broadcast of one vehicle (docs/control.md, neighbour prediction and event trigger): sent when the vehicle's event-trigger condition fires (and once at formation start), to the WLAN broadcast address; neighbours dead-reckon it until the next one. The sender is the header's system ID; there is no target. World frame: x east, y north.</description>
       <field type="uint64_t" name="time_usec" units="us">Trigger time t_k on the shared formation clock (GCS/mocap time base via TIMESYNC; simulated time in SITL). A retransmission of the same state keeps this value.</field>
       <field type="uint32_t" name="seq">Broadcast counter, +1 per transmission (including the initial one and any retransmission).</field>
       <field type="float" name="x" units="m">Position at t_k, world x (east).</field>
@@ -173,19 +173,19 @@
       <field type="float" name="vy" units="m/s">Ground velocity at t_k, world y (north), including the command just applied.</field>
       <field type="float" name="turn_rate" units="rad/s">Ground-course rate at t_k, CCW positive, used by the CONSTANT_TURN predictor.</field>
       <field type="float" name="speed_cmd" units="m/s">Airspeed command u_i applied at t_k.</field>
-      <field type="float" name="arc" units="m">Sender's arc coordinate ell_i at t_k (SPEC.md section 6), in [0, P).</field>
+      <field type="float" name="arc" units="m">Sender's arc coordinate ell_i at t_k (docs/control.md, arc coordinate), in [0, P).</field>
       <field type="uint32_t" name="trigger_count">Number of event-trigger firings since formation start (the initial broadcast is not counted).</field>
       <field type="uint8_t" name="predictor" enum="FORMATION_PREDICTOR">Predictor the receivers should apply.</field>
       <extensions/>
       <field type="float" name="slot" units="m">Sender's arc slot p_j relative to the leader (FORM_SLOT; negative = behind), so receivers form the desired gap s_ij = p_i - p_j.</field>
-      <field type="float" name="reference_arc" units="m">Leader only: the arc of the virtual reference point it tracks, at t_k (it advances at FORM_U0), so that followers know ell_0(t) as a function of time (SPEC.md section 1). NaN from followers.</field>
+      <field type="float" name="reference_arc" units="m">Leader only: the arc of the virtual reference point it tracks, at t_k (it advances at FORM_U0), so that followers know ell_0(t) as a function of time (docs/control.md, frames and kinematics). NaN from followers.</field>
     </message>
     <message id="52502" name="FORMATION_STATUS">
       <description>Formation controller telemetry of one FC, sent to the GCS (default 10 Hz, SET_MESSAGE_INTERVAL adjusts it).</description>
       <field type="uint32_t" name="time_boot_ms" units="ms">Timestamp (time since FC boot).</field>
       <field type="float" name="path_error" units="m">Metric distance from the own lane (signed, positive outside).</field>
       <field type="float" name="heading_error" units="rad">Heading error e_theta = wrap(theta - theta_d).</field>
-      <field type="float" name="arc_error" units="m">Cooperative projected-arc error e_h_bar (SPEC.md section 7), from the neighbour predictions.</field>
+      <field type="float" name="arc_error" units="m">Cooperative projected-arc error e_h_bar (docs/control.md, cooperative arc error), from the neighbour predictions.</field>
       <field type="float" name="usde_heading" units="rad/s">USDE estimate F_omega_hat of the heading-channel disturbance.</field>
       <field type="float" name="usde_speed" units="m/s">USDE along-track disturbance estimate d_hat.</field>
       <field type="float" name="speed_cmd" units="m/s">Airspeed command u_i.</field>

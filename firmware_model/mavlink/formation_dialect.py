@@ -6715,12 +6715,12 @@ setattr(MAVLink_formation_ellipse_message, "name", mavlink_msg_deprecated_name_p
 
 class MAVLink_formation_neighbour_state_message(MAVLink_message):
     """
-    Event-triggered state broadcast of one vehicle (SPEC.md section
-    9): sent when the vehicle's event-trigger condition fires (and
-    once at formation start), to the WLAN broadcast address;
-    neighbours dead-reckon it until the next one. The sender is the
-    header's system ID; there is no target. World frame: x east, y
-    north.
+    Event-triggered state broadcast of one vehicle (docs/control.md,
+    neighbour prediction and event trigger): sent when the vehicle's
+    event-trigger condition fires (and once at formation start), to
+    the WLAN broadcast address; neighbours dead-reckon it until the
+    next one. The sender is the header's system ID; there is no
+    target. World frame: x east, y north.
     """
 
     id = MAVLINK_MSG_ID_FORMATION_NEIGHBOUR_STATE
@@ -17616,12 +17616,12 @@ class MAVLink(object):
 
     def formation_neighbour_state_encode(self, time_usec: int, seq: int, x: float, y: float, vx: float, vy: float, turn_rate: float, speed_cmd: float, arc: float, trigger_count: int, predictor: int, slot: float = 0, reference_arc: float = 0) -> MAVLink_formation_neighbour_state_message:
         """
-        Event-triggered state broadcast of one vehicle (SPEC.md section 9):
-        sent when the vehicle's event-trigger condition fires (and
-        once at formation start), to the WLAN broadcast address;
-        neighbours dead-reckon it until the next one. The sender is
-        the header's system ID; there is no target. World frame: x
-        east, y north.
+        Event-triggered state broadcast of one vehicle (docs/control.md,
+        neighbour prediction and event trigger): sent when the
+        vehicle's event-trigger condition fires (and once at formation
+        start), to the WLAN broadcast address; neighbours dead-reckon
+        it until the next one. The sender is the header's system ID;
+        there is no target. World frame: x east, y north.
 
         time_usec                 : Trigger time t_k on the shared formation clock (GCS/mocap time base via TIMESYNC; simulated time in SITL). A retransmission of the same state keeps this value. [us] (type:uint64_t)
         seq                       : Broadcast counter, +1 per transmission (including the initial one and any retransmission). (type:uint32_t)
@@ -17631,23 +17631,23 @@ class MAVLink(object):
         vy                        : Ground velocity at t_k, world y (north), including the command just applied. [m/s] (type:float)
         turn_rate                 : Ground-course rate at t_k, CCW positive, used by the CONSTANT_TURN predictor. [rad/s] (type:float)
         speed_cmd                 : Airspeed command u_i applied at t_k. [m/s] (type:float)
-        arc                       : Sender's arc coordinate ell_i at t_k (SPEC.md section 6), in [0, P). [m] (type:float)
+        arc                       : Sender's arc coordinate ell_i at t_k (docs/control.md, arc coordinate), in [0, P). [m] (type:float)
         trigger_count             : Number of event-trigger firings since formation start (the initial broadcast is not counted). (type:uint32_t)
         predictor                 : Predictor the receivers should apply. (type:uint8_t, values:FORMATION_PREDICTOR)
         slot                      : Sender's arc slot p_j relative to the leader (FORM_SLOT; negative = behind), so receivers form the desired gap s_ij = p_i - p_j. [m] (type:float)
-        reference_arc             : Leader only: the arc of the virtual reference point it tracks, at t_k (it advances at FORM_U0), so that followers know ell_0(t) as a function of time (SPEC.md section 1). NaN from followers. [m] (type:float)
+        reference_arc             : Leader only: the arc of the virtual reference point it tracks, at t_k (it advances at FORM_U0), so that followers know ell_0(t) as a function of time (docs/control.md, frames and kinematics). NaN from followers. [m] (type:float)
 
         """
         return MAVLink_formation_neighbour_state_message(time_usec, seq, x, y, vx, vy, turn_rate, speed_cmd, arc, trigger_count, predictor, slot, reference_arc)
 
     def formation_neighbour_state_send(self, time_usec: int, seq: int, x: float, y: float, vx: float, vy: float, turn_rate: float, speed_cmd: float, arc: float, trigger_count: int, predictor: int, slot: float = 0, reference_arc: float = 0, force_mavlink1: bool = False) -> None:
         """
-        Event-triggered state broadcast of one vehicle (SPEC.md section 9):
-        sent when the vehicle's event-trigger condition fires (and
-        once at formation start), to the WLAN broadcast address;
-        neighbours dead-reckon it until the next one. The sender is
-        the header's system ID; there is no target. World frame: x
-        east, y north.
+        Event-triggered state broadcast of one vehicle (docs/control.md,
+        neighbour prediction and event trigger): sent when the
+        vehicle's event-trigger condition fires (and once at formation
+        start), to the WLAN broadcast address; neighbours dead-reckon
+        it until the next one. The sender is the header's system ID;
+        there is no target. World frame: x east, y north.
 
         time_usec                 : Trigger time t_k on the shared formation clock (GCS/mocap time base via TIMESYNC; simulated time in SITL). A retransmission of the same state keeps this value. [us] (type:uint64_t)
         seq                       : Broadcast counter, +1 per transmission (including the initial one and any retransmission). (type:uint32_t)
@@ -17657,11 +17657,11 @@ class MAVLink(object):
         vy                        : Ground velocity at t_k, world y (north), including the command just applied. [m/s] (type:float)
         turn_rate                 : Ground-course rate at t_k, CCW positive, used by the CONSTANT_TURN predictor. [rad/s] (type:float)
         speed_cmd                 : Airspeed command u_i applied at t_k. [m/s] (type:float)
-        arc                       : Sender's arc coordinate ell_i at t_k (SPEC.md section 6), in [0, P). [m] (type:float)
+        arc                       : Sender's arc coordinate ell_i at t_k (docs/control.md, arc coordinate), in [0, P). [m] (type:float)
         trigger_count             : Number of event-trigger firings since formation start (the initial broadcast is not counted). (type:uint32_t)
         predictor                 : Predictor the receivers should apply. (type:uint8_t, values:FORMATION_PREDICTOR)
         slot                      : Sender's arc slot p_j relative to the leader (FORM_SLOT; negative = behind), so receivers form the desired gap s_ij = p_i - p_j. [m] (type:float)
-        reference_arc             : Leader only: the arc of the virtual reference point it tracks, at t_k (it advances at FORM_U0), so that followers know ell_0(t) as a function of time (SPEC.md section 1). NaN from followers. [m] (type:float)
+        reference_arc             : Leader only: the arc of the virtual reference point it tracks, at t_k (it advances at FORM_U0), so that followers know ell_0(t) as a function of time (docs/control.md, frames and kinematics). NaN from followers. [m] (type:float)
 
         """
         self.send(self.formation_neighbour_state_encode(time_usec, seq, x, y, vx, vy, turn_rate, speed_cmd, arc, trigger_count, predictor, slot, reference_arc), force_mavlink1=force_mavlink1)
@@ -17674,7 +17674,7 @@ class MAVLink(object):
         time_boot_ms              : Timestamp (time since FC boot). [ms] (type:uint32_t)
         path_error                : Metric distance from the own lane (signed, positive outside). [m] (type:float)
         heading_error             : Heading error e_theta = wrap(theta - theta_d). [rad] (type:float)
-        arc_error                 : Cooperative projected-arc error e_h_bar (SPEC.md section 7), from the neighbour predictions. [m] (type:float)
+        arc_error                 : Cooperative projected-arc error e_h_bar (docs/control.md, cooperative arc error), from the neighbour predictions. [m] (type:float)
         usde_heading              : USDE estimate F_omega_hat of the heading-channel disturbance. [rad/s] (type:float)
         usde_speed                : USDE along-track disturbance estimate d_hat. [m/s] (type:float)
         speed_cmd                 : Airspeed command u_i. [m/s] (type:float)
@@ -17698,7 +17698,7 @@ class MAVLink(object):
         time_boot_ms              : Timestamp (time since FC boot). [ms] (type:uint32_t)
         path_error                : Metric distance from the own lane (signed, positive outside). [m] (type:float)
         heading_error             : Heading error e_theta = wrap(theta - theta_d). [rad] (type:float)
-        arc_error                 : Cooperative projected-arc error e_h_bar (SPEC.md section 7), from the neighbour predictions. [m] (type:float)
+        arc_error                 : Cooperative projected-arc error e_h_bar (docs/control.md, cooperative arc error), from the neighbour predictions. [m] (type:float)
         usde_heading              : USDE estimate F_omega_hat of the heading-channel disturbance. [rad/s] (type:float)
         usde_speed                : USDE along-track disturbance estimate d_hat. [m/s] (type:float)
         speed_cmd                 : Airspeed command u_i. [m/s] (type:float)

@@ -15,7 +15,6 @@ from __future__ import annotations
 import html
 import logging
 import math
-import tempfile
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -210,16 +209,10 @@ class ControlPanel:
         )
 
     def _upload_file(self, uploaded) -> None:
-        from gcs.operator import load_mission_file
-
         operator = self.controls.operator
 
         def work():
-            suffix = Path(uploaded.name).suffix or ".toml"
-            with tempfile.TemporaryDirectory() as tmp:
-                path = Path(tmp) / (Path(uploaded.name).name or f"mission{suffix}")
-                path.write_bytes(uploaded.content)
-                mission = load_mission_file(path)
+            mission = mission_from_upload(uploaded.name, uploaded.content)
             return operator.call(lambda op: op.upload_mission(mission), ACTION_TIMEOUT_S)
 
         self.controls.run_action(f"Upload {uploaded.name}", work)
@@ -299,6 +292,26 @@ class ControlPanel:
             return _text(result)
 
         controls.run_action("Occlude camera" if blocked else "Restore camera", work)
+
+
+def mission_from_upload(name: str, content: bytes):
+    """The mission of an uploaded file (``.toml`` formation mission or QGC WPL 110); a bad
+    one raises MissionFileError naming the uploaded file's own name and the line."""
+    from gcs.operator.mission_file import WPL_SUFFIXES, parse_mission_toml
+    from gcs.operator.wpl import MissionFileError, parse_wpl
+
+    shown = Path(name).name or "the uploaded file"
+    suffix = Path(shown).suffix.lower()
+    if suffix != ".toml" and suffix not in WPL_SUFFIXES:
+        raise MissionFileError(
+            f"{shown}: unknown mission file type {suffix or '(none)'!r}: use .toml (formation "
+            f"mission) or {', '.join(WPL_SUFFIXES)} (QGC WPL 110)"
+        )
+    try:
+        text = content.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise MissionFileError(f"{shown}: not UTF-8 text (byte {exc.start})") from None
+    return parse_mission_toml(text, shown) if suffix == ".toml" else parse_wpl(text, shown)
 
 
 def _text(result: dict) -> str:
