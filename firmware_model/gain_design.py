@@ -376,8 +376,8 @@ def paper_initial_states(w0_radps: float) -> tuple[np.ndarray, np.ndarray]:
     """Leader and follower states ``(axes=2, 2)`` / ``(4, 2, 2)`` about the ellipse centre.
 
     Positions are the printed initial conditions (docs/control.md, the paper scenario) relative
-    to the centre (10, -70); the leader's velocity ``(a w0, 0)`` makes its free motion the 120 x 80 m ellipse; followers start
-    at rest.
+    to the centre (10, -70); the leader's velocity ``(a w0, 0)`` makes its free motion the
+    120 x 80 m ellipse; followers start at rest.
     """
     centre = np.array([10.0, -70.0])
     leader = np.array([[10.0 - centre[0], 120.0 * w0_radps], [10.0 - centre[1], 0.0]])
