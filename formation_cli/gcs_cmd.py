@@ -109,7 +109,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tlog", type=Path, metavar="FILE", help="record every MAVLink packet here")
     p.add_argument("--duration", type=float, help="stop after this many wall seconds")
     p.add_argument("--status-json", type=Path, help="write the status here on exit")
-    p.add_argument("-v", "--verbose", action="store_true")
+    p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     p.set_defaults(func=run)
 
 

@@ -24,7 +24,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "had just arrived; the states at the end (or at --until) are printed. Exit codes: "
         "0 ok, 2 unreadable file.",
     )
-    replay.add_argument("file", type=Path, metavar="FILE")
+    replay.add_argument("file", type=Path, metavar="FILE", help="the .tlog to replay")
     replay.add_argument("--until", type=float, metavar="S", help="stop S seconds into the log")
     replay.add_argument("--json", action="store_true", help="print the states as JSON")
     replay.set_defaults(func=run_replay)

@@ -44,8 +44,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     set_ = actions.add_parser(
         "set", parents=[connection_parent("all")], help="set one parameter", epilog=EPILOG
     )
-    set_.add_argument("name", metavar="NAME")
-    set_.add_argument("value", type=float, metavar="VALUE")
+    set_.add_argument("name", metavar="NAME", help="parameter id, e.g. FORM_K1")
+    set_.add_argument("value", type=float, metavar="VALUE", help="the new value")
     set_.set_defaults(func=run_set)
     save = actions.add_parser(
         "save",
@@ -54,7 +54,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="With several vehicles FILE must contain {sysid}.",
         epilog=EPILOG,
     )
-    save.add_argument("file", metavar="FILE")
+    save.add_argument(
+        "file", metavar="FILE", help="file to write (.params: QGC format; {sysid} per vehicle)"
+    )
     save.add_argument(
         "--format", choices=("mavproxy", "qgc"), help="default: qgc for .params, else mavproxy"
     )
@@ -67,7 +69,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "then every name must exist on every selected vehicle, else nothing is set.",
         epilog=EPILOG,
     )
-    load.add_argument("file", type=Path, metavar="FILE")
+    load.add_argument("file", type=Path, metavar="FILE", help="MAVProxy or QGC parameter file")
     load.set_defaults(func=run_load)
     diff = actions.add_parser(
         "diff",

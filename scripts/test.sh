@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
-# The test suite: lint, then every test (unit, property, protocol, end-to-end).
+# The test suite: lint, then every test (unit, property, protocol, end-to-end, browser, the
+# documented commands). The system Chromium the browser tests need is checked first (and
+# installed with apt when run as root): a missing one stops the run at once, in one line.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+bash "$root/scripts/need_chromium.sh"
 . "$root/scripts/setup.sh"
 cd "$root"
 ruff check .
