@@ -19,6 +19,7 @@ from pymavlink import mavparm, mavwp
 
 from firmware_model.mavlink import dialect
 from firmware_model.mission import land_item, orbit_item, slot_item, takeoff_item
+from formation_cli.mission_cmd import EXAMPLES
 from gcs.operator import FormationMission, MissionFileError, load_mission_file
 from gcs.operator.mission_client import same_mission
 from gcs.operator.mission_file import LAB_LANES_M, LAB_SLOTS_M, parse_mission_toml
@@ -318,7 +319,7 @@ def test_cli_sends_when_the_file_is_good(tmp_path: Path, recorder: Recorder) -> 
 
 
 def test_the_shipped_example_mission_is_the_lab_formation() -> None:
-    mission = load_mission_file(Path(__file__).parents[1] / "examples" / "lab_mission.toml")
+    mission = load_mission_file(EXAMPLES / "lab_mission.toml")
     assert isinstance(mission, FormationMission)
     for sysid in range(1, 6):
         assert mission.to_items(sysid) == FormationMission(0, 0, 3, 2, 0, 1.5, 0.5).to_items(sysid)

@@ -4,6 +4,8 @@ into the view, the GCS serves its view."""
 
 from __future__ import annotations
 
+import json
+import os
 import re
 import signal
 import socket
@@ -157,3 +159,139 @@ def test_gcs_serves_its_web_view() -> None:
         assert response.headers["Set-Cookie"].startswith(f"formation_view_{m.group(2)}=")
     assert gcs.finish(60.0) == 0, gcs.text
     assert _tcp_free(int(m.group(2))) and _udp_free(base) and _udp_free(base + 1)
+
+
+# --------------------------------------------------------------------------- issue 14
+
+
+def _metric_rows(text: str) -> dict[int, tuple[float, float]]:
+    """Follower id -> (max path error, max arc error) from the printed table."""
+    rows = re.findall(r"^\s+([2-5])\s+(\d+\.\d{3})\s+\S+\s+(\d+\.\d{3})", text, re.M)
+    return {int(k): (float(path), float(arc)) for k, path, arc in rows}
+
+
+@pytest.mark.slow
+def test_the_paper_demo_flies_every_follower_in_formation(tmp_path) -> None:
+    """Issue 14 row 1: the paper demo (no mocap, the ground station sends the mission
+    ellipse) flies; every follower's path error after 30 s is within the paper's 0.3 m."""
+    metrics_path = tmp_path / "paper.json"
+    demo = Proc(
+        "demo", "--scenario", "paper", "--headless", "--duration", "120", "--speed", "4",
+        "--metrics-json", str(metrics_path),
+    )  # fmt: skip
+    code = demo.finish(400.0)
+    out = demo.text
+    assert code == 0, out
+    assert "Failsafe" not in out and "all thresholds met" in out, out
+    metrics = json.loads(metrics_path.read_text())
+    rows = {r["id"]: r for r in metrics["followers"]}
+    assert sorted(rows) == [2, 3, 4, 5]
+    for r in rows.values():  # in formation from at least 30 s on, in the paper's error band
+        assert r["samples"] >= 80 * 100, r  # 120 s run: >= 80 s of 100 Hz samples after 30 s
+        assert r["max_path_error_m"] <= 0.3, r
+        assert r["max_arc_error_m"] <= 0.5, r
+    assert {e["id"]: e["samples"] > 0 for e in metrics["estimators"]} == dict.fromkeys(
+        range(1, 6), True
+    )
+    printed = _metric_rows(out)
+    assert printed.keys() == rows.keys() and all(p <= 0.3 for p, _ in printed.values())
+
+
+def _tree_sockets(pid: int) -> list[tuple[str, str, int]]:
+    """(kind, address, port) of every inet socket of a process and its children."""
+    import psutil
+
+    root = psutil.Process(pid)
+    found = []
+    for proc in [root, *root.children(recursive=True)]:
+        for c in proc.net_connections(kind="inet"):
+            kind = "udp" if c.type == socket.SOCK_DGRAM else "tcp"
+            found.append((kind, c.laddr.ip, c.laddr.port))
+    return found
+
+
+def test_demo_ports_confine_every_socket_and_ctrl_c_to_the_group_keeps_the_report() -> None:
+    """Issue 14 rows 4 and 5: with --api-base and --view-port every socket of the demo and
+    of its SITL is on 127.0.0.1 inside the given ports; SIGINT to the whole process group
+    (a terminal's Ctrl-C) reaches the SITL once, through the demo: it prints the metrics,
+    says that a flight shorter than the metrics window is not checked, and exits 0."""
+    n = 5
+    base = free_port_block(2 * n + 7)
+    view_port = base + 2 * n + 6
+    demo = subprocess.Popen(
+        [*FORMATION, "demo", "--api-base", str(base), "--view-port", str(view_port)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,  # its own group, as a terminal gives a foreground job
+    )
+    lines: list[str] = []
+    running = threading.Event()
+
+    def read() -> None:
+        for line in demo.stdout:
+            lines.append(line.rstrip())
+            if line.startswith("running; Ctrl-C stops"):
+                running.set()
+        running.set()
+
+    threading.Thread(target=read, daemon=True).start()
+    try:
+        assert running.wait(180.0) and demo.poll() is None, "\n".join(lines)
+        allowed = set(range(base, base + 2 * n + 6))
+        sockets = _tree_sockets(demo.pid)
+        udp = {(ip, port) for kind, ip, port in sockets if kind == "udp"}
+        tcp = {(ip, port) for kind, ip, port in sockets if kind == "tcp"}
+        assert len(udp) == 2 * n + 6, sorted(udp)  # SITL 2N + Vicon source + control; GCS 2;
+        # the operator's and the SITL control client's sockets
+        assert all(ip == "127.0.0.1" and port in allowed for ip, port in udp), sorted(udp)
+        assert tcp == {("127.0.0.1", view_port)}, sorted(tcp)
+        from test_docs_commands import fleet_modes
+
+        stream = fleet_modes(base)
+        deadline = time.monotonic() + 60.0
+        modes: dict[int, int] = {}
+        while time.monotonic() < deadline and not (
+            len(modes) == n and all(m == D.FORMATION_MODE_FORMATION for m in modes.values())
+        ):
+            modes = next(stream)
+        stream.close()
+        assert all(m == D.FORMATION_MODE_FORMATION for m in modes.values()), modes
+        os.killpg(demo.pid, signal.SIGINT)
+        code = demo.wait(60.0)
+    finally:
+        if demo.poll() is None:
+            os.killpg(demo.pid, signal.SIGKILL)
+    text = "\n".join(lines)
+    assert code == 0, text
+    assert "the SITL exited" not in text and "SITL truth metrics" in text, text
+    assert "not checked: vehicles 2, 3, 4, 5 flew" in text, text
+    assert "never in formation" not in text, text
+    assert all(_udp_free(p) for p in allowed) and _tcp_free(view_port)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--view-port", "99999"], "--view-port 99999: not a port number 0-65535"),
+        (["--api-base", "70000"], "demo ports: api 70000-70004 is not in 1-65535"),
+        (["--gcs-port", "30000"], "need --api-base"),
+    ],
+)
+def test_bad_demo_ports_are_refused_before_the_sitl_starts(args, message) -> None:
+    demo = Proc("demo", "--headless", *args)
+    assert demo.finish(60.0) == 2, demo.text
+    assert message in demo.text and "starting the SITL" not in demo.text, demo.text
+
+
+def test_a_taken_demo_port_is_refused_before_the_sitl_starts() -> None:
+    base = free_port_block(16)
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", base + 11))  # the Vicon port of the layout
+    try:
+        demo = Proc("demo", "--headless", "--api-base", str(base))
+        assert demo.finish(60.0) == 2, demo.text
+    finally:
+        taken.close()
+    assert f"the vicon port {base + 11} is taken" in demo.text, demo.text
+    assert "starting the SITL" not in demo.text
