@@ -151,3 +151,22 @@ def test_close_frees_nothing_bound_and_is_idempotent() -> None:
     streamer.tick(0.1, _poses(0.1))
     streamer.close()
     streamer.close()
+
+
+def test_the_stream_is_sent_from_loopback_and_from_the_given_port() -> None:
+    """Issue 14 row 5: no unbound (0.0.0.0, ephemeral) socket; ``source_port`` fixes it."""
+    from sitl_harness import free_port_block
+
+    any_port = ViconStreamer(port=9)
+    try:
+        assert any_port.sock.getsockname()[0] == "127.0.0.1"
+    finally:
+        any_port.close()
+    port = free_port_block(1)
+    fixed = ViconStreamer(port=9, source_port=port)
+    try:
+        assert fixed.sock.getsockname() == ("127.0.0.1", port)
+        with pytest.raises(OSError, match=f"Vicon stream: cannot bind 127.0.0.1:{port}"):
+            ViconStreamer(port=9, source_port=port)  # taken
+    finally:
+        fixed.close()
