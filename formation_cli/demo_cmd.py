@@ -1,12 +1,15 @@
 """``formation demo``: the SITL, the ground station and the web view in one command.
 
-It starts the SITL as a subprocess (the scenario's vehicles on free ports; lab: esp32 links,
-the Vicon stream on, ``--vision mavlink``), runs the ground station in this process (Vicon
-in, ellipse fit, 20 Hz uplink, pose forwarding), serves the web view and then flies the
-mission as an operator would, through the operator API: upload the scenario's formation
-mission, arm, start. It runs until Ctrl-C (or ``--duration`` seconds of simulated time),
-then shuts everything down (nothing stays bound) and prints the SITL's truth metrics,
-checked against the scenario's thresholds (exit 1 if one is missed).
+It starts the SITL as a subprocess in a session of its own (the scenario's vehicles on a
+free block of ports, or on exactly the ports given: ``--api-base`` ...; lab: esp32 links,
+the Vicon stream on, ``--vision mavlink``; paper: no mocap, ``--vision internal``), runs
+the ground station in this process (lab: Vicon in, ellipse fit, 20 Hz uplink, pose
+forwarding; paper: the mission ellipse to every FC at rates scaled by ``--speed``), serves
+the web view and then flies the mission as an operator would, through the operator API:
+upload the scenario's formation mission, arm, start. It runs until Ctrl-C (or
+``--duration`` seconds of simulated time), then shuts everything down (nothing stays
+bound) and prints the SITL's truth metrics, checked against the scenario's thresholds
+(exit 1 if one is missed; a flight shorter than the metrics window is "not checked").
 
 ``--replay FILE`` plays a .tlog into the view instead (no SITL, no GCS).
 """
