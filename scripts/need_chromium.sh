@@ -10,7 +10,7 @@ chromium="${FORMATION_CHROMIUM:-/usr/bin/chromium}"
 [ -x "$chromium" ] && exit 0
 if [ "$chromium" = /usr/bin/chromium ] && [ "$(id -u)" -eq 0 ] && command -v apt-get >/dev/null; then
     echo "scripts/test.sh: $chromium is missing: installing it (apt-get install -y chromium)" >&2
-    apt-get update -qq && apt-get install -y -qq chromium >/dev/null
+    { apt-get update -qq && apt-get install -y -qq chromium >/dev/null; } || true
     [ -x "$chromium" ] && exit 0
 fi
 echo "scripts/test.sh: the browser tests need Chromium at $chromium; run: sudo apt-get install -y chromium (or set FORMATION_CHROMIUM to its path)" >&2
