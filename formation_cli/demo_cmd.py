@@ -30,7 +30,8 @@ from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 
-from formation_cli.ports import check_port, resolve
+from formation_cli.arg_types import DURATION_S, PORT, PORT_OR_OFF, SEED, SPEED
+from formation_cli.ports import resolve
 
 log = logging.getLogger("formation.demo")
 
@@ -70,14 +71,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="link profile of every vehicle (lab: esp32; paper: the scenario's, ideal)",
     )
-    p.add_argument("--speed", type=float, default=1.0, help="simulated/wall time factor (1)")
-    p.add_argument("--seed", type=int, default=0, help="seed of every random stream (0)")
-    p.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    p.add_argument("--speed", type=SPEED, default=1.0, help="simulated/wall time factor (1)")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of every random stream (0)")
+    p.add_argument("--duration", type=DURATION_S, help="stop after this many simulated seconds")
     p.add_argument("--headless", action="store_true", help="no web view")
     p.add_argument("--view-host", default="127.0.0.1", help="web view address (127.0.0.1)")
     p.add_argument(
         "--view-port",
-        type=int,
+        type=PORT_OR_OFF,
         help="web view TCP port; 0: any free one (8080, or $FORMATION_VIEW_PORT)",
     )
     ports = p.add_argument_group(
@@ -87,18 +88,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "section 1); without it, a free block.",
     )
     ports.add_argument(
-        "--api-base", type=int, help="API port of vehicle 1 (vehicle s at +s-1); the block's start"
+        "--api-base", type=PORT, help="API port of vehicle 1 (vehicle s at +s-1); the block's start"
     )
     ports.add_argument(
-        "--local-base", type=int, help="the FCs' telemetry source ports (API_BASE+N)"
+        "--local-base", type=PORT, help="the FCs' telemetry source ports (API_BASE+N)"
     )
     ports.add_argument(
-        "--gcs-port", type=int, help="the ground station's MAVLink port (API_BASE+2N)"
+        "--gcs-port", type=PORT, help="the ground station's MAVLink port (API_BASE+2N)"
     )
     ports.add_argument(
-        "--vicon-port", type=int, help="the Vicon stream's port at the GCS (API_BASE+2N+1)"
+        "--vicon-port", type=PORT, help="the Vicon stream's port at the GCS (API_BASE+2N+1)"
     )
-    ports.add_argument("--control-port", type=int, help="the SITL control channel (API_BASE+2N+2)")
+    ports.add_argument("--control-port", type=PORT, help="the SITL control channel (API_BASE+2N+2)")
     p.add_argument(
         "--allow-remote-view",
         action="store_true",
@@ -106,7 +107,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--replay", type=Path, metavar="FILE", help="play a .tlog into the view")
     p.add_argument(
-        "--replay-speed", type=float, default=1.0, help="replay time factor of --replay (1)"
+        "--replay-speed", type=SPEED, default=1.0, help="replay time factor of --replay (1)"
     )
     p.add_argument("--tlog", type=Path, help="record the operator's MAVLink traffic here")
     p.add_argument("--metrics-json", type=Path, help="write the SITL's truth metrics here")
@@ -498,7 +499,7 @@ def run(args: argparse.Namespace) -> int:
     )
     if not args.verbose:  # the fitter's start-up notices are expected; keep the console clean
         logging.getLogger("gcs.ellipse_fit").setLevel(logging.ERROR)
-    args.view_port = check_port("--view-port", resolve(args.view_port, "FORMATION_VIEW_PORT"), True)
+    args.view_port = resolve(args.view_port, "FORMATION_VIEW_PORT")
     if not args.headless:  # before the SITL starts
         from gcs.web.access import check_view_host
 

@@ -14,6 +14,7 @@ from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any, TextIO, TypeVar
 
+from formation_cli.arg_types import MAX_SYSID, PORT, PORT_OR_OFF, SYSID, integer
 from formation_cli.ports import port_help, resolve
 
 EXIT_OK = 0
@@ -25,18 +26,16 @@ T = TypeVar("T")
 def _address(text: str) -> tuple[int, tuple[str, int]]:
     sysid, sep, rest = text.partition("=")
     host, colon, port = rest.rpartition(":")
-    if not (sep and colon and sysid.strip().isdigit() and port.isdigit() and host):
-        raise argparse.ArgumentTypeError(f"--address wants SYSID=HOST:PORT, got {text!r}")
-    return int(sysid), (host, int(port))
+    if not (sep and colon and host):
+        raise argparse.ArgumentTypeError(f"wants SYSID=HOST:PORT, got {text!r}")
+    return SYSID(sysid), (host, PORT(port))
 
 
 def _bind(text: str) -> tuple[str, int]:
     host, colon, port = text.rpartition(":")
     if not colon:
         return text, 0
-    if not port.isdigit():
-        raise argparse.ArgumentTypeError(f"--bind wants HOST[:PORT], got {text!r}")
-    return host or "0.0.0.0", int(port)
+    return host or "0.0.0.0", PORT_OR_OFF(port)
 
 
 def connection_parent(vehicle_default: str | None = "all") -> argparse.ArgumentParser:
@@ -55,10 +54,15 @@ def connection_parent(vehicle_default: str | None = "all") -> argparse.ArgumentP
     g.add_argument("--api-host", default="127.0.0.1", help="host of the API ports (127.0.0.1)")
     g.add_argument(
         "--api-base",
-        type=int,
+        type=PORT,
         help=port_help("FORMATION_API_BASE", "API port of vehicle 1; vehicle k at +k-1"),
     )
-    g.add_argument("--count", type=int, default=5, help="vehicles 1..COUNT in the map (5)")
+    g.add_argument(
+        "--count",
+        type=integer(1, MAX_SYSID),
+        default=5,
+        help=f"vehicles 1..COUNT in the map, COUNT <= {MAX_SYSID} (5)",
+    )
     g.add_argument(
         "--address",
         dest="addresses",
@@ -88,6 +92,7 @@ def vehicle_map(args: argparse.Namespace) -> dict[int, tuple[str, int]] | None:
 async def with_operator(args: argparse.Namespace, body: Callable[[Any], Awaitable[T]]) -> T:
     """Connect as the arguments say, run ``body(operator)``, close."""
     from gcs.operator import Operator
+    from gcs.operator.mission_limits import MISSION_CAPACITY
 
     op = await Operator.connect(
         vehicle_map(args),
@@ -96,6 +101,7 @@ async def with_operator(args: argparse.Namespace, body: Callable[[Any], Awaitabl
         count=args.count,
         bind=args.bind,
         tlog_path=args.tlog,
+        mission_capacity=getattr(args, "capacity", None) or MISSION_CAPACITY,
     )
     try:
         return await body(op)

@@ -52,11 +52,3 @@ def port_help(variable: str, what: str) -> str:
 def resolve(value: int | None, variable: str) -> int:
     """A port option's value: as given, else from the environment or the default."""
     return value if value is not None else default_port(variable)
-
-
-def check_port(option: str, value: int, allow_zero: bool = False) -> int:
-    """``value`` if it is a port number (0 too with ``allow_zero``), else ValueError."""
-    low = 0 if allow_zero else 1
-    if not low <= value <= 65535:
-        raise ValueError(f"{option} {value}: not a port number {low}-65535")
-    return value

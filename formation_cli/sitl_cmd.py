@@ -7,10 +7,20 @@ import logging
 import sys
 from pathlib import Path
 
+from formation_cli.arg_types import (
+    DURATION_S,
+    MAX_SYSID,
+    PORT,
+    PORT_OR_OFF,
+    SEED,
+    SPEED,
+    TIME_S,
+    integer,
+)
 from formation_cli.ports import port_help, resolve
 
-MAX_VEHICLES = 250
-"""System ids 1..250 (MAVLink system ids end at 254; 255 is the ground station)."""
+MAX_VEHICLES = MAX_SYSID // 5 * 5
+"""250: whole groups of five, every system id below the ground station's 255."""
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -24,7 +34,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("--scenario", default="lab", help="scenario name or TOML path (lab)")
-    p.add_argument("--speed", type=float, default=1.0, help="simulated/wall time factor (1)")
+    p.add_argument("--speed", type=SPEED, default=1.0, help="simulated/wall time factor (1)")
     p.add_argument(
         "--vehicles",
         type=vehicle_count,
@@ -34,13 +44,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--workers",
-        type=int,
+        type=integer(1, MAX_VEHICLES // 5),
         default=1,
         help="processes sharing the groups, one Wi-Fi cell each (docs/sitl.md); "
         "more than 1 needs --vicon-port 0 (1)",
     )
     p.add_argument(
-        "--seed", type=int, default=0, help="seed of every random stream: wind, sensors, links (0)"
+        "--seed", type=SEED, default=0, help="seed of every random stream: wind, sensors, links (0)"
     )
     p.add_argument(
         "--set",
@@ -54,17 +64,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gcs-host", default="127.0.0.1", help="where the telemetry goes (127.0.0.1)")
     p.add_argument(
         "--gcs-port",
-        type=int,
+        type=PORT,
         help=port_help("FORMATION_GCS_PORT", "UDP port of the ground station's telemetry link"),
     )
     p.add_argument(
         "--api-base",
-        type=int,
+        type=PORT,
         help=port_help("FORMATION_API_BASE", "API port of vehicle 1; vehicle s at API_BASE+s-1"),
     )
     p.add_argument(
         "--local-base",
-        type=int,
+        type=PORT,
         help=port_help(
             "FORMATION_LOCAL_BASE", "source port of vehicle 1's telemetry; vehicle s at +s-1"
         ),
@@ -81,7 +91,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--vicon-port",
-        type=int,
+        type=PORT_OR_OFF,
         help=port_help(
             "FORMATION_VICON_PORT",
             "UDP port of the emulated Vicon Tracker's Object Stream (120 Hz); 0: off",
@@ -89,13 +99,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--vicon-source-port",
-        type=int,
+        type=PORT_OR_OFF,
         default=0,
         help="local port the Vicon stream is sent from (0: any free one)",
     )
     p.add_argument(
         "--control-port",
-        type=int,
+        type=PORT,
         default=None,
         help="UDP port of the SITL control channel (JSON: wind, links, cameras; "
         "docs/web_view.md); default off",
@@ -106,7 +116,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=Path(".sitl-flash"),
         help="directory of the FCs' parameter flash files, kept between runs (.sitl-flash)",
     )
-    p.add_argument("--duration", type=float, help="stop after this much simulated time [s]")
+    p.add_argument(
+        "--duration", type=DURATION_S, help="stop after this much simulated time [s] (> 0)"
+    )
     p.add_argument("--metrics-json", type=Path, help="write truth metrics here on exit")
     p.add_argument(
         "--truth-metrics",
@@ -117,7 +129,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--start-at",
-        type=float,
+        type=TIME_S,
         metavar="T",
         help="arm and start the mission on every FC at simulated time T (reproducible runs)",
     )
@@ -137,7 +149,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--metrics-from",
-        type=float,
+        type=TIME_S,
         metavar="T",
         help="also report truth metrics accumulated from simulated time T (e.g. a recovery)",
     )
@@ -145,17 +157,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+_WHOLE_FORMATIONS = (
+    f"the SITL flies whole formations of one leader and four followers, so the count must be "
+    f"a multiple of 5 in 5-{MAX_VEHICLES} (e.g. 5, 10, 100)"
+)
+_VEHICLES_RANGE = integer(5, MAX_VEHICLES)
+
+
 def vehicle_count(text: str) -> int:
     """``--vehicles``: a multiple of 5 (whole formations) in 5..MAX_VEHICLES."""
     try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if value < 5 or value > MAX_VEHICLES or value % 5:
-        raise argparse.ArgumentTypeError(
-            f"{value}: the SITL flies whole formations of one leader and four followers, so "
-            f"the count must be a multiple of 5 in 5-{MAX_VEHICLES} (e.g. 5, 10, 100)"
-        )
+        value = _VEHICLES_RANGE(text)
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"{exc}: {_WHOLE_FORMATIONS}") from None
+    if value % 5:
+        raise argparse.ArgumentTypeError(f"{value}: {_WHOLE_FORMATIONS}")
     return value
 
 

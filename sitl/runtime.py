@@ -122,6 +122,10 @@ class SitlConfig:
         return self.fleet_vehicles if self.fleet_vehicles is not None else self.vehicles
 
 
+def _is_loopback(host: str) -> bool:
+    return host == "localhost" or host.startswith("127.")
+
+
 def message_id(packet: bytes) -> int:
     """The message id of one MAVLink 2 packet (-1 for anything else)."""
     if len(packet) >= 10 and packet[0] == 0xFD:
@@ -141,6 +145,15 @@ class Sitl:
             )
         if config.vicon_port is not None and not 1 <= config.vicon_port <= 65535:
             raise ValueError(f"vicon_port must be a UDP port 1-65535, got {config.vicon_port}")
+        if (
+            config.vicon_port is not None
+            and _is_loopback(config.ports.host)
+            and not _is_loopback(config.vicon_host)
+        ):
+            raise ValueError(
+                f"vicon_host {config.vicon_host} is not on loopback, but the Vicon sender binds "
+                f"the SITL's host {config.ports.host}: pass --host with an address that reaches it"
+            )
         self.config = config
         warm_up_compiled_code(config.scenario)
         self.fleet: Fleet = build_fleet(
@@ -196,6 +209,7 @@ class Sitl:
                     config.vicon_port,
                     np.random.default_rng([VICON_SEED_TAG, config.seed]),
                     vicon_config(config.scenario.vicon),
+                    bind_host=ports.host,
                     source_port=config.vicon_source_port,
                 )
             for index in range(config.vehicles):
@@ -357,6 +371,8 @@ class Sitl:
 
     def close(self) -> None:
         """Close every socket (nothing stays bound) and write the metrics if asked."""
+        write = self.config.metrics_path is not None and hasattr(self, "clock")  # (set-up ok)
+        report = self.report() if write else None
         for api, gcs in self.links:
             for link in (api, gcs):
                 with contextlib.suppress(KeyError, ValueError):
@@ -370,9 +386,9 @@ class Sitl:
         self.selector.close()
         if self.vicon is not None:
             self.vicon.close()
-        if self.config.metrics_path is not None and hasattr(self, "clock"):  # not if set-up failed
+        if report is not None:
             self.config.metrics_path.parent.mkdir(parents=True, exist_ok=True)
-            self.config.metrics_path.write_text(json.dumps(self.report(), indent=2))
+            self.config.metrics_path.write_text(json.dumps(report, indent=2))
 
     def report(self) -> dict:
         """Truth metrics of the formation plus the loop's timing and link counters."""
@@ -400,6 +416,7 @@ class Sitl:
                     "messages_out": unit.endpoint.stats.messages_out,
                     "ellipse_packets": unit.endpoint.stats.ellipses,
                     "ellipse_rate_hz": unit.endpoint.stats.ellipse_rate_hz,
+                    "dropped": dict(unit.endpoint.stats.dropped),
                 }
                 for unit in self.fleet.units
             ],
@@ -409,6 +426,19 @@ class Sitl:
                 seed_offset=self.config.scenario.links.seed_offset,
             ),
             "vicon": self.vicon.report() if self.vicon is not None else None,
+            "api_ports": [
+                {
+                    "sysid": self.config.first_sysid + index,
+                    "peers": len(api.peers),
+                    "not_mavlink": api.counters.not_mavlink,
+                    "peers_replaced": api.counters.peers_replaced,
+                    "peers_expired": api.counters.peers_expired,
+                }
+                for index, (api, _) in enumerate(self.links)
+            ],
+            "control": None
+            if self.control is None
+            else {"requests": self.control.requests, "errors": self.control.errors},
         }
         if self._from_fleet is not None:
             report["followers_from"] = {

@@ -275,8 +275,9 @@ def test_demo_ports_confine_every_socket_and_ctrl_c_to_the_group_keeps_the_repor
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["--view-port", "99999"], "--view-port 99999: not a port number 0-65535"),
-        (["--api-base", "70000"], "demo ports: api 70000-70004 is not in 1-65535"),
+        (["--view-port", "99999"], "argument --view-port: 99999 must be an integer in 0..65535"),
+        (["--api-base", "70000"], "argument --api-base: 70000 must be an integer in 1..65535"),
+        (["--api-base", "65533"], "demo ports: api 65533-65537 is not in 1-65535"),
         (["--gcs-port", "30000"], "need --api-base"),
     ],
 )
