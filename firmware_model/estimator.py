@@ -156,7 +156,10 @@ def _axis_predict(f: np.ndarray, o: int, dt: float, a: float, q_acc: float, q_b:
     a_vv = pvv - dt * pvb
     a_vb = pvb - dt * pbb
     dt2 = dt * dt
-    f[o + A_PP] = a_pp + dt * a_pv - h * a_pb + q_acc * dt2 * dt / 3.0
+    # the sample gives the mean acceleration, not when in the interval it acted (a velocity
+    # step at its start moves the body 0.5 u dt^2 further): that much position uncertainty
+    q_timing = (h * u) ** 2
+    f[o + A_PP] = a_pp + dt * a_pv - h * a_pb + q_acc * dt2 * dt / 3.0 + q_timing
     f[o + A_PV] = a_pv - dt * a_pb + q_acc * 0.5 * dt2
     f[o + A_PB] = a_pb
     f[o + A_VV] = a_vv - dt * a_vb + q_acc * dt

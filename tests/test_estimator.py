@@ -310,6 +310,36 @@ def test_persistent_jump_flags_divergence_then_resets() -> None:
     assert float(np.max(np.hypot(ex, f.err[settled, 1]))) < 0.02
 
 
+def test_a_velocity_step_in_one_sample_keeps_the_fixes_in() -> None:
+    """A paper-scale body at rest jumps to 20 m/s in one IMU sample (the kinematic world
+    model changes the velocity at the start of a step): the constant-acceleration
+    prediction is u dt^2 / 2 = 5 cm short, the covariance says so, the next fixes are
+    fused, and the estimate is never DIVERGED (the FC would fail safe on it)."""
+    est = OnboardEstimator()
+    rng = np.random.default_rng(11)
+    g = est.config.gravity_mps2
+    x_m, v_mps, z_m = 0.0, 0.0, 1.5
+    next_fix_s, t_step_s = 0.1, 2.0
+    outcomes = []
+    for k in range(1, int(round(4.0 / DT_S)) + 1):
+        t = k * DT_S
+        v_new = 20.0 if t > t_step_s + 1e-9 else 0.0
+        ax, v_mps = (v_new - v_mps) / DT_S, v_new
+        x_m += v_mps * DT_S  # the world's step: the new velocity over the whole step
+        assert est.predict_imu(t, ax, 0.0, g, 0.0)
+        if t + 1e-9 >= next_fix_s:
+            next_fix_s += 0.025
+            noise = 0.003 * rng.standard_normal(3)
+            outcome = est.update_vision(t, x_m + noise[0], noise[1], z_m + noise[2], 0.0)
+            outcomes.append((t, outcome))
+            if t > 1.0:  # (converged from the first fixes)
+                assert est.fault(t) == "", (t, est.fault(t))
+    after = [o for t, o in outcomes if t_step_s < t <= t_step_s + 0.5]  # (the reset's wait)
+    assert len(after) == 20 and all(o is VisionOutcome.ACCEPTED for o in after), after
+    assert est.health().resets == 0
+    assert abs(est.estimate()[0] - x_m) < 0.01
+
+
 # ------------------------------------------------------------------------- delay handling
 
 
@@ -457,7 +487,9 @@ def test_axis_predict_matches_dense_reference(dt: float, seed: int) -> None:
     Q = q * np.array([[dt**3 / 3, dt**2 / 2, 0], [dt**2 / 2, dt, 0], [0, 0, 0]])
     Q[2, 2] = cfg[2] * dt
     for o in (0, 9, 18):
-        expected = F @ _dense_block(f0, o) @ F.T + Q
+        timing = np.zeros((3, 3))
+        timing[0, 0] = (h * f0[o + 2]) ** 2  # the net acceleration is minus the bias
+        expected = F @ _dense_block(f0, o) @ F.T + Q + timing
         np.testing.assert_allclose(_dense_block(f, o), expected, rtol=1e-10, atol=1e-14)
         np.testing.assert_allclose(f[o : o + 3], F @ f0[o : o + 3], rtol=1e-12, atol=1e-12)
 
