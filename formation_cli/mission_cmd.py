@@ -75,6 +75,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     clear.set_defaults(func=run_clear)
 
 
+EXAMPLES = Path(__file__).resolve().parent / "examples"
+"""The shipped example missions (package data: also in a pip install)."""
+
+
+def mission_path(path: Path) -> Path:
+    """``path``, or the shipped example of that name when ``path`` does not exist and is
+    written as the README writes it (``examples/NAME`` or a bare ``NAME``): so that
+    ``formation mission upload examples/lab_mission.toml`` works from any directory."""
+    shipped = EXAMPLES / path.name
+    if path.exists() or path.parent not in (Path("."), Path("examples")) or not shipped.is_file():
+        return path
+    print(f"{path}: not here; using the shipped example {shipped}", file=sys.stderr)
+    return shipped
+
+
 def _bad(message: str) -> int:
     print(f"formation mission: error: {message}", file=sys.stderr)
     return EXIT_BAD_INPUT
@@ -88,12 +103,13 @@ def run_upload(args: argparse.Namespace) -> int:
     capacity = args.capacity or MISSION_CAPACITY
     try:
         sysids = selected(args)
-        mission = load_mission_file(args.file, capacity)
+        path = mission_path(args.file)
+        mission = load_mission_file(path, capacity)
         for k in sysids:
             items = mission.to_items(k) if isinstance(mission, FormationMission) else mission
             problem = mission_problem(items, capacity)
             if problem is not None:
-                raise ValueError(f"{args.file}: vehicle {k}: {problem}; nothing is sent")
+                raise ValueError(f"{path}: vehicle {k}: {problem}; nothing is sent")
     except (MissionFileError, ValueError) as exc:
         return _bad(str(exc))
     progress = FleetProgress(sysids, "mission upload", args.quiet)

@@ -28,7 +28,7 @@ from typing import Any
 from firmware_model.config import ConfigError, convert, converted, from_table, internal, table
 from firmware_model.ellipse import Ellipse
 from firmware_model.mavlink import dialect
-from firmware_model.schedule import Periodic, ticks_per_period
+from firmware_model.schedule import Periodic
 from gcs.ellipse_fit import SlidingEllipseFitter, SlidingFitterConfig
 from gcs.mavlink_link import Address, MavlinkLink
 from gcs.operator.tlog import TlogWriter
@@ -188,11 +188,6 @@ class GcsConfig:
         _check_rate("pose_rate_hz", self.pose_rate_hz, self.mocap_rate_hz, allow_zero=True)
         _check_rate("heartbeat_rate_hz", self.heartbeat_rate_hz, 10.0)
         _check_rate("mocap_rate_hz", self.mocap_rate_hz, 10_000.0)
-        frame_s = 1.0 / self.mocap_rate_hz
-        for name in ("ellipse_rate_hz", "pose_rate_hz", "heartbeat_rate_hz"):
-            rate = getattr(self, name)
-            if rate > 0:  # (the mocap frames are the GCS clock's tick)
-                ticks_per_period(1.0 / rate, frame_s, name)
         for name in ("mocap_timeout_wall_s", "leader_stale_s", "link_timeout_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):

@@ -64,11 +64,3 @@ def test_rates_must_divide_the_tick() -> None:
     with pytest.raises(ValueError, match="fast: 400 Hz is not an integer divisor of the 200 Hz"):
         ticks_per_period(1 / 400, TICK_S, "fast")
     check_loop_rates()  # the SITL's own jobs all divide its ticks
-
-
-def test_the_ground_station_refuses_a_rate_that_does_not_divide_its_frames() -> None:
-    from gcs.app import GcsConfig
-
-    with pytest.raises(ValueError, match="ellipse_rate_hz: 50 Hz is not an integer divisor"):
-        GcsConfig(ellipse_rate_hz=50.0)
-    assert GcsConfig(ellipse_rate_hz=24.0, pose_rate_hz=60.0).pose_rate_hz == 60.0

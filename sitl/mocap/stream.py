@@ -13,7 +13,8 @@ Frame numbers are ``round(t * rate_hz) + first_frame_number``: with the default 
 frame 0, frame k / 120 s is the simulated time, which is the mocap clock of the GCS.
 
 The sending socket is bound explicitly to ``bind_host`` (the SITL's ``--host``, 127.0.0.1 by
-default) on an ephemeral port, like every other SITL socket: nothing listens on 0.0.0.0.
+default), like every other SITL socket: nothing listens on 0.0.0.0. Its port is
+``source_port`` (the SITL's ``--vicon-source-port``; 0, the default, is any free one).
 """
 
 from __future__ import annotations
@@ -96,6 +97,7 @@ class ViconStreamer:
         max_datagram_bytes: int = DEFAULT_MAX_DATAGRAM_BYTES,
         pad: bool = False,
         bind_host: str = "127.0.0.1",
+        source_port: int = 0,
     ) -> None:
         self.address = (host, port)
         self.rng = rng if rng is not None else np.random.default_rng(0)
@@ -106,11 +108,12 @@ class ViconStreamer:
         self.stats = StreamerStats()
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            self.sock.bind((bind_host, 0))
+            self.sock.bind((bind_host, source_port))
         except OSError as exc:
             self.sock.close()
             raise OSError(
-                exc.errno, f"Vicon sender: cannot bind {bind_host}: {exc.strerror}"
+                exc.errno,
+                f"Vicon stream: cannot bind {bind_host}:{source_port}: {exc.strerror}",
             ) from None
         self.sock.setblocking(False)
         self._queue: deque[tuple[float, float, list[bytes]]] = deque()
