@@ -39,33 +39,58 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numba import njit
 
+from firmware_model.layout import Layout
+
 # --------------------------------------------------------------------------------------------
 # Slots of the flat filter vector ``f``
 # --------------------------------------------------------------------------------------------
 
 # axis block: state [p, v, b] then the upper triangle of its covariance
-A_P = 0
-A_V = 1
-A_B = 2
-A_PP = 3
-A_PV = 4
-A_PB = 5
-A_VV = 6
-A_VB = 7
-A_BB = 8
-A_SIZE = 9
+_A = Layout(
+    "P",
+    "V",
+    "B",
+    "PP",
+    "PV",
+    "PB",
+    "VV",
+    "VB",
+    "BB",
+)
+A_P = _A["P"]
+A_V = _A["V"]
+A_B = _A["B"]
+A_PP = _A["PP"]
+A_PV = _A["PV"]
+A_PB = _A["PB"]
+A_VV = _A["VV"]
+A_VB = _A["VB"]
+A_BB = _A["BB"]
+A_SIZE = _A.size
 
-F_AX = 0  # x axis block
-F_AY = 9  # y axis block
-F_AZ = 18  # z axis block
-F_PSI = 27  # yaw [rad], wrapped to (-pi, pi]
-F_BG = 28  # gyro bias [rad/s]
-F_YPP = 29  # yaw covariance: var(yaw), cov(yaw, bg), var(bg)
-F_YPB = 30
-F_YBB = 31
-F_T = 32  # time of the state [s]
-F_RATE = 33  # bias-corrected yaw rate of the last step [rad/s]
-F_SIZE = 34
+_F = Layout(
+    ("AX", A_SIZE),  # x axis block
+    ("AY", A_SIZE),  # y axis block
+    ("AZ", A_SIZE),  # z axis block
+    "PSI",  # yaw [rad], wrapped to (-pi, pi]
+    "BG",  # gyro bias [rad/s]
+    "YPP",  # yaw covariance: var(yaw), cov(yaw, bg), var(bg)
+    "YPB",
+    "YBB",
+    "T",  # time of the state [s]
+    "RATE",  # bias-corrected yaw rate of the last step [rad/s]
+)
+F_AX = _F["AX"]
+F_AY = _F["AY"]
+F_AZ = _F["AZ"]
+F_PSI = _F["PSI"]
+F_BG = _F["BG"]
+F_YPP = _F["YPP"]
+F_YPB = _F["YPB"]
+F_YBB = _F["YBB"]
+F_T = _F["T"]
+F_RATE = _F["RATE"]
+F_SIZE = _F.size
 ESTIMATE_POSITION_SLOTS = np.array([F_AX + A_P, F_AY + A_P, F_AZ + A_P])  # x, y, z in ``f``
 _estimate_values = operator.itemgetter(
     F_AX + A_P, F_AY + A_P, F_AZ + A_P, F_AX + A_V, F_AY + A_V, F_AZ + A_V, F_PSI, F_RATE
@@ -78,38 +103,70 @@ _positions = operator.itemgetter(F_AX + A_P, F_AY + A_P, F_AZ + A_P)
 _NO_OVERFLOW = 1e308  # values whose magnitudes sum to this sum to a finite float in any order
 
 # ring row: the snapshot ``f`` after the step, then that step's inputs
-R_DT = F_SIZE  # IMU interval ending at the row's time [s]
-R_AX = F_SIZE + 1  # body specific force [m/s^2]
-R_AY = F_SIZE + 2
-R_AZ = F_SIZE + 3
-R_GZ = F_SIZE + 4  # body z rate [rad/s]
-R_FLOW = F_SIZE + 5  # 1 if a flow sample was fused in this step
-R_FVX = F_SIZE + 6  # that flow sample, body frame [m/s]
-R_FVY = F_SIZE + 7
-R_VALID = F_SIZE + 8  # 1 if the snapshot holds an initialised state
-R_SIZE = F_SIZE + 9
+_R = Layout(
+    "DT",  # IMU interval ending at the row's time [s]
+    "AX",  # body specific force [m/s^2]
+    "AY",
+    "AZ",
+    "GZ",  # body z rate [rad/s]
+    "FLOW",  # 1 if a flow sample was fused in this step
+    "FVX",  # that flow sample, body frame [m/s]
+    "FVY",
+    "VALID",  # 1 if the snapshot holds an initialised state
+    start=F_SIZE,
+)
+R_DT = _R["DT"]
+R_AX = _R["AX"]
+R_AY = _R["AY"]
+R_AZ = _R["AZ"]
+R_GZ = _R["GZ"]
+R_FLOW = _R["FLOW"]
+R_FVX = _R["FVX"]
+R_FVY = _R["FVY"]
+R_VALID = _R["VALID"]
+R_SIZE = _R.size
 
 # ring bookkeeping (int64)
-M_HEAD = 0  # index of the newest row
-M_COUNT = 1  # rows in use
-M_INIT = 2  # 1 once initialised from a vision fix
-M_SIZE = 3
+_M = Layout(
+    "HEAD",  # index of the newest row
+    "COUNT",  # rows in use
+    "INIT",  # 1 once initialised from a vision fix
+)
+M_HEAD = _M["HEAD"]
+M_COUNT = _M["COUNT"]
+M_INIT = _M["INIT"]
+M_SIZE = _M.size
 
 # compiled-kernel configuration vector
-C_QA = 0  # accelerometer white-noise PSD [(m/s^2)^2 s]
-C_QV = 1  # extra velocity random walk PSD (model mismatch) [(m/s)^2 / s]
-C_QB = 2  # accelerometer-bias random walk PSD [(m/s^2)^2 / s]
-C_QG = 3  # gyro white-noise PSD [rad^2 / s]
-C_QBG = 4  # gyro-bias random walk PSD [(rad/s)^2 / s]
-C_GRAVITY = 5  # [m/s^2]
-C_YAW_CORR = 6  # correlation time given to the yaw-error acceleration error [s]
-C_FLOW_K = 7  # flow noise std per metre of height [1/s]
-C_FLOW_FLOOR = 8  # flow noise std floor [m/s]
-C_FLOW_HMIN = 9  # minimum height for flow [m]
-C_GROUND_Z = 10  # world z of the floor [m]
-C_FLOW_GATE = 11  # flow chi-square gate (2 dof)
-C_FLOW_YAW_N = 12  # flow samples sharing one yaw error (inflation of its share)
-C_SIZE = 13
+_C = Layout(
+    "QA",  # accelerometer white-noise PSD [(m/s^2)^2 s]
+    "QV",  # extra velocity random walk PSD (model mismatch) [(m/s)^2 / s]
+    "QB",  # accelerometer-bias random walk PSD [(m/s^2)^2 / s]
+    "QG",  # gyro white-noise PSD [rad^2 / s]
+    "QBG",  # gyro-bias random walk PSD [(rad/s)^2 / s]
+    "GRAVITY",  # [m/s^2]
+    "YAW_CORR",  # correlation time given to the yaw-error acceleration error [s]
+    "FLOW_K",  # flow noise std per metre of height [1/s]
+    "FLOW_FLOOR",  # flow noise std floor [m/s]
+    "FLOW_HMIN",  # minimum height for flow [m]
+    "GROUND_Z",  # world z of the floor [m]
+    "FLOW_GATE",  # flow chi-square gate (2 dof)
+    "FLOW_YAW_N",  # flow samples sharing one yaw error (inflation of its share)
+)
+C_QA = _C["QA"]
+C_QV = _C["QV"]
+C_QB = _C["QB"]
+C_QG = _C["QG"]
+C_QBG = _C["QBG"]
+C_GRAVITY = _C["GRAVITY"]
+C_YAW_CORR = _C["YAW_CORR"]
+C_FLOW_K = _C["FLOW_K"]
+C_FLOW_FLOOR = _C["FLOW_FLOOR"]
+C_FLOW_HMIN = _C["FLOW_HMIN"]
+C_GROUND_Z = _C["GROUND_Z"]
+C_FLOW_GATE = _C["FLOW_GATE"]
+C_FLOW_YAW_N = _C["FLOW_YAW_N"]
+C_SIZE = _C.size
 
 # kernel return codes
 K_ACCEPTED = 0

@@ -28,6 +28,7 @@ from firmware_model.controller import (
     new_state,
 )
 from firmware_model.geometry import PATH_PERIMETER, arc_coordinate, wrap_arc
+from firmware_model.layout import Layout
 from firmware_model.params import CONTROL_PARAM_BY_NAME, CONTROL_PARAMS
 from firmware_model.slots import (
     B_SEQ,
@@ -52,13 +53,7 @@ from firmware_model.slots import (
     param_index,
     param_vector,
 )
-from firmware_model.trigger import (
-    course_rate,
-    event_trigger,
-    predict,
-    predict_neighbours,
-    write_broadcast,
-)
+from firmware_model.trigger import predict, predict_neighbours, trigger_and_broadcast
 
 LEADER_SYSID = 1
 NEIGHBOUR_MAX_AGE_S = 5.0
@@ -115,14 +110,23 @@ class GuidanceOutput(NamedTuple):
 
 
 # Rows of ``FormationGuidance._nb``: one value per neighbour (columns: stack rows).
-NB_FRESH = 0  # its last broadcast replaced an earlier one since the last step
-NB_PRED = 1  # the predictor its last broadcast asked for
-NB_WEIGHT = 2  # its weight a_ij
-NB_SLOT = 3  # its slot
-NB_ARC = 4  # its predicted arc at this step (written by the kernel)
-NB_RATE = 5  # its predicted arc rate
-NB_W = 6  # its weight at this step (0 until heard from)
-NB_ROWS = 7
+_NB = Layout(
+    "FRESH",  # its last broadcast replaced an earlier one since the last step
+    "PRED",  # the predictor its last broadcast asked for
+    "WEIGHT",  # its weight a_ij
+    "SLOT",  # its slot
+    "ARC",  # its predicted arc at this step (written by the kernel)
+    "RATE",  # its predicted arc rate
+    "W",  # its weight at this step (0 until heard from)
+)
+NB_FRESH = _NB["FRESH"]
+NB_PRED = _NB["PRED"]
+NB_WEIGHT = _NB["WEIGHT"]
+NB_SLOT = _NB["SLOT"]
+NB_ARC = _NB["ARC"]
+NB_RATE = _NB["RATE"]
+NB_W = _NB["W"]
+NB_ROWS = _NB.size
 
 
 @njit(cache=True)
@@ -161,15 +165,10 @@ def guidance_kernel(
         params, path, state, out, x, y, heading, vgx, vgy, dt_s, leader_arc_m, leader_weight,
         nb[NB_ARC], nb[NB_RATE], nb[NB_W], nb[NB_SLOT], jump,
     )  # fmt: skip
-    u = out[O_U]
-    vgx_new = vgx + (u - u_prev) * math.cos(heading)
-    vgy_new = vgy + (u - u_prev) * math.sin(heading)
-    first = own[B_VALID] == 0.0
-    if not first and not event_trigger(params, state, own, x, y, out[O_EH_BAR], t_s, dt_s):
-        return False
-    turn = course_rate(u, out[O_OMEGA], heading, vgx_new, vgy_new)
-    write_broadcast(own, x, y, vgx_new, vgy_new, turn, t_s)
-    return True
+    return trigger_and_broadcast(
+        params, state, own, x, y, heading, vgx, vgy, u_prev, out[O_U], out[O_OMEGA],
+        out[O_EH_BAR], t_s, dt_s, own[B_VALID] == 0.0,
+    )  # fmt: skip
 
 
 class FormationGuidance:

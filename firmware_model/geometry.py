@@ -16,19 +16,33 @@ import numpy as np
 from numba import njit
 
 from firmware_model.elliptic import ellipe_complete, ellipeinc
+from firmware_model.layout import Layout
 
-PATH_CX = 0
-PATH_CY = 1
-PATH_A = 2
-PATH_B = 3
-PATH_PHI = 4
-PATH_COS = 5
-PATH_SIN = 6
-PATH_R0 = 7
-PATH_M = 8  # elliptic parameter m_e = 1 - (a/b)^2
-PATH_PERIMETER = 9
-PATH_LAM = 10  # direction of travel: -1 clockwise, +1 counter-clockwise
-PATH_SIZE = 11
+_PATH = Layout(
+    "CX",
+    "CY",
+    "A",
+    "B",
+    "PHI",
+    "COS",
+    "SIN",
+    "R0",
+    "M",  # elliptic parameter m_e = 1 - (a/b)^2
+    "PERIMETER",
+    "LAM",  # direction of travel: -1 clockwise, +1 counter-clockwise
+)
+PATH_CX = _PATH["CX"]
+PATH_CY = _PATH["CY"]
+PATH_A = _PATH["A"]
+PATH_B = _PATH["B"]
+PATH_PHI = _PATH["PHI"]
+PATH_COS = _PATH["COS"]
+PATH_SIN = _PATH["SIN"]
+PATH_R0 = _PATH["R0"]
+PATH_M = _PATH["M"]
+PATH_PERIMETER = _PATH["PERIMETER"]
+PATH_LAM = _PATH["LAM"]
+PATH_SIZE = _PATH.size
 
 _RHO_MIN = 1e-9
 

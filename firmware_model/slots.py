@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from firmware_model.layout import Layout
 from firmware_model.params import CONTROL_PARAMS
 
 _P = {p.name: i for i, p in enumerate(CONTROL_PARAMS)}
@@ -42,43 +43,79 @@ P_ETM_HORIZON = _P["ETM_HORIZON"]
 P_SIZE = len(CONTROL_PARAMS)
 
 # controller state
-S_INIT = 0  # 0 until the first control step initialised the USDE filters
-S_MF = 1  # heading USDE: filtered m
-S_OMEGAF = 2  # heading USDE: filtered applied turn rate
-S_H1F = 3  # heading USDE: filtered known part h1
-S_EHF = 4  # speed USDE: filtered e_h_bar
-S_H2F = 5  # speed USDE: filtered known part h2
-S_U = 6  # last applied airspeed command [m/s]
-S_OMEGA = 7  # last applied turn-rate command [rad/s]
-S_ETA = 8  # dynamic ETM internal variable [m^2]
-S_TRIGGERS = 9  # broadcasts sent, the initial one excluded
-S_SIZE = 10
+_S = Layout(
+    "INIT",  # 0 until the first control step initialised the USDE filters
+    "MF",  # heading USDE: filtered m
+    "OMEGAF",  # heading USDE: filtered applied turn rate
+    "H1F",  # heading USDE: filtered known part h1
+    "EHF",  # speed USDE: filtered e_h_bar
+    "H2F",  # speed USDE: filtered known part h2
+    "U",  # last applied airspeed command [m/s]
+    "OMEGA",  # last applied turn-rate command [rad/s]
+    "ETA",  # dynamic ETM internal variable [m^2]
+    "TRIGGERS",  # broadcasts sent, the initial one excluded
+)
+S_INIT = _S["INIT"]
+S_MF = _S["MF"]
+S_OMEGAF = _S["OMEGAF"]
+S_H1F = _S["H1F"]
+S_EHF = _S["EHF"]
+S_H2F = _S["H2F"]
+S_U = _S["U"]
+S_OMEGA = _S["OMEGA"]
+S_ETA = _S["ETA"]
+S_TRIGGERS = _S["TRIGGERS"]
+S_SIZE = _S.size
 
 # diagnostic outputs of one control step
-O_U = 0  # airspeed command [m/s]
-O_OMEGA = 1  # turn-rate command [rad/s]
-O_EP = 2  # level-set path error gamma - s_d
-O_PATH_M = 3  # metric lateral error e_p / |grad| [m]
-O_ETH = 4  # heading (mode P) or course (mode W) error [rad]
-O_EH_BAR = 5  # estimated cooperative arc error [m]
-O_FW_HAT = 6  # heading-channel USDE estimate [rad/s]
-O_DHAT = 7  # along-track disturbance estimate [m/s]
-O_M = 8  # sliding variable m [rad]
-O_H1 = 9  # known heading part h1 [rad/s]
-O_ARC = 10  # own arc coordinate ell [m]
-O_C = 11  # along-track gain c_i
-O_SIZE = 12
+_O = Layout(
+    "U",  # airspeed command [m/s]
+    "OMEGA",  # turn-rate command [rad/s]
+    "EP",  # level-set path error gamma - s_d
+    "PATH_M",  # metric lateral error e_p / |grad| [m]
+    "ETH",  # heading (mode P) or course (mode W) error [rad]
+    "EH_BAR",  # estimated cooperative arc error [m]
+    "FW_HAT",  # heading-channel USDE estimate [rad/s]
+    "DHAT",  # along-track disturbance estimate [m/s]
+    "M",  # sliding variable m [rad]
+    "H1",  # known heading part h1 [rad/s]
+    "ARC",  # own arc coordinate ell [m]
+    "C",  # along-track gain c_i
+)
+O_U = _O["U"]
+O_OMEGA = _O["OMEGA"]
+O_EP = _O["EP"]
+O_PATH_M = _O["PATH_M"]
+O_ETH = _O["ETH"]
+O_EH_BAR = _O["EH_BAR"]
+O_FW_HAT = _O["FW_HAT"]
+O_DHAT = _O["DHAT"]
+O_M = _O["M"]
+O_H1 = _O["H1"]
+O_ARC = _O["ARC"]
+O_C = _O["C"]
+O_SIZE = _O.size
 
 # one neighbour broadcast (FORMATION_NEIGHBOUR_STATE)
-B_X = 0  # position at trigger [m]
-B_Y = 1
-B_VX = 2  # ground velocity at trigger [m/s]
-B_VY = 3
-B_TURN = 4  # ground-course rate at trigger [rad/s]
-B_T = 5  # trigger time t_k [s]
-B_SEQ = 6  # sequence number
-B_VALID = 7  # 1 once a broadcast was received
-B_SIZE = 8
+_B = Layout(
+    "X",  # position at trigger [m]
+    "Y",
+    "VX",  # ground velocity at trigger [m/s]
+    "VY",
+    "TURN",  # ground-course rate at trigger [rad/s]
+    "T",  # trigger time t_k [s]
+    "SEQ",  # sequence number
+    "VALID",  # 1 once a broadcast was received
+)
+B_X = _B["X"]
+B_Y = _B["Y"]
+B_VX = _B["VX"]
+B_VY = _B["VY"]
+B_TURN = _B["TURN"]
+B_T = _B["T"]
+B_SEQ = _B["SEQ"]
+B_VALID = _B["VALID"]
+B_SIZE = _B.size
 
 
 def param_vector(values: dict[str, float] | None = None) -> np.ndarray:

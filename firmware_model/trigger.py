@@ -147,6 +147,41 @@ def event_trigger(
     return fire
 
 
+@njit(cache=True)
+def trigger_and_broadcast(
+    params: np.ndarray,
+    state: np.ndarray,
+    own_broadcast: np.ndarray,
+    x: float,
+    y: float,
+    heading: float,
+    vgx: float,
+    vgy: float,
+    u_prev: float,
+    u: float,
+    omega: float,
+    e_kappa: float,
+    t_s: float,
+    dt_s: float,
+    first: bool,
+) -> bool:
+    """After a control step (airspeed ``u_prev`` -> ``u``, turn rate ``omega``): broadcast
+    the agent's state into ``own_broadcast`` on its ``first`` step (not counted) or when
+    :func:`event_trigger` fires; returns whether it broadcast.
+
+    The broadcast velocity is the measured ground velocity with the new airspeed applied
+    along the heading (the command just sent), its turn rate the ground-course rate of that
+    command. The FC (``formation.guidance_kernel``) and the batch kernel both run this.
+    """
+    vgx_new = vgx + (u - u_prev) * math.cos(heading)
+    vgy_new = vgy + (u - u_prev) * math.sin(heading)
+    if not first and not event_trigger(params, state, own_broadcast, x, y, e_kappa, t_s, dt_s):
+        return False
+    turn = course_rate(u, omega, heading, vgx_new, vgy_new)
+    write_broadcast(own_broadcast, x, y, vgx_new, vgy_new, turn, t_s)
+    return True
+
+
 def new_broadcast() -> np.ndarray:
     """An empty broadcast record (nothing received yet)."""
     record = np.zeros(B_SIZE)

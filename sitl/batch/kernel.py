@@ -18,6 +18,7 @@ from numba import njit, prange
 
 from firmware_model.controller import estimate_jump, follower_control, sliding_variable
 from firmware_model.geometry import PATH_PERIMETER, arc_coordinate, wrap_angle
+from firmware_model.layout import Layout
 from firmware_model.slots import (
     B_T,
     O_DHAT,
@@ -32,13 +33,7 @@ from firmware_model.slots import (
     P_U0,
     S_U,
 )
-from firmware_model.trigger import (
-    course_rate,
-    event_trigger,
-    predict,
-    predict_arc,
-    write_broadcast,
-)
+from firmware_model.trigger import predict, predict_arc, trigger_and_broadcast, write_broadcast
 from sitl.world.dynamics import (
     V_GUST_X,
     V_GUST_Y,
@@ -52,59 +47,110 @@ from sitl.world.dynamics import (
 )
 
 # accumulators per run and follower
-A_MAX_PATH = 0  # max |metric path error| after t_metrics [m]
-A_LAST_OUT = 1  # last time |path error| > tolerance [s], -1 if never
-A_MAX_EH = 2  # max |e_h| after t_metrics [m]
-A_MAX_GAP = 3  # max pairwise arc-gap error after t_metrics [m]
-A_TRIGGERS = 4
-A_MIN_INTERVAL = 5  # [s]
-A_SUM_INTERVAL = 6  # [s]
-A_LAST_TRIGGER = 7  # time of the last broadcast [s]
-A_USDE_W_SS = 8  # sum of squared heading-USDE errors after t_usde [(rad/s)^2]
-A_USDE_V_SS = 9  # sum of squared along-track estimate errors after t_usde [(m/s)^2]
-A_USDE_N = 10
-A_NB_ERR_MAX = 11  # max |x_hat - x| of this follower's broadcast prediction [m]
-A_ACC_MAX = 12  # max |ground acceleration| for the Zeno bound [m/s^2]
-A_M_PREV = 13  # scratch: previous true m, applied omega, true h1 (USDE reference)
-A_W_PREV = 14
-A_H1_PREV = 15
-A_VGX_PREV = 16  # scratch: previous true ground velocity
-A_VGY_PREV = 17
-A_FINAL_PATH = 18  # |path error| at the end [m]
-A_FW_HAT = 19  # scratch: this step's USDE estimates
-A_DHAT = 20
-A_SIZE = 21
+_A = Layout(
+    "MAX_PATH",  # max |metric path error| after t_metrics [m]
+    "LAST_OUT",  # last time |path error| > tolerance [s], -1 if never
+    "MAX_EH",  # max |e_h| after t_metrics [m]
+    "MAX_GAP",  # max pairwise arc-gap error after t_metrics [m]
+    "TRIGGERS",
+    "MIN_INTERVAL",  # [s]
+    "SUM_INTERVAL",  # [s]
+    "LAST_TRIGGER",  # time of the last broadcast [s]
+    "USDE_W_SS",  # sum of squared heading-USDE errors after t_usde [(rad/s)^2]
+    "USDE_V_SS",  # sum of squared along-track estimate errors after t_usde [(m/s)^2]
+    "USDE_N",
+    "NB_ERR_MAX",  # max |x_hat - x| of this follower's broadcast prediction [m]
+    "ACC_MAX",  # max |ground acceleration| for the Zeno bound [m/s^2]
+    "M_PREV",  # scratch: previous true m, applied omega, true h1 (USDE reference)
+    "W_PREV",
+    "H1_PREV",
+    "VGX_PREV",  # scratch: previous true ground velocity
+    "VGY_PREV",
+    "FINAL_PATH",  # |path error| at the end [m]
+    "FW_HAT",  # scratch: this step's USDE estimates
+    "DHAT",
+)
+A_MAX_PATH = _A["MAX_PATH"]
+A_LAST_OUT = _A["LAST_OUT"]
+A_MAX_EH = _A["MAX_EH"]
+A_MAX_GAP = _A["MAX_GAP"]
+A_TRIGGERS = _A["TRIGGERS"]
+A_MIN_INTERVAL = _A["MIN_INTERVAL"]
+A_SUM_INTERVAL = _A["SUM_INTERVAL"]
+A_LAST_TRIGGER = _A["LAST_TRIGGER"]
+A_USDE_W_SS = _A["USDE_W_SS"]
+A_USDE_V_SS = _A["USDE_V_SS"]
+A_USDE_N = _A["USDE_N"]
+A_NB_ERR_MAX = _A["NB_ERR_MAX"]
+A_ACC_MAX = _A["ACC_MAX"]
+A_M_PREV = _A["M_PREV"]
+A_W_PREV = _A["W_PREV"]
+A_H1_PREV = _A["H1_PREV"]
+A_VGX_PREV = _A["VGX_PREV"]
+A_VGY_PREV = _A["VGY_PREV"]
+A_FINAL_PATH = _A["FINAL_PATH"]
+A_FW_HAT = _A["FW_HAT"]
+A_DHAT = _A["DHAT"]
+A_SIZE = _A.size
 
 # recorded fields (run 0)
-R_X = 0
-R_Y = 1
-R_THETA = 2
-R_U = 3
-R_OMEGA = 4
-R_PATH = 5  # true metric path error [m]
-R_EH = 6  # true e_h [m]
-R_EH_BAR = 7
-R_FW_HAT = 8
-R_DHAT = 9
-R_D_TRUE = 10  # true along-track disturbance [m/s]
-R_NB_ERR = 11
-R_SIZE = 12
+_R = Layout(
+    "X",
+    "Y",
+    "THETA",
+    "U",
+    "OMEGA",
+    "PATH",  # true metric path error [m]
+    "EH",  # true e_h [m]
+    "EH_BAR",
+    "FW_HAT",
+    "DHAT",
+    "D_TRUE",  # true along-track disturbance [m/s]
+    "NB_ERR",
+)
+R_X = _R["X"]
+R_Y = _R["Y"]
+R_THETA = _R["THETA"]
+R_U = _R["U"]
+R_OMEGA = _R["OMEGA"]
+R_PATH = _R["PATH"]
+R_EH = _R["EH"]
+R_EH_BAR = _R["EH_BAR"]
+R_FW_HAT = _R["FW_HAT"]
+R_DHAT = _R["DHAT"]
+R_D_TRUE = _R["D_TRUE"]
+R_NB_ERR = _R["NB_ERR"]
+R_SIZE = _R.size
 
 # noise draws per step and follower
-N_X = 0
-N_Y = 1
-N_THETA = 2
-N_VX = 3
-N_VY = 4
-N_GX = 5
-N_GY = 6
-N_SIZE = 7
+_N = Layout(
+    "X",
+    "Y",
+    "THETA",
+    "VX",
+    "VY",
+    "GX",
+    "GY",
+)
+N_X = _N["X"]
+N_Y = _N["Y"]
+N_THETA = _N["THETA"]
+N_VX = _N["VX"]
+N_VY = _N["VY"]
+N_GX = _N["GX"]
+N_GY = _N["GY"]
+N_SIZE = _N.size
 
 # noise standard deviations
-SD_POS = 0
-SD_HEADING = 1
-SD_VEL = 2
-SD_SIZE = 3
+_SD = Layout(
+    "POS",
+    "HEADING",
+    "VEL",
+)
+SD_POS = _SD["POS"]
+SD_HEADING = _SD["HEADING"]
+SD_VEL = _SD["VEL"]
+SD_SIZE = _SD.size
 
 
 @njit(cache=True)
@@ -290,18 +336,18 @@ def run_steps(
                     record[rec_row, i, R_EH_BAR] = out[O_EH_BAR]
                     record[rec_row, i, R_FW_HAT] = out[O_FW_HAT]
                     record[rec_row, i, R_DHAT] = out[O_DHAT]
-                # event trigger, with the velocity that includes the new airspeed
-                th = meas[i, 2]
-                vgx_new = meas[i, 3] + (u - u_prev) * math.cos(th)
-                vgy_new = meas[i, 4] + (u - u_prev) * math.sin(th)
+                # the event trigger (the uncounted first broadcast after the first update)
                 bc = broadcasts[r, i]
                 previous[r, i] = bc
-                if step == 0:  # the uncounted first broadcast, after the first control update
-                    turn = course_rate(u, omega, th, vgx_new, vgy_new)
-                    write_broadcast(bc, meas[i, 0], meas[i, 1], vgx_new, vgy_new, turn, t)
+                last_t = bc[B_T]
+                fired = trigger_and_broadcast(
+                    params[i], st, bc, meas[i, 0], meas[i, 1], meas[i, 2], meas[i, 3],
+                    meas[i, 4], u_prev, u, omega, e_h_bar[i], t, dt_s, step == 0,
+                )  # fmt: skip
+                if fired:
                     fresh[r, i] = 1.0
-                elif event_trigger(params[i], st, bc, meas[i, 0], meas[i, 1], e_h_bar[i], t, dt_s):
-                    interval = t - bc[B_T]
+                if fired and step > 0:
+                    interval = t - last_t
                     n = acc[r, i, A_TRIGGERS]
                     acc[r, i, A_MIN_INTERVAL] = (
                         interval if n == 0 else min(acc[r, i, A_MIN_INTERVAL], interval)
@@ -309,9 +355,6 @@ def run_steps(
                     acc[r, i, A_SUM_INTERVAL] += interval
                     acc[r, i, A_TRIGGERS] = n + 1.0
                     acc[r, i, A_LAST_TRIGGER] = t
-                    turn = course_rate(u, omega, th, vgx_new, vgy_new)
-                    write_broadcast(bc, meas[i, 0], meas[i, 1], vgx_new, vgy_new, turn, t)
-                    fresh[r, i] = 1.0
                     if r == 0 and events.shape[1] > 0:
                         c = event_count[i]
                         if c < events.shape[1]:

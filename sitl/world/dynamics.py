@@ -15,32 +15,56 @@ import math
 import numpy as np
 from numba import njit
 
-V_X = 0
-V_Y = 1
-V_THETA = 2
-V_U = 3  # actual airspeed [m/s]
-V_OMEGA = 4  # actual turn rate [rad/s]
-V_GUST_X = 5  # gust velocity [m/s]
-V_GUST_Y = 6
-V_SIZE = 7
+from firmware_model.layout import Layout
+
+_V = Layout(
+    "X",
+    "Y",
+    "THETA",
+    "U",  # actual airspeed [m/s]
+    "OMEGA",  # actual turn rate [rad/s]
+    "GUST_X",  # gust velocity [m/s]
+    "GUST_Y",
+)
+V_X = _V["X"]
+V_Y = _V["Y"]
+V_THETA = _V["THETA"]
+V_U = _V["U"]
+V_OMEGA = _V["OMEGA"]
+V_GUST_X = _V["GUST_X"]
+V_GUST_Y = _V["GUST_Y"]
+V_SIZE = _V.size
 
 WIND_NONE = 0
 WIND_PAPER = 1
 
 # wind configuration vector
-W_MODEL = 0
-W_SCALE = 1  # multiplies the paper wind speed
-W_GUST_STD = 2  # stationary std of each gust axis [m/s]
-W_GUST_TAU = 3  # gust correlation time [s]
-W_SIZE = 4
+_W = Layout(
+    "MODEL",
+    "SCALE",  # multiplies the paper wind speed
+    "GUST_STD",  # stationary std of each gust axis [m/s]
+    "GUST_TAU",  # gust correlation time [s]
+)
+W_MODEL = _W["MODEL"]
+W_SCALE = _W["SCALE"]
+W_GUST_STD = _W["GUST_STD"]
+W_GUST_TAU = _W["GUST_TAU"]
+W_SIZE = _W.size
 
 # vehicle limits and actuator lag
-L_UMIN = 0
-L_UMAX = 1
-L_WMAX = 2
-L_TAU_U = 3  # airspeed lag time constant [s], 0 = none
-L_TAU_W = 4  # turn-rate lag time constant [s], 0 = none
-L_SIZE = 5
+_L = Layout(
+    "UMIN",
+    "UMAX",
+    "WMAX",
+    "TAU_U",  # airspeed lag time constant [s], 0 = none
+    "TAU_W",  # turn-rate lag time constant [s], 0 = none
+)
+L_UMIN = _L["UMIN"]
+L_UMAX = _L["UMAX"]
+L_WMAX = _L["WMAX"]
+L_TAU_U = _L["TAU_U"]
+L_TAU_W = _L["TAU_W"]
+L_SIZE = _L.size
 
 
 @njit(cache=True)

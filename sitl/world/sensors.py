@@ -24,6 +24,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from firmware_model.layout import Layout
 from sitl.world.dynamics import V_THETA, V_X, V_Y, ground_velocity
 
 GRAVITY_MPS2 = 9.80665
@@ -142,53 +143,99 @@ def vision_pose_from_truth(
 
 
 # sensor state slots (one float vector per vehicle)
-SS_PRIMED = 0
-SS_VX = 1  # ground velocity at the previous call [m/s]
-SS_VY = 2
-SS_VZ = 3
-SS_THETA = 4  # heading at the previous call [rad]
-SS_T_IMU = 5  # time of the last IMU sample [s]
-SS_DVX = 6  # body delta-velocity accumulated since the last sample [m/s]
-SS_DVY = 7
-SS_DVZ = 8
-SS_DTH = 9  # heading change accumulated since the last sample [rad]
-SS_BAX = 10  # true accelerometer bias, body frame [m/s^2]
-SS_BAY = 11
-SS_BAZ = 12
-SS_BG = 13  # true gyro bias [rad/s]
-SS_T_FLOW = 14  # next flow sample time [s]
-SS_SIZE = 15
+_SS = Layout(
+    "PRIMED",
+    "VX",  # ground velocity at the previous call [m/s]
+    "VY",
+    "VZ",
+    "THETA",  # heading at the previous call [rad]
+    "T_IMU",  # time of the last IMU sample [s]
+    "DVX",  # body delta-velocity accumulated since the last sample [m/s]
+    "DVY",
+    "DVZ",
+    "DTH",  # heading change accumulated since the last sample [rad]
+    "BAX",  # true accelerometer bias, body frame [m/s^2]
+    "BAY",
+    "BAZ",
+    "BG",  # true gyro bias [rad/s]
+    "T_FLOW",  # next flow sample time [s]
+)
+SS_PRIMED = _SS["PRIMED"]
+SS_VX = _SS["VX"]
+SS_VY = _SS["VY"]
+SS_VZ = _SS["VZ"]
+SS_THETA = _SS["THETA"]
+SS_T_IMU = _SS["T_IMU"]
+SS_DVX = _SS["DVX"]
+SS_DVY = _SS["DVY"]
+SS_DVZ = _SS["DVZ"]
+SS_DTH = _SS["DTH"]
+SS_BAX = _SS["BAX"]
+SS_BAY = _SS["BAY"]
+SS_BAZ = _SS["BAZ"]
+SS_BG = _SS["BG"]
+SS_T_FLOW = _SS["T_FLOW"]
+SS_SIZE = _SS.size
 
 # sensor configuration slots
-SC_IMU_RATE = 0
-SC_ACC_NOISE = 1
-SC_ACC_BIAS_RW = 2
-SC_GYRO_NOISE = 3
-SC_GYRO_BIAS_RW = 4
-SC_GRAVITY = 5
-SC_FLOW_RATE = 6
-SC_FLOW_K = 7
-SC_FLOW_FLOOR = 8
-SC_FLOW_HMIN = 9
-SC_FLOW_HMAX = 10
-SC_FLOW_MAX_RATE = 11
-SC_GROUND_Z = 12
-SC_FLOW_ON = 13
-SC_SIZE = 14
+_SC = Layout(
+    "IMU_RATE",
+    "ACC_NOISE",
+    "ACC_BIAS_RW",
+    "GYRO_NOISE",
+    "GYRO_BIAS_RW",
+    "GRAVITY",
+    "FLOW_RATE",
+    "FLOW_K",
+    "FLOW_FLOOR",
+    "FLOW_HMIN",
+    "FLOW_HMAX",
+    "FLOW_MAX_RATE",
+    "GROUND_Z",
+    "FLOW_ON",
+)
+SC_IMU_RATE = _SC["IMU_RATE"]
+SC_ACC_NOISE = _SC["ACC_NOISE"]
+SC_ACC_BIAS_RW = _SC["ACC_BIAS_RW"]
+SC_GYRO_NOISE = _SC["GYRO_NOISE"]
+SC_GYRO_BIAS_RW = _SC["GYRO_BIAS_RW"]
+SC_GRAVITY = _SC["GRAVITY"]
+SC_FLOW_RATE = _SC["FLOW_RATE"]
+SC_FLOW_K = _SC["FLOW_K"]
+SC_FLOW_FLOOR = _SC["FLOW_FLOOR"]
+SC_FLOW_HMIN = _SC["FLOW_HMIN"]
+SC_FLOW_HMAX = _SC["FLOW_HMAX"]
+SC_FLOW_MAX_RATE = _SC["FLOW_MAX_RATE"]
+SC_GROUND_Z = _SC["GROUND_Z"]
+SC_FLOW_ON = _SC["FLOW_ON"]
+SC_SIZE = _SC.size
 
 # outputs of one call
-SO_IMU = 0  # 1 when an IMU sample is due
-SO_DT = 1
-SO_AX = 2
-SO_AY = 3
-SO_AZ = 4
-SO_GZ = 5
-SO_FLOW = 6  # 1 when a flow sample is due
-SO_FVX = 7
-SO_FVY = 8
-SO_FH = 9
-SO_FQ = 10  # quality 0-255
-SO_SIZE = 11
+_SO = Layout(
+    "IMU",  # 1 when an IMU sample is due
+    "DT",
+    "AX",
+    "AY",
+    "AZ",
+    "GZ",
+    "FLOW",  # 1 when a flow sample is due
+    "FVX",
+    "FVY",
+    "FH",
+    "FQ",  # quality 0-255
+)
+SO_IMU = _SO["IMU"]
+SO_DT = _SO["DT"]
+SO_AX = _SO["AX"]
+SO_AY = _SO["AY"]
+SO_AZ = _SO["AZ"]
+SO_GZ = _SO["GZ"]
+SO_FLOW = _SO["FLOW"]
+SO_FVX = _SO["FVX"]
+SO_FVY = _SO["FVY"]
+SO_FH = _SO["FH"]
+SO_FQ = _SO["FQ"]
+SO_SIZE = _SO.size
 
 NOISE_WIDTH = 10  # standard normals per call: 8 for the IMU, 2 for the flow
 
