@@ -716,6 +716,7 @@ class OnboardEstimator:
         self._meta = np.zeros(M_SIZE, dtype=np.int64)
         self._meas = np.zeros(15)
         self._out = np.zeros(5)
+        self.integrity = EstimatorIntegrity(self)
         self.reset()
 
     # ---------------------------------------------------------------- state
@@ -994,52 +995,15 @@ class OnboardEstimator:
     # ---------------------------------------------------------------- health
     def health(self, now_s: float | None = None) -> EstimatorHealth:
         """Health at ``now_s`` (default: the last IMU time)."""
-        cfg = self.config
-        now = self._t_imu if now_s is None else now_s
-        init = self.initialised
-        sx, sy, _, svx, svy, _, syaw = self.std()
-        pos_std = max(sx, sy)
-        vel_std = max(svx, svy)
-        diverged = init and self._diverged(now)
-        return EstimatorHealth(
-            now_s=now,
-            initialised=init,
-            vision_ok=init and now - self._t_vision <= cfg.vision_timeout_s,
-            flow_ok=init and now - self._t_flow <= cfg.flow_timeout_s,
-            imu_ok=now - self._t_imu <= cfg.imu_timeout_s,
-            diverged=diverged,
-            pos_std_m=pos_std,
-            vel_std_mps=vel_std,
-            yaw_std_rad=syaw,
-            vision_accepted=self.vision_accepted,
-            vision_rejected=self.vision_rejected,
-            vision_stale=self.vision_stale,
-            yaw_accepted=self.yaw_accepted,
-            yaw_rejected=self.yaw_rejected,
-            flow_accepted=self.flow_accepted,
-            flow_rejected=self.flow_rejected,
-            flow_invalid=self.flow_invalid,
-            imu_rejected=self.imu_rejected,
-            resets=self.resets,
-            vision_nis_mean=(
-                self._nis_sum / self.vision_accepted if self.vision_accepted else math.nan
-            ),
-        )
+        return self.integrity.health(now_s)
 
     def health_bits(self, now_s: float | None = None) -> int:
         """``health(now_s).bits`` without the report: for the telemetry path."""
-        cfg = self.config
-        now = self._t_imu if now_s is None else now_s
-        bits = HEALTH_IMU_OK if now - self._t_imu <= cfg.imu_timeout_s else 0
-        if not self.initialised:
-            return bits | HEALTH_DIVERGED
-        if now - self._t_vision <= cfg.vision_timeout_s:
-            bits |= HEALTH_VISION_OK
-        if now - self._t_flow <= cfg.flow_timeout_s:
-            bits |= HEALTH_FLOW_OK
-        if self._diverged(now):
-            bits |= HEALTH_DIVERGED
-        return bits
+        return self.integrity.health_bits(now_s)
+
+    def fault(self, now_s: float | None = None) -> str:
+        """Why the estimate must not be flown on at ``now_s`` ("" if it may)."""
+        return self.integrity.fault(now_s)
 
     def set_max_dead_reckoning(self, seconds: float) -> None:
         """Change ``config.max_dead_reckoning_s`` (the FC's FS_VIS_TIMEOUT); must be > 0."""
@@ -1047,29 +1011,90 @@ class OnboardEstimator:
             raise ValueError(f"max_dead_reckoning_s must be finite and > 0, got {seconds}")
         self.config = replace(self.config, max_dead_reckoning_s=float(seconds))
 
+
+class EstimatorIntegrity:
+    """When one estimator's estimate may be flown on: its health report, the
+    FORMATION_ESTIMATOR_HEALTH bits and the fault reason (reading the estimator's state)."""
+
+    def __init__(self, estimator: OnboardEstimator) -> None:
+        self.est = estimator
+
+    def health(self, now_s: float | None = None) -> EstimatorHealth:
+        """Health at ``now_s`` (default: the last IMU time)."""
+        est = self.est
+        cfg = est.config
+        now = est._t_imu if now_s is None else now_s
+        init = est.initialised
+        sx, sy, _, svx, svy, _, syaw = est.std()
+        pos_std = max(sx, sy)
+        vel_std = max(svx, svy)
+        diverged = init and self.diverged(now)
+        return EstimatorHealth(
+            now_s=now,
+            initialised=init,
+            vision_ok=init and now - est._t_vision <= cfg.vision_timeout_s,
+            flow_ok=init and now - est._t_flow <= cfg.flow_timeout_s,
+            imu_ok=now - est._t_imu <= cfg.imu_timeout_s,
+            diverged=diverged,
+            pos_std_m=pos_std,
+            vel_std_mps=vel_std,
+            yaw_std_rad=syaw,
+            vision_accepted=est.vision_accepted,
+            vision_rejected=est.vision_rejected,
+            vision_stale=est.vision_stale,
+            yaw_accepted=est.yaw_accepted,
+            yaw_rejected=est.yaw_rejected,
+            flow_accepted=est.flow_accepted,
+            flow_rejected=est.flow_rejected,
+            flow_invalid=est.flow_invalid,
+            imu_rejected=est.imu_rejected,
+            resets=est.resets,
+            vision_nis_mean=(
+                est._nis_sum / est.vision_accepted if est.vision_accepted else math.nan
+            ),
+        )
+
+    def health_bits(self, now_s: float | None = None) -> int:
+        """``health(now_s).bits`` without the report: for the telemetry path."""
+        est = self.est
+        cfg = est.config
+        now = est._t_imu if now_s is None else now_s
+        bits = HEALTH_IMU_OK if now - est._t_imu <= cfg.imu_timeout_s else 0
+        if not est.initialised:
+            return bits | HEALTH_DIVERGED
+        if now - est._t_vision <= cfg.vision_timeout_s:
+            bits |= HEALTH_VISION_OK
+        if now - est._t_flow <= cfg.flow_timeout_s:
+            bits |= HEALTH_FLOW_OK
+        if self.diverged(now):
+            bits |= HEALTH_DIVERGED
+        return bits
+
     def fault(self, now_s: float | None = None) -> str:
         """Why the estimate must not be flown on at ``now_s`` ("" if it may: ``position_ok``):
         a short, stable reason (it becomes the FC's failsafe reason and STATUSTEXT)."""
-        now = self._t_imu if now_s is None else now_s
-        if not self.initialised:
+        est = self.est
+        now = est._t_imu if now_s is None else now_s
+        if not est.initialised:
             return "estimator not initialised"
-        if now - self._t_imu > self.config.imu_timeout_s:
+        if now - est._t_imu > est.config.imu_timeout_s:
             return "IMU silent"
-        return self._divergence(now)
+        return self.divergence(now)
 
-    def _diverged(self, now_s: float) -> bool:
-        return bool(self._divergence(now_s))
+    def diverged(self, now_s: float) -> bool:
+        return bool(self.divergence(now_s))
 
-    def _divergence(self, now_s: float) -> str:
+    def divergence(self, now_s: float) -> str:
         """Why the initialised estimate is untrustworthy ("" if it is not): non-finite,
         outside the envelope, std too large, every fix rejected too long, or dead-reckoning
         too long."""
-        cfg = self.config
-        f = self._f.tolist()  # (Python floats: several times cheaper than numpy calls here)
+        est = self.est
+        cfg = est.config
+        f = est._f.tolist()  # (Python floats: several times cheaper than numpy calls here)
         # Non-finite: numpy's sum of the state is (a NaN or inf anywhere propagates). Values
         # whose magnitudes sum to a finite float this small sum to one in any order, numpy's
         # too; otherwise (NaN, inf or huge values) ask numpy's sum itself.
-        if not sum(map(abs, f)) <= _NO_OVERFLOW and not math.isfinite(float(self._f.sum())):
+        if not sum(map(abs, f)) <= _NO_OVERFLOW and not math.isfinite(float(est._f.sum())):
             return "estimate not finite"
         if max(map(abs, _positions(f))) > cfg.max_position_m:
             return "estimate outside the envelope"
@@ -1078,8 +1103,8 @@ class OnboardEstimator:
             return "position std too large"
         if max(var_vx, var_vy) > cfg.max_vel_std_mps**2:
             return "velocity std too large"
-        if self._reject_streak > 0 and now_s - self._reject_since >= cfg.reject_diverged_s:
+        if est._reject_streak > 0 and now_s - est._reject_since >= cfg.reject_diverged_s:
             return "vision fixes rejected"
-        if now_s - self._t_vision > cfg.max_dead_reckoning_s:
+        if now_s - est._t_vision > cfg.max_dead_reckoning_s:
             return "no vision fix (dead reckoning)"
         return ""

@@ -300,6 +300,15 @@ class GroundStation:
         """GCS time (mocap clock, or the wall-clock fallback)."""
         return self.timebase.now(self._wall())
 
+    def wall_s(self) -> float:
+        """The wall clock the GCS was given (monotonic seconds)."""
+        return self._wall()
+
+    @property
+    def ellipse_schedule(self) -> Periodic:
+        """The ellipse cycle's schedule on the GCS clock (its stats: skipped, reanchored)."""
+        return self._ellipse_task
+
     def _formation_clock_ns(self) -> int:
         latency = self.config.vicon.latency_s
         return max(0, round(self.timebase.interpolated_now(self._wall(), latency) * 1e9))
@@ -480,92 +489,7 @@ class GroundStation:
     # ------------------------------------------------------------------ report
 
     def status(self) -> dict:
-        """JSON-ready status: vehicles, uplink, fit, Vicon, clock, timing (NaN -> null)."""
-        wall = self._wall()
-        now = self.timebase.now(wall)
-        vicon: dict[str, Any] = {}
-        if self.vicon is not None:
-            rx = self.vicon.receiver
-            s = rx.stats
-            vicon = {
-                "datagrams": s.datagrams,
-                "decoded": s.decoded,
-                "frames": s.frames,
-                "missed_frames": s.missed_frames,
-                "stale_datagrams": s.stale_datagrams,
-                "jumped_datagrams": s.jumped_datagrams,
-                "resyncs": s.resyncs,
-                "jumps": s.jumps,
-                "malformed": dict(s.malformed),
-                "malformed_total": s.malformed_total,
-                "poses": s.poses,
-                "duplicate_poses": s.duplicate_poses,
-                "rejected_by_tracker": s.rejected_by_tracker,
-                "unknown_bodies": dict(s.unknown_bodies),
-                "last_frame_number": rx.last_frame_number,
-                "trackers": {
-                    str(sysid): {**vars(t.stats), "healthy": t.healthy_at(now)}
-                    for sysid, t in sorted(rx.trackers.items())
-                },
-            }
-        rx_stats = self.registry.stats
-        link = self.link.counters if self.link is not None else None
-        out = {
-            "config": {
-                "mavlink": f"{self.config.host}:{self.config.port}",
-                "vicon": f"{self.config.vicon_host}:{self.config.vicon_port}",
-                "bodies": dict(self.config.bodies),
-                "leader_sysid": self.config.leader_sysid,
-                "targets": list(self.config.target_sysids),
-                "ellipse_rate_hz": self.config.ellipse_rate_hz,
-                "pose_rate_hz": self.config.pose_rate_hz,
-                "mission": None if self.config.mission is None else self.config.mission.to_dict(),
-            },
-            "clock": {
-                "source": self.timebase.source(wall).value,
-                "gcs_time_s": now,
-                "speed_estimate": self.timebase.speed_estimate(),
-                **vars(self.timebase.stats),
-                "ellipse_cycles_skipped": self._ellipse_task.stats.skipped,
-                "ellipse_reanchored": self._ellipse_task.stats.reanchored,
-            },
-            "vehicles": self.registry.summary(now),
-            "ellipse": self.uplink.summary(),
-            "poses": self.poses.summary(),
-            "heartbeats_sent": self.heartbeats_sent,
-            "vicon": vicon,
-            "mavlink": {
-                "datagrams": rx_stats.datagrams,
-                "messages": rx_stats.messages,
-                "crc_errors": rx_stats.crc_errors,
-                "malformed": rx_stats.malformed,
-                "truncated": rx_stats.truncated,
-                "unknown_ids": rx_stats.unknown_ids,
-                "before_heartbeat": rx_stats.before_heartbeat,
-                "other_gcs": rx_stats.other_gcs,
-                "wrong_source": rx_stats.wrong_source,
-                "vehicles_refused": rx_stats.vehicles_refused,
-                "vehicles_forgotten": rx_stats.vehicles_forgotten,
-                "parsers": len(self.registry.parsers),
-                "parsers_evicted": self.registry.parsers.evicted,
-                "unhandled": dict(rx_stats.unhandled),
-                "bad_by_peer": dict(self.registry.peer_bad),
-                "sent": None if link is None else vars(link),
-            },
-            "timing": {
-                **vars(self.stats),
-                "cpu_share": self.stats.cpu_s / self.stats.wall_s if self.stats.wall_s else None,
-            },
-        }
-        return _json_safe(out)
+        """JSON-ready status (``gcs.status.ground_station_status``)."""
+        from gcs.status import ground_station_status
 
-
-def _json_safe(value: Any) -> Any:
-    """NaN/inf -> None, tuples -> lists, recursively (strict JSON)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, Mapping):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    return value
+        return ground_station_status(self)

@@ -517,3 +517,24 @@ def test_build_medium_rejects_vehicles_that_do_not_exist() -> None:
     links = load_scenario("lab", ["links.vehicles.7.profile=ideal"]).links
     with pytest.raises(ValueError, match=r"links\.vehicles\.7"):
         build_medium(links, LISTENERS, seed=0)
+
+
+def test_restarted_links_keep_the_partitions_ahead_and_the_down_state() -> None:
+    m = medium("esp32", seed=4)
+    fc = Fc(2)
+    m.partition(1, 5.0, 6.0)
+    m.set_down(1, True)
+    assert m.down == {1}
+    old = m.restart_links(1, load_profile("degraded"), np.random.default_rng(9), now_s=2.0)
+    assert old is not None and old.name == "esp32" and m.profiles[1].name == "degraded"
+    m.from_fc(1, 2.0, fc.heartbeat())  # still off the air
+    assert m.uplinks[1].stats.down_drops == 1
+    m.set_down(1, False)
+    m.from_fc(1, 5.5, fc.heartbeat())  # inside the partition, kept for the new links
+    assert m.uplinks[1].stats.down_drops == 1 + 1 and m.down == set()
+    m.from_fc(1, 6.5, fc.heartbeat())
+    assert m.uplinks[1].in_flight == 1
+    with pytest.raises(ValueError, match="bypassed"):
+        WifiMedium(None, LISTENERS, bypass=True).restart_links(
+            0, load_profile("esp32"), np.random.default_rng(1), 0.0
+        )

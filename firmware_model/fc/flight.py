@@ -32,8 +32,8 @@ from firmware_model.estimator import (
     HEALTH_IMU_OK,
     HEALTH_VISION_OK,
 )
-from firmware_model.fc.endpoint import VehicleReply
 from firmware_model.fc.hardware import Airframe, VerticalMode
+from firmware_model.fc.interface import VehicleReply
 from firmware_model.fc.navigation import Navigation
 from firmware_model.fc.telemetry import (
     BatteryState,

@@ -12,10 +12,12 @@ power-save wait (DTIM wake-ups), serialisation (bytes*8/rate + per-frame airtime
 Gilbert-Elliott bursty loss, base latency plus heavy-tailed jitter, optional
 reordering and duplication.
 
-The model owns no clock, socket or thread: every call passes the simulated time
-``now_s`` (non-decreasing), and all randomness comes from the ``numpy`` Generator
-given to the constructor, drawn in blocks.  Same profile + same seed + same call
-sequence gives bit-identical results.  The parameters are a :class:`LinkProfile`
+The batching stage is ``sitl.links.batching``, the randomness of the radio stage
+``sitl.links.draws`` and the latency statistics ``sitl.links.latency``.  The model owns
+no clock, socket or thread: every call passes the simulated time ``now_s``
+(non-decreasing), and all randomness comes from the ``numpy`` Generator given to the
+constructor, drawn in blocks.  Same profile + same seed + same call sequence gives
+bit-identical results.  The parameters are a :class:`LinkProfile`
 (``sitl.links.profile``).  See ``docs/links.md``.
 """
 
@@ -29,6 +31,9 @@ from enum import Enum
 
 import numpy as np
 
+from sitl.links.batching import Batcher
+from sitl.links.draws import LinkDraws
+from sitl.links.latency import LatencyHistogram
 from sitl.links.profile import LinkProfile
 
 __all__ = [
@@ -94,12 +99,6 @@ class LinkStats:
     """Mean length of runs of consecutive lost datagrams (0 when none lost)."""
 
 
-_HIST_FLOOR_S = 1e-6
-_HIST_RATIO = 1.005
-_HIST_INV_LN = 1.0 / math.log(_HIST_RATIO)
-_HIST_BINS = int(math.log(1e3 / _HIST_FLOOR_S) * _HIST_INV_LN) + 2
-
-
 @dataclass
 class Channel:
     """The airtime of one Wi-Fi channel, shared by every radio on it (the stations' uplinks
@@ -138,8 +137,6 @@ class Link:
         self.profile = profile
         self.channel = channel if channel is not None else Channel()
         self.direction = Direction(direction)
-        self._rng = rng
-        self._block = int(block_size)
         p = profile
         up = self.direction is Direction.FC_TO_NET
         self._up = up
@@ -152,14 +149,7 @@ class Link:
         self._uart_limit_s = p.uart_buffer_bytes * self._uart_spb
         self._uart_free = -math.inf
         # Batching stage (FC->net only).
-        self._batching = up and p.batch_max_messages > 1
-        self._batch_parts: list[bytes] = []
-        self._batch_sent: list[float] = []
-        self._batch_bytes = 0
-        self._batch_deadline = math.inf
-        self._last_flush = -math.inf
-        self._batch_timeout_s = p.batch_timeout_ms * 1e-3
-        self._batch_mode = p.batch_flush_mode
+        self._batcher = Batcher(p, self._radio) if up and p.batch_max_messages > 1 else None
         # Radio stage.
         self._radio_spb = 8.0 / (p.radio_rate_mbps * 1e6) if p.radio_rate_mbps > 0 else 0.0
         self._overhead_s = p.airtime_overhead_us * 1e-6
@@ -178,20 +168,8 @@ class Link:
         # DTIM wakes happen at powersave_phase_s + k * interval (public for tests/tools).
         self.powersave_phase_s = float(rng.uniform(0.0, self._ps_T)) if self._ps else 0.0
         self._ps_wake = -math.inf  # the wake that ends the current doze
-        pi_bad = (
-            p.ge_p_good_to_bad / (p.ge_p_good_to_bad + p.ge_r_bad_to_good)
-            if p.ge_p_good_to_bad > 0
-            else 0.0
-        )
-        self._ge_bad = bool(rng.random() < pi_bad)
-
-        # Pre-drawn per-datagram randomness (one row per transmitted datagram).
-        self._bi = self._block
-        self._b_lost: list[bool] = []
-        self._b_lat: list[float] = []
-        self._b_reorder: list[float] = []
-        self._b_dup: list[bool] = []
-        self._b_miss: list[float] = []
+        self._draws = LinkDraws(p, rng, block_size, self._ps_T)
+        """Pre-drawn per-datagram randomness (a row per transmitted datagram)."""
 
         # Outputs: heap of (deliver_s, order, payload, sent_times, seq, is_dup); for
         # net->FC with a UART, radio arrivals go through the UART into a FIFO.
@@ -218,10 +196,7 @@ class Link:
         self._n_dup = 0
         self._n_reord = 0
         self._max_seq = -1
-        self._hist = np.zeros(_HIST_BINS, dtype=np.int64)
-        self._hist_lo = _HIST_BINS  # the non-empty bins of ``_hist`` lie in [lo, hi]
-        self._hist_hi = -1
-        self._lat_max = 0.0
+        self._latency = LatencyHistogram()
 
     # ----------------------------------------------------------------- public API
     def send(self, now_s: float, payload: bytes) -> None:
@@ -249,8 +224,8 @@ class Link:
                 t = free
             t += size * spb
             self._uart_free = t
-        if self._batching:
-            self._batch_add(t, payload, now_s)
+        if self._batcher is not None:
+            self._batcher.add(t, payload, now_s)
         else:
             self._radio(t, payload, [now_s])
 
@@ -259,8 +234,9 @@ class Link:
         if now_s < self._now:
             raise ValueError(f"time went backwards: {now_s} < {self._now}")
         self._now = now_s
-        if self._batch_parts and self._batch_deadline <= now_s:
-            self._flush(self._batch_deadline)
+        batcher = self._batcher
+        if batcher is not None and batcher.parts and batcher.deadline_s <= now_s:
+            batcher.flush(batcher.deadline_s)
         heap = self._heap
         out: list[tuple[float, bytes]] = []
         if self._uart_after:
@@ -282,8 +258,9 @@ class Link:
         t = math.inf
         if self._heap:
             t = self._heap[0][0]
-        if self._batch_parts and self._batch_deadline < t:
-            t = self._batch_deadline
+        batcher = self._batcher
+        if batcher is not None and batcher.parts and batcher.deadline_s < t:
+            t = batcher.deadline_s
         if self._out and self._out[0][0] < t:
             t = self._out[0][0]
         return None if t == math.inf else t
@@ -302,12 +279,13 @@ class Link:
     @property
     def in_flight(self) -> int:
         """Datagrams/messages inside the link (batch, air, UART) not yet delivered."""
-        return len(self._batch_parts) + len(self._heap) + len(self._out)
+        batched = len(self._batcher.parts) if self._batcher is not None else 0
+        return batched + len(self._heap) + len(self._out)
 
     @property
     def stats(self) -> LinkStats:
         """A snapshot of the counters and latency percentiles."""
-        p50, p95, p99 = self._percentiles_ms((0.50, 0.95, 0.99))
+        p50, p95, p99 = self._latency.percentiles_ms((0.50, 0.95, 0.99))
         return LinkStats(
             messages_sent=self._n_msgs,
             bytes_sent=self._n_bytes,
@@ -325,48 +303,12 @@ class Link:
             latency_p50_ms=p50,
             latency_p95_ms=p95,
             latency_p99_ms=p99,
-            latency_max_ms=self._lat_max * 1e3,
+            latency_max_ms=self._latency.max_s * 1e3,
             loss_rate=self._n_lost / self._n_tx if self._n_tx else 0.0,
             mean_burst_len=self._n_lost / self._n_bursts if self._n_bursts else 0.0,
         )
 
     # ------------------------------------------------------------------- stages
-    def _batch_add(self, t: float, payload: bytes, sent_s: float) -> None:
-        """Add a message that finished arriving over the UART at ``t``."""
-        p = self.profile
-        size = len(payload)
-        if self._batch_parts:
-            if self._batch_deadline <= t:
-                self._flush(self._batch_deadline)
-            elif p.batch_max_bytes and self._batch_bytes + size > p.batch_max_bytes:
-                self._flush(t)
-        if not self._batch_parts:
-            if self._batch_mode == "since_flush":
-                self._batch_deadline = max(t, self._last_flush + self._batch_timeout_s)
-            else:
-                self._batch_deadline = t + self._batch_timeout_s
-        elif self._batch_mode == "idle":
-            self._batch_deadline = t + self._batch_timeout_s
-        self._batch_parts.append(payload)
-        self._batch_sent.append(sent_s)
-        self._batch_bytes += size
-        if (
-            len(self._batch_parts) >= p.batch_max_messages
-            or (p.batch_max_bytes and self._batch_bytes >= p.batch_max_bytes)
-            or self._batch_deadline <= t
-        ):
-            self._flush(t)
-
-    def _flush(self, t: float) -> None:
-        payload = b"".join(self._batch_parts)
-        sent = self._batch_sent
-        self._batch_parts = []
-        self._batch_sent = []
-        self._batch_bytes = 0
-        self._batch_deadline = math.inf
-        self._last_flush = t
-        self._radio(t, payload, sent)
-
     def _radio(self, t: float, payload: bytes, sent: list[float]) -> None:
         """Radio stage for a datagram reaching the radio at ``t`` (the hot path)."""
         self._n_dgrams += 1
@@ -384,11 +326,8 @@ class Link:
             ):
                 self._n_qdrop += 1
                 return
-        i = self._bi
-        if i >= self._block:
-            self._refill()
-            i = 0
-        self._bi = i + 1
+        draws = self._draws
+        i = draws.take()
         start = t
         if self._ps:
             if t < self._ps_wake:  # still dozing: wait for the wake already decided
@@ -396,7 +335,7 @@ class Link:
             else:
                 phase = (t - self.powersave_phase_s) % self._ps_T
                 if phase >= self._ps_W:  # dozing: next DTIM wake, maybe missed
-                    start = t + (self._ps_T - phase) + self._b_miss[i]
+                    start = t + (self._ps_T - phase) + draws.missed_wakes_s[i]
                     self._ps_wake = start
         if self._radio_free > start:
             start = self._radio_free
@@ -412,24 +351,24 @@ class Link:
             self._txq.append((done, size))
             self._txq_bytes += size
         self._n_tx += 1
-        if self._b_lost[i]:
+        if draws.lost[i]:
             self._n_lost += 1
             if not self._prev_lost:
                 self._n_bursts += 1
             self._prev_lost = True
             return
         self._prev_lost = False
-        d = done + self._b_lat[i]
+        d = done + draws.latency_s[i]
         if self.profile.in_order:
             if d < self._last_inorder:
                 d = self._last_inorder
             self._last_inorder = d
-        d += self._b_reorder[i]
+        d += draws.reorder_s[i]
         seq = self._seq
         self._seq = seq + 1
         order = self._order
         heapq.heappush(self._heap, (d, order, payload, sent, seq, False))
-        if self._b_dup[i]:
+        if draws.duplicate[i]:
             heapq.heappush(self._heap, (d + self._dup_s, order + 1, payload, sent, seq, True))
             self._order = order + 2
         else:
@@ -470,23 +409,7 @@ class Link:
             self._n_reord += 1
         else:
             self._max_seq = seq
-        hist = self._hist
-        top = _HIST_BINS - 1
-        for s in sent:
-            lat = d - s
-            if lat > self._lat_max:
-                self._lat_max = lat
-            if lat < _HIST_FLOOR_S:
-                k = 0
-            else:
-                k = int(math.log(lat / _HIST_FLOOR_S) * _HIST_INV_LN) + 1
-                if k > top:
-                    k = top
-            hist[k] += 1
-            if k < self._hist_lo:
-                self._hist_lo = k
-            if k > self._hist_hi:
-                self._hist_hi = k
+        self._latency.add(d, sent)
 
     # ------------------------------------------------------------------ helpers
     def _partitioned(self, t: float) -> bool:
@@ -494,57 +417,6 @@ class Link:
         while parts and parts[0][1] <= t:  # radio entry times are non-decreasing
             parts.pop(0)
         return any(s <= t < e for s, e in parts)
-
-    def _refill(self) -> None:
-        """Draw the randomness of the next ``block_size`` transmitted datagrams."""
-        p = self.profile
-        n = self._block
-        rng = self._rng
-        u = rng.random((5, n))
-        z = rng.standard_normal(n)
-        tail_u = rng.random(n)
-        jit = p.jitter_median_ms * np.exp(p.jitter_log_sigma * z)
-        if p.tail_prob > 0.0:
-            pareto = p.tail_scale_ms * (1.0 - tail_u) ** (-1.0 / p.tail_alpha)
-            jit = np.where(u[4] < p.tail_prob, pareto, jit)
-        lat = (p.base_latency_ms + np.minimum(jit, p.jitter_max_ms)) * 1e-3
-        self._b_lat = lat.tolist()
-        self._b_reorder = np.where(u[2] < p.reorder_prob, p.reorder_delay_ms * 1e-3, 0.0).tolist()
-        self._b_dup = (u[3] < p.duplicate_prob).tolist()
-        if p.powersave_miss_prob > 0.0:
-            misses = rng.geometric(1.0 - p.powersave_miss_prob, n) - 1
-            self._b_miss = (misses * self._ps_T).tolist()
-        else:
-            self._b_miss = [0.0] * n
-        # Gilbert-Elliott chain: transition first, then the loss draw of the new state.
-        pgb, rbg = p.ge_p_good_to_bad, p.ge_r_bad_to_good
-        lg, lb = p.ge_loss_good, p.ge_loss_bad
-        bad = self._ge_bad
-        lost: list[bool] = []
-        append = lost.append
-        for ug, ul in zip(u[0].tolist(), u[1].tolist(), strict=True):
-            if bad:
-                if ug < rbg:
-                    bad = False
-            elif ug < pgb:
-                bad = True
-            append(ul < (lb if bad else lg))
-        self._ge_bad = bad
-        self._b_lost = lost
-        self._bi = 0
-
-    def _percentiles_ms(self, qs: tuple[float, ...]) -> list[float]:
-        """Latency percentiles from the histogram (bin geometric centres), ascending ``qs``."""
-        lo, hi = self._hist_lo, self._hist_hi
-        if hi < 0:
-            return [0.0] * len(qs)
-        cumulative = self._hist[lo : hi + 1].cumsum()  # (the bins outside are empty)
-        total = int(cumulative[-1])
-        # the first bin whose cumulative count reaches q of the total (at least the first
-        # non-empty bin, which a target of half a count finds)
-        targets = np.maximum(np.asarray(qs) * total, 0.5)
-        bins = (np.searchsorted(cumulative, targets) + lo).tolist()
-        return [0.0 if k == 0 else _HIST_FLOOR_S * _HIST_RATIO ** (k - 0.5) * 1e3 for k in bins]
 
 
 def duplex_links(

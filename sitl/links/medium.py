@@ -245,6 +245,8 @@ class WifiMedium:
                     raise ValueError(f"vehicle index {i}: bad listener index {j}")
         self.listeners: list[tuple[int, ...]] = [tuple(h) for h in listeners]
         self.partitions: list[tuple[int, float, float]] = []
+        self.down: set[int] = set()
+        """Vehicles whose links are off the air (``set_down``)."""
         # Broadcast packets in flight on each uplink (packet -> send time), and relayed
         # datagrams in flight on each group link (datagram -> [source, frames, time, seen]).
         self._up_tags: list[dict[bytes, float]] = [{} for _ in range(n)]
@@ -284,6 +286,35 @@ class WifiMedium:
         for links in (self.uplinks, self.downlinks, self.grouplinks):
             links[index].partition(start_s, end_s)
         self.partitions.append((index, float(start_s), float(end_s)))
+
+    def set_down(self, index: int, down: bool) -> None:
+        """Vehicle ``index``'s three links drop everything sent from now on (``down``) or
+        carry again (datagrams in flight still land)."""
+        for links in (self.uplinks, self.downlinks, self.grouplinks):
+            links[index].set_down(down)
+        (self.down.add if down else self.down.discard)(index)
+
+    def restart_links(
+        self, index: int, profile: LinkProfile, rng: np.random.Generator, now_s: float
+    ) -> LinkProfile | None:
+        """Vehicle ``index``'s bridge restarts on ``profile``: three new links drawing from
+        ``rng`` (what was in the old ones is dropped), keeping the partitions still ahead
+        and the down state; returns the old profile."""
+        if self.bypass:
+            raise ValueError("the links are bypassed: no profile to change")
+        up, down = duplex_links(profile, rng, self.channel)
+        group = Link(profile, Direction.NET_TO_FC, rng.spawn(1)[0], channel=self.channel)
+        old = self.profiles[index]
+        self.uplinks[index], self.downlinks[index], self.grouplinks[index] = up, down, group
+        self.profiles[index] = profile
+        for _, start, end in [p for p in self.partitions if p[0] == index]:
+            if end > now_s:
+                for link in (up, down, group):
+                    link.partition(start, end)
+        if index in self.down:
+            for link in (up, down, group):
+                link.set_down(True)
+        return old
 
     # ------------------------------------------------------------------ output
 

@@ -46,9 +46,7 @@ from typing import Any
 import numpy as np
 
 from firmware_model.warn_once import WarnOnce
-from sitl.links.link import Direction, Link, duplex_links
 from sitl.links.profile import load_profile
-from sitl.world.dynamics import W_SCALE
 
 log = logging.getLogger(__name__)
 
@@ -116,7 +114,6 @@ class SitlControl:
         self.errors = 0
         self.refusals = WarnOnce(log)
         self._switches = 0
-        self._down: set[int] = set()
         self.handlers: dict[str, Callable[[dict], dict]] = {
             "status": self._status,
             "wind": self._wind,
@@ -204,11 +201,11 @@ class SitlControl:
         vicon = self.sitl.vicon
         return {
             "t_s": self.sitl.clock.now_s,
-            "wind_scale": float(self.sitl.fleet.physics.wind[W_SCALE]),
+            "wind_scale": self.sitl.fleet.physics.wind_scale,
             "vehicles": {
                 str(i + 1): {
                     "profile": "bypass" if p is None else p.name,
-                    "down": i in self._down,
+                    "down": i in medium.down,
                 }
                 for i, p in enumerate(medium.profiles)
             },
@@ -220,9 +217,9 @@ class SitlControl:
         ok = isinstance(scale, (int, float)) and not isinstance(scale, bool)
         if not ok or not 0 <= scale <= MAX_WIND_SCALE:
             raise ControlError(f"scale must be a number in [0, {MAX_WIND_SCALE:g}], got {scale!r}")
-        wind = self.sitl.fleet.physics.wind
-        old = float(wind[W_SCALE])
-        wind[W_SCALE] = float(scale)
+        physics = self.sitl.fleet.physics
+        old = physics.wind_scale
+        physics.wind_scale = scale
         return {"old_scale": old, "scale": float(scale)}
 
     def _link_profile(self, req: dict) -> dict:
@@ -239,28 +236,13 @@ class SitlControl:
             raise ControlError(str(exc)) from None
         self._switches += 1
         rng = np.random.default_rng([SWITCH_SEED_TAG, self.sitl.config.seed, index, self._switches])
-        up, down = duplex_links(profile, rng, medium.channel)
-        group = Link(profile, Direction.NET_TO_FC, rng.spawn(1)[0], channel=medium.channel)
-        old = medium.profiles[index]
-        # Datagrams still in the old links are dropped: the bridge restarts on the new profile.
-        medium.uplinks[index], medium.downlinks[index], medium.grouplinks[index] = up, down, group
-        medium.profiles[index] = profile
-        now = self.sitl.clock.now_s
-        for _, start, end in [p for p in medium.partitions if p[0] == index]:
-            if end > now:
-                for link in (up, down, group):
-                    link.partition(start, end)
-        if index in self._down:
-            for link in (up, down, group):
-                link.set_down(True)
-        return {"vehicle": index + 1, "old_profile": old.name, "profile": profile.name}
+        old = medium.restart_links(index, profile, rng, self.sitl.clock.now_s)
+        old_name = old.name if old is not None else "bypass"
+        return {"vehicle": index + 1, "old_profile": old_name, "profile": profile.name}
 
     def _link_down(self, req: dict, down: bool) -> dict:
         index = self._vehicle_index(req)
-        medium = self.sitl.medium
-        for links in (medium.uplinks, medium.downlinks, medium.grouplinks):
-            links[index].set_down(down)
-        (self._down.add if down else self._down.discard)(index)
+        self.sitl.medium.set_down(index, down)
         return {"vehicle": index + 1, "down": down}
 
     def _camera(self, req: dict) -> dict:

@@ -46,13 +46,13 @@ from firmware_model.fc.endpoint import (
 from firmware_model.fc.flight import GUIDANCE_PERIOD_S
 from firmware_model.fc.telemetry import DEFAULT_RATES_HZ
 from firmware_model.mavlink import dialect
-from firmware_model.schedule import TOLERANCE_S, Anchor, Periodic, ticks_per_period
+from firmware_model.schedule import ticks_per_period
 from sitl.links.medium import BridgeReporter, Delivery, DeliveryKind, WifiMedium
 from sitl.mocap.stream import ViconStreamer
 from sitl.runtime.clock import SimClock
 from sitl.runtime.control import SitlControl
 from sitl.runtime.fleet import METRICS_PERIOD_S, Fleet, build_fleet, warm_up_compiled_code
-from sitl.runtime.truth_metrics import TruthMetrics
+from sitl.runtime.report import MetricWindows, sitl_report
 from sitl.runtime.udp import UdpLink
 from sitl.runtime.vicon_feed import fleet_poses, vicon_config
 from sitl.scenario import LinksSpec, Scenario
@@ -214,17 +214,13 @@ class Sitl:
                 for i in range(config.vehicles)
             ]
         )
-        # Metric windows: the fleet's own (formation start + metrics_after_s) and, with
-        # metrics_from_s, a copy accumulating from that time; for each, the broadcast
-        # deliveries of every follower when its window opened (sysid -> count).
-        fleet = self.fleet
-        self._windows: list[tuple[TruthMetrics, dict[int, int]]] = [(fleet.metrics, {})]
-        self._from_window: TruthMetrics | None = None
-        self._from_sampling = Periodic(period_s=METRICS_PERIOD_S, anchor=Anchor.FIRING)
-        if config.metrics_from_s is not None:
-            self._from_window = TruthMetrics(fleet.units, fleet.physics, fleet.truth_path, 0.0)
-            self._windows.append((self._from_window, {}))
-        self._followers = sum(1 for u in self.fleet.units if not u.flight.guidance.is_leader)
+        self.windows = MetricWindows(
+            self.fleet,
+            self.medium,
+            self._listeners,
+            first_sysid=config.first_sysid,
+            from_s=config.metrics_from_s,
+        )
         self.selector = selectors.DefaultSelector()
         self.links: list[tuple[UdpLink, UdpLink]] = []
         self.vicon: ViconStreamer | None = None
@@ -323,7 +319,8 @@ class Sitl:
         self.fleet.advance(now, TICK_S)
         if self.vicon is not None:
             self.vicon.tick(now, fleet_poses(self.fleet.units))
-        self._advance_windows(now)
+        if self.config.truth_metrics:
+            self.windows.advance(now)
         if self._autostart_pending and now >= self.config.start_at_s:
             self._autostart_pending = False
             self._autostart(now)
@@ -340,25 +337,6 @@ class Sitl:
                 stats = self.medium.stats(reporter.index)
                 self._emit(reporter.index, reporter.packets(now, *stats))
                 self._resolve(now)
-
-    def _advance_windows(self, now_s: float) -> None:
-        """The metrics-from window's samples, and the delivery counts when windows open."""
-        if not self.config.truth_metrics:
-            return
-        window = self._from_window
-        if (
-            window is not None
-            and now_s + TOLERANCE_S >= self.config.metrics_from_s
-            and self._from_sampling.due(now_s)
-        ):
-            window.sample_truth(now_s)  # the same sampler, with its own window
-        for metrics, marks in self._windows:
-            if len(marks) < self._followers:
-                for sysid in metrics.followers:
-                    if sysid not in marks:
-                        marks[sysid] = self.medium.broadcast_deliveries(
-                            sysid - self.config.first_sysid
-                        )
 
     def _autostart(self, now_s: float) -> None:
         """Arm and start every FC, exactly as ARM_DISARM and MISSION_START would."""
@@ -419,82 +397,7 @@ class Sitl:
 
     def report(self) -> dict:
         """Truth metrics of the formation plus the loop's timing and link counters."""
-        stats = self.clock.deadlines
-        report = {
-            "scenario": self.config.scenario.name,
-            "speed": self.config.speed,
-            "sim_time_s": self.clock.now_s,
-            "truth_metrics": self.config.truth_metrics,
-            "deadlines": {
-                "ticks": stats.ticks,
-                "missed": stats.missed,
-                "max_late_s": stats.max_late_s,
-                "slipped_s": stats.slipped_s,
-                "max_early_s": stats.max_early_s,
-                "achieved_speed": self.clock.achieved_speed,
-            },
-            "followers": self._follower_rows(0),
-            "estimators": self.fleet.metrics.estimate_rows(),
-            "endpoints": [
-                {
-                    "sysid": unit.endpoint.sysid,
-                    "malformed": unit.endpoint.stats.errors,
-                    "messages_in": unit.endpoint.stats.messages,
-                    "messages_out": unit.endpoint.stats.messages_out,
-                    "ellipse_packets": unit.endpoint.stats.ellipses,
-                    "ellipse_rate_hz": unit.endpoint.stats.ellipse_rate_hz,
-                    "dropped": dict(unit.endpoint.stats.dropped),
-                }
-                for unit in self.fleet.units
-            ],
-            "links": dict(
-                _with_fleet_sysids(self.medium.report(self.clock.now_s), self.config.first_vehicle),
-                api_bypass=self.config.api_bypass,
-                seed_offset=self.config.scenario.links.seed_offset,
-            ),
-            "vicon": self.vicon.report() if self.vicon is not None else None,
-            "api_ports": [
-                {
-                    "sysid": self.config.first_sysid + index,
-                    "peers": len(api.peers),
-                    "not_mavlink": api.counters.not_mavlink,
-                    "peers_replaced": api.counters.peers_replaced,
-                    "peers_expired": api.counters.peers_expired,
-                }
-                for index, (api, _) in enumerate(self.links)
-            ],
-            "control": None
-            if self.control is None
-            else {"requests": self.control.requests, "errors": self.control.errors},
-        }
-        if self._from_window is not None:
-            report["followers_from"] = {
-                "from_s": self.config.metrics_from_s,
-                "followers": self._follower_rows(1),
-            }
-        return report
-
-    def _follower_rows(self, window: int) -> list[dict]:
-        """Truth metrics of one window, with each follower's broadcast delivery next to its
-        trigger rate: ``delivered_rate_hz`` is the mean rate at which one of its listeners
-        receives its broadcasts, ``delivered_to_listeners_hz`` the sum over its listeners."""
-        metrics, marks = self._windows[window]
-        rows = metrics.follower_rows()
-        for row in rows:
-            index = row["id"] - self.config.first_sysid
-            listeners = len(self._listeners[index])
-            seconds = row["samples"] * METRICS_PERIOD_S
-            delivered = self.medium.broadcast_deliveries(index) - marks.get(row["id"], 0)
-            ok = seconds > 0 and row["id"] in marks
-            row["listeners"] = listeners
-            row["broadcasts_delivered"] = delivered if ok else None
-            row["delivered_to_listeners_hz"] = delivered / seconds if ok else None
-            row["delivered_rate_hz"] = delivered / seconds / listeners if ok and listeners else None
-            trig = row.get("trigger_rate_hz")
-            row["delivery_ratio"] = (
-                row["delivered_rate_hz"] / trig if ok and listeners and trig else None
-            )
-        return rows
+        return sitl_report(self)
 
 
 def freeze_setup_objects() -> None:
@@ -542,17 +445,6 @@ def build_medium(
         if first_sysid <= sysid < first_sysid + vehicles:
             medium.partition(sysid - first_sysid, start, end)
     return medium
-
-
-def _with_fleet_sysids(links: dict, first_vehicle: int) -> dict:
-    """A medium's report (local vehicle numbers) in the whole fleet's sysids."""
-    if first_vehicle == 0:
-        return links
-    for row in links["vehicles"]:
-        row["sysid"] += first_vehicle
-        row["listeners"] = [j + first_vehicle for j in row["listeners"]]
-    links["partitions"] = [[i + first_vehicle, s, e] for i, s, e in links["partitions"]]
-    return links
 
 
 class Stoppable(Protocol):

@@ -32,6 +32,7 @@ from sitl.world.dynamics import (
     V_U,
     V_X,
     V_Y,
+    W_SCALE,
     ground_velocity,
     step_vehicle_to,
 )
@@ -214,6 +215,15 @@ class FleetPhysics:
         estimator.adopt_arrays(self.est_f[i], self.est_ring[i], self.est_meta[i])
         self.estimators[i] = estimator
         self.generators[i] = rng
+
+    @property
+    def wind_scale(self) -> float:
+        """The paper wind's scale (the gusts are not scaled)."""
+        return float(self.wind[W_SCALE])
+
+    @wind_scale.setter
+    def wind_scale(self, scale: float) -> None:
+        self.wind[W_SCALE] = float(scale)
 
     def step(self, t_s: float, dt_s: float) -> None:
         if self._row >= self._block.shape[1]:
