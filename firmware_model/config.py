@@ -121,8 +121,12 @@ def field_range(cls: type, name: str) -> Range | None:
     raise KeyError(name)
 
 
-_PLAIN = {"bool": (bool, "true or false"), bool: (bool, "true or false")}
-_PLAIN |= {"str": (str, "a string"), str: (str, "a string")}
+_PLAIN: dict[object, tuple[type, str]] = {
+    "bool": (bool, "true or false"),
+    bool: (bool, "true or false"),
+    "str": (str, "a string"),
+    str: (str, "a string"),
+}
 """Field annotations whose values ``check_fields`` checks by type."""
 
 
@@ -132,7 +136,7 @@ def check_fields(obj: object) -> None:
     for f in dataclasses.fields(obj):  # type: ignore[arg-type]
         rule = f.metadata.get("range")
         choices = f.metadata.get("choices")
-        kind = _PLAIN.get(f.type)  # type: ignore[call-overload]
+        kind = _PLAIN.get(f.type)
         if kind is not None and not isinstance(getattr(obj, f.name), kind[0]):
             raise ConfigError(f.name, f"expected {kind[1]}, got {short(getattr(obj, f.name))}")
         if rule is None and choices is None:
@@ -147,7 +151,7 @@ def check_fields(obj: object) -> None:
             raise ConfigError(f.name, f"expected a number, got {short(value)}")
         if isinstance(value, int) and not -INT64 <= value < INT64:
             raise ConfigError(f.name, f"{magnitude(value)} is out of range")
-        problem = rule.problem(float(value))
+        problem = rule.problem(float(value)) if rule is not None else None
         if problem is not None:
             raise ConfigError(f.name, problem)
 

@@ -32,7 +32,7 @@ from firmware_model.geometry import (
     PATH_PHI,
     make_path,
 )
-from firmware_model.mavlink import dialect
+from firmware_model.mavlink import Message, dialect
 from firmware_model.mavlink.envelope import MAX_COORDINATE_M, MESSAGE_ENVELOPES
 from firmware_model.ranges import Range
 
@@ -149,7 +149,7 @@ class Ellipse:
         )
 
     @classmethod
-    def from_message(cls, msg: dialect.MAVLink_message) -> Ellipse:
+    def from_message(cls, msg: Message) -> Ellipse:
         """The ellipse of a FORMATION_ELLIPSE."""
         return cls(
             msg.center_x, msg.center_y, msg.semi_major, msg.semi_minor, msg.rotation, msg.center_z

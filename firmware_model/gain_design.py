@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.linalg import expm
@@ -125,7 +126,7 @@ def _pick_solver(solver: str | None) -> str:
     raise RuntimeError(f"no SDP solver among {PREFERRED_SOLVERS} is installed")
 
 
-def _hinf_lmi(A: np.ndarray, B2: np.ndarray, P, Y, gamma):
+def _hinf_lmi(A: np.ndarray, B2: np.ndarray, P: Any, Y: Any, gamma: Any) -> Any:
     """The symmetric 6x6 block matrix of Table 1 (affine in P, Y and gamma)."""
     cp = _cvxpy()
 
@@ -232,7 +233,7 @@ def minimise_gamma(
 # --------------------------------------------------------------------------- independent checks
 
 
-def _sigma_max(A, B, C, D, w: float) -> float:
+def _sigma_max(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, w: float) -> float:
     n = A.shape[0]
     g = C @ np.linalg.solve(1j * w * np.eye(n) - A, B) + D
     return float(np.linalg.svd(g, compute_uv=False)[0])

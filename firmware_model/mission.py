@@ -29,9 +29,10 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
+from typing import Any
 
 from firmware_model.geometry import MAX_CENTRE_M, MAX_SEMI_AXIS_M, MIN_SEMI_AXIS_M
-from firmware_model.mavlink import MISSION_LOCAL_SCALE, dialect
+from firmware_model.mavlink import MISSION_LOCAL_SCALE, Message, dialect
 from firmware_model.params import CONTROL_PARAM_BY_NAME
 
 CMD_TAKEOFF = dialect.MAV_CMD_NAV_TAKEOFF
@@ -68,7 +69,7 @@ class MissionItem:
     mission_type: int = dialect.MAV_MISSION_TYPE_MISSION
 
     @classmethod
-    def from_message(cls, msg: dialect.MAVLink_message) -> MissionItem:
+    def from_message(cls, msg: Message) -> MissionItem:
         """From MISSION_ITEM_INT, or legacy MISSION_ITEM (float local x/y in metres)."""
         x, y = msg.x, msg.y
         if msg.get_type() == "MISSION_ITEM":
@@ -121,7 +122,7 @@ class MissionItem:
     @classmethod
     def from_dict(cls, data: Mapping[str, object]) -> MissionItem:
         """Inverse of :meth:`to_dict`; raises KeyError/TypeError/ValueError on bad input."""
-        fields = {}
+        fields: dict[str, Any] = {}
         for name in cls.__dataclass_fields__:
             if name not in data:
                 if name in ("autocontinue", "mission_type"):
@@ -133,7 +134,7 @@ class MissionItem:
                     raise TypeError(f"mission item field {name!r} must be an integer")
                 fields[name] = value
             else:
-                fields[name] = math.nan if value is None else float(value)  # type: ignore[arg-type]
+                fields[name] = math.nan if value is None else float(value)  # type: ignore[arg-type]  # (TypeError)
         return cls(**fields)
 
     def with_seq(self, seq: int) -> MissionItem:

@@ -29,9 +29,15 @@ import time
 from contextlib import ExitStack
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from formation_cli.arg_types import DURATION_S, PORT, PORT_OR_OFF, SEED, SPEED
 from formation_cli.ports import resolve
+
+if TYPE_CHECKING:  # (imported where used: the CLI starts without them)
+    from gcs.operator import FormationMission
+    from gcs.web.scene import SceneConfig
+    from sitl.scenario import Scenario
 
 log = logging.getLogger("formation.demo")
 
@@ -322,7 +328,7 @@ class SitlProcess:
 # --------------------------------------------------------------------------- pieces
 
 
-def formation_mission(scenario):
+def formation_mission(scenario: Scenario) -> FormationMission:
     """The scenario's formation mission (gcs.operator.FormationMission) for every vehicle."""
     from gcs.operator import FormationMission
 
@@ -339,24 +345,21 @@ def formation_mission(scenario):
     )
 
 
-def scene_config(scenario, lab_scale: bool):
+def scene_config(scenario: Scenario, lab_scale: bool) -> SceneConfig:
     """The view's scene for a scenario: the hall and cameras, lanes, slots, topology."""
     from gcs.web.scene import CameraSpec, SceneConfig, topology_listeners
     from sitl.runtime.vicon_feed import vicon_config
 
     slots = {k + 2: (f.lane_m, f.slot_m) for k, f in enumerate(scenario.followers)}
     listeners = topology_listeners(scenario.topology.build(len(scenario.followers)))
-    p = scenario.path
-    framing = {  # the initial camera frames the path
+    p = scenario.path.ellipse
+    framing: dict[str, Any] = {  # the initial camera frames the path
         "focus_m": (p.center_x_m, p.center_y_m, 1.2 if lab_scale else 0.0),
         "view_extent_m": 2.2 * max(p.semi_major_m, p.semi_minor_m) + 1.0,
     }
     if lab_scale:
         v = scenario.vicon
-        cams = tuple(
-            CameraSpec(c.name, tuple(c.position_m), tuple(c.look_at_m))
-            for c in vicon_config(v).cameras
-        )
+        cams = tuple(CameraSpec(c.name, c.position_m, c.look_at_m) for c in vicon_config(v).cameras)
         return SceneConfig(v.hall_x_m, v.hall_y_m, v.camera_height_m, cams, slots, listeners,
                            scenario.path.direction, **framing)  # fmt: skip
     e = scenario.path.ellipse
@@ -477,7 +480,7 @@ def _report(action: str, results: dict) -> bool:
 # --------------------------------------------------------------------------- run
 
 
-def wall_clock_rates(speed: float) -> dict[str, float]:
+def wall_clock_rates(speed: float) -> dict[str, Any]:
     """GcsConfig rates for a ground station without mocap (paper scale): its clock is then
     the wall clock, so the 20 Hz ellipse and the 1 Hz heartbeat are multiplied by the
     SITL's speed factor to stay 20 Hz and 1 Hz of simulated time (capped at 120 Hz and

@@ -227,6 +227,7 @@ def run(args: argparse.Namespace) -> int:
         control_port=args.control_port,
         vicon_source_port=args.vicon_source_port,
     )
+    sitl: Sitl | SitlWorkers
     if args.workers == 1:
         sitl = Sitl(config)
         freeze_setup_objects()  # (the set-up's objects: never walked by the GC again)

@@ -27,7 +27,7 @@ from typing import Any
 
 from firmware_model.config import ConfigError, convert, converted, from_table, internal, table
 from firmware_model.ellipse import Ellipse
-from firmware_model.mavlink import dialect
+from firmware_model.mavlink import Message, dialect
 from firmware_model.schedule import Periodic
 from gcs.ellipse_fit import SlidingEllipseFitter, SlidingFitterConfig
 from gcs.mavlink_link import Address, MavlinkLink
@@ -40,7 +40,7 @@ from gcs.vicon_socket import DEFAULT_BODIES, ViconArrival, ViconInput
 
 log = logging.getLogger(__name__)
 
-Msg = dialect.MAVLink_message
+Msg = Message
 FORMATION_MODE = dialect.FORMATION_MODE_FORMATION
 MAX_SELECT_S = 0.05
 """Longest the loop sleeps before it looks at the stop event again."""
@@ -106,9 +106,9 @@ def _check_port(name: str, value: object) -> None:
 
 
 def _check_rate(name: str, value: object, high: float, allow_zero: bool = False) -> None:
-    ok = isinstance(value, (int, float)) and math.isfinite(value)
-    if ok and (0 < value <= high or (allow_zero and value == 0)):
-        return
+    if isinstance(value, (int, float)) and math.isfinite(value):  # noqa: SIM102 (narrowing)
+        if 0 < value <= high or (allow_zero and value == 0):
+            return
     zero = "0 (off) or " if allow_zero else ""
     raise ValueError(f"{name} must be {zero}in (0, {high:g}] Hz, got {value!r}")
 

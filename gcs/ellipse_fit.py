@@ -458,7 +458,9 @@ def fit_ellipse(
     # Coverage around the direct fit, capped by the fit-independent turning of the track: a
     # short arc also fits a small wrong ellipse, around which it would look long.
     turning_cap = path_turning_rad(x, y) + cfg.turning_margin_rad
-    coverage = min(arc_coverage_rad(est, x[keep], y[keep]), turning_cap) if est_valid else 0.0
+    coverage = 0.0
+    if est is not None and est_valid:
+        coverage = min(arc_coverage_rad(est, x[keep], y[keep]), turning_cap)
     result: Ellipse | None = est if est_valid else None
     if not cfg.short_arc_rule or (est_valid and coverage >= cfg.full_fit_coverage_rad):
         free_fit = True
@@ -473,7 +475,7 @@ def fit_ellipse(
         return _failure(reason, n, fallback, coverage, t_s)
     try:
         if free_fit:
-            if not est_valid:
+            if est is None or not est_valid:
                 return _failure("not_ellipse", n, fallback, coverage, t_s)
             if cfg.refine:
                 result = refine_geometric(
@@ -489,7 +491,7 @@ def fit_ellipse(
             assert shape_prior is not None
             # Fixed shape: try the prior's centre and the direct fit's centre, keep the best.
             starts = [shape_prior]
-            if est_valid:
+            if est is not None and est_valid:
                 starts.append(
                     replace(shape_prior, center_x_m=est.center_x_m, center_y_m=est.center_y_m)
                 )

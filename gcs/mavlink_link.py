@@ -15,10 +15,10 @@ import socket
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from firmware_model.mavlink import dialect, encode, make_mav
+from firmware_model.mavlink import Message, dialect, encode, make_mav
 
 Address = tuple[str, int]
-Msg = dialect.MAVLink_message
+Msg = Message
 
 MAX_DATAGRAM = 65_507
 RCVBUF_BYTES = 4 * 1024 * 1024

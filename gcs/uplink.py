@@ -31,12 +31,12 @@ from collections import Counter, deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
-from firmware_model.mavlink import dialect
+from firmware_model.mavlink import Message, dialect
 from gcs.ellipse_fit import EllipseSource, FitMethod, FitResult, SlidingEllipseFitter
 from gcs.metrics import RateMeter, SampleWindow
 from gcs.tracking import PoseTracker
 
-Msg = dialect.MAVLink_message
+Msg = Message
 Address = tuple[str, int]
 SendTo = Callable[[int, Msg], bool]
 """Send a message to the vehicle with this system id; False if it cannot be reached."""

@@ -36,13 +36,20 @@ from collections import Counter
 from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 
-from firmware_model.mavlink import DatagramFaults, dialect, make_mav, ned_to_world, parse_datagram
+from firmware_model.mavlink import (
+    DatagramFaults,
+    Message,
+    dialect,
+    make_mav,
+    ned_to_world,
+    parse_datagram,
+)
 from firmware_model.warn_once import WarnOnce
 
 log = logging.getLogger(__name__)
 
 Address = tuple[str, int]
-Msg = dialect.MAVLink_message
+Msg = Message
 Reply = tuple[Msg, Address]
 Handler = Callable[[Msg, Address, float], list[Reply]]
 

@@ -131,7 +131,7 @@ def decode_object_stream(data: bytes | bytearray | memoryview) -> ViconPacket:
                 "non_finite", f"frame {frame_number}: body {name!r} has non-finite pose {values}"
             )
         seen.add(name)
-        objects.append(ViconObject(name, tuple(values[:3]), tuple(values[3:])))  # type: ignore[arg-type]
+        objects.append(ViconObject(name, tuple(values[:3]), tuple(values[3:])))
     trailing = buf[offset:]
     if trailing.strip(b"\x00"):
         raise ViconDecodeError(
@@ -307,6 +307,7 @@ class ViconReceiver:
         """Count a datagram out of sequence into the candidate numbering; True if that
         numbering takes over with it (it is then the newest frame)."""
         cfg = self.config
+        assert self.last_frame_number is not None  # only called once a frame was taken
         ahead = (frame_number - self.last_frame_number) % 2**32 < 2**31
         cand = self._candidate
         if cand is not None and (frame_number - cand[0]) % 2**32 <= cfg.max_frame_jump:

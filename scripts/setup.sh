@@ -9,7 +9,7 @@ if [ ! -x "$root/.venv/bin/python" ]; then
 fi
 # shellcheck disable=SC1091
 . "$root/.venv/bin/activate"
-if ! python -c "import formation_cli, numba, cvxpy, pymavlink, viser, pytest" 2>/dev/null \
+if ! python -c "import formation_cli, numba, cvxpy, pymavlink, viser, pytest, mypy" 2>/dev/null \
     || [ "$root/pyproject.toml" -nt "$root/.venv/.installed" ]; then
     python -m pip install --quiet --upgrade pip
     python -m pip install --quiet -e "$root[test]"

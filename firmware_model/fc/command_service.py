@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from firmware_model import modes
-from firmware_model.mavlink import dialect
+from firmware_model.mavlink import Message, dialect
 from firmware_model.mavlink.envelope import check_command
 from firmware_model.mission import MissionItem, slot_failsafe_action, takeoff_altitude
 from firmware_model.modes import FormationMode
@@ -36,7 +36,7 @@ from firmware_model.warn_once import WarnOnce
 
 log = logging.getLogger(__name__)
 
-Msg = dialect.MAVLink_message
+Msg = Message
 R = dialect  # MAV_RESULT_* constants
 
 
@@ -45,7 +45,8 @@ class CommandRequest:
     """A command, normalised from COMMAND_LONG or COMMAND_INT (x, y as raw numbers)."""
 
     command: int
-    params: tuple[float, float, float, float, float, float, float]
+    params: tuple[float, ...]
+    """The seven parameters."""
     source: tuple[int, int]
     confirmation: int = 0
     frame: int | None = None
@@ -55,8 +56,8 @@ class CommandRequest:
     def from_message(cls, msg: Msg) -> CommandRequest:
         source = (msg.get_srcSystem(), msg.get_srcComponent())
         if msg.get_type() == "COMMAND_INT":
-            params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z)
-            return cls(int(msg.command), tuple(float(p) for p in params), source, 0, msg.frame)
+            fields = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z)
+            return cls(int(msg.command), tuple(float(p) for p in fields), source, 0, msg.frame)
         params = tuple(float(getattr(msg, f"param{i}")) for i in range(1, 8))
         return cls(int(msg.command), params, source, int(msg.confirmation))
 

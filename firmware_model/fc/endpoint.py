@@ -45,7 +45,7 @@ from firmware_model.fc.telemetry import (
     VehicleState,
 )
 from firmware_model.fc.timesync import TimeSync
-from firmware_model.mavlink import dialect
+from firmware_model.mavlink import Message, dialect
 from firmware_model.mission import MissionItem
 
 __all__ = [
@@ -64,7 +64,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-Msg = dialect.MAVLink_message
+Msg = Message
 
 TIMESYNC_PERIOD_S = 1.0
 """The FC's TIMESYNC requests: one a second."""
@@ -329,7 +329,7 @@ class FlightControllerEndpoint:
                 definitions[name].validate(value)
             except (KeyError, ValueError) as exc:
                 return str(exc), []
-        echoes = []
+        echoes: list[Msg] = []
         for name, value in values.items():
             reason = self.params.set_value(name, value)
             if reason:

@@ -42,7 +42,7 @@ from firmware_model.fc.telemetry import (
     VehicleState,
 )
 from firmware_model.formation import Broadcast, FormationGuidance, GuidanceOutput
-from firmware_model.mavlink import dialect, mission_local_to_world
+from firmware_model.mavlink import Message, dialect, mission_local_to_world
 from firmware_model.mission import MissionItem
 from firmware_model.modes import Behaviour
 from firmware_model.params import CONTROL_PARAM_BY_NAME
@@ -53,7 +53,7 @@ GUIDANCE_PERIOD_S = 0.01
 ELLIPSE_RESTART_S = 1.0
 AIRBORNE_ABOVE_M = 0.02
 """Above this height the airframe is airborne (not landed)."""
-Msg = dialect.MAVLink_message
+Msg = Message
 
 
 class FormationFlight:

@@ -17,10 +17,10 @@ from firmware_model.fc.telemetry import (
     SensorHealth,
     VehicleState,
 )
-from firmware_model.mavlink import dialect
+from firmware_model.mavlink import Message
 from firmware_model.mission import MissionItem
 
-Msg = dialect.MAVLink_message
+Msg = Message
 
 
 @dataclass(frozen=True)

@@ -19,13 +19,13 @@ from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
-from firmware_model.mavlink import dialect, encode, make_mav, parse_datagram
+from firmware_model.mavlink import Message, encode, make_mav, parse_datagram
 from firmware_model.mavlink.envelope import check_message
 from firmware_model.warn_once import WarnOnce
 
 log = logging.getLogger(__name__)
 
-Msg = dialect.MAVLink_message
+Msg = Message
 Handler = Callable[[Msg, float], list[Msg]]
 
 _NO_TARGET_CHECK = frozenset({"HEARTBEAT"})

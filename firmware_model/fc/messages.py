@@ -12,13 +12,13 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from firmware_model.fc import telemetry as tm
-from firmware_model.mavlink import dialect
+from firmware_model.mavlink import Message, dialect
 from firmware_model.modes import FormationMode
 
 if TYPE_CHECKING:
     from firmware_model.fc.endpoint import FlightControllerEndpoint
 
-Msg = dialect.MAVLink_message
+Msg = Message
 
 
 class FcMessages:

@@ -31,7 +31,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from firmware_model.fc.flash import MissionFlash
-from firmware_model.mavlink import dialect
+from firmware_model.mavlink import Message, dialect
 from firmware_model.mission import MissionItem, validate_item, validate_mission
 
 log = logging.getLogger(__name__)
@@ -40,7 +40,7 @@ TYPE_MISSION = dialect.MAV_MISSION_TYPE_MISSION
 TYPE_ALL = dialect.MAV_MISSION_TYPE_ALL
 UINT16_MAX = 0xFFFF
 
-Msg = dialect.MAVLink_message
+Msg = Message
 
 
 @dataclass

@@ -22,13 +22,13 @@ from firmware_model import modes
 from firmware_model.fc.command_service import statustext
 from firmware_model.fc.interface import VehicleInterface, VehicleReply
 from firmware_model.fc.mission_service import MissionService
-from firmware_model.mavlink import dialect
+from firmware_model.mavlink import Message, dialect
 from firmware_model.modes import Behaviour, FailsafeAction, FormationMode
 from firmware_model.schedule import Anchor, Periodic
 
 log = logging.getLogger(__name__)
 
-Msg = dialect.MAVLink_message
+Msg = Message
 
 MODE_CHECK_PERIOD_S = 0.02
 """The mode machine's own checks (altitude reached, landed, timeouts) run at 50 Hz."""

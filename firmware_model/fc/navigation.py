@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 from firmware_model.estimator import EstimatorHealth, OnboardEstimator, VisionOutcome
 from firmware_model.fc.hardware import VisionSensor
-from firmware_model.mavlink import dialect, ned_to_world, yaw_ned_to_heading_world
+from firmware_model.mavlink import Message, ned_to_world, yaw_ned_to_heading_world
 
 
 class NavEstimate(NamedTuple):
@@ -58,7 +58,7 @@ class Navigation:
         for fix in self.vision.poll(t_s):
             update(fix.t_meas_s, fix.x_m, fix.y_m, fix.z_m, fix.yaw_rad)
 
-    def on_vision_message(self, msg: dialect.MAVLink_message, now_s: float) -> str:
+    def on_vision_message(self, msg: Message, now_s: float) -> str:
         """A mocap fix from the ground station (timestamps on the shared sim/mocap clock),
         its fields inside their envelope; "" once the estimator has it (accepted, gated or
         stale: its own counters), else why it could not take it."""

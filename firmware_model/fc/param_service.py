@@ -28,7 +28,7 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 from firmware_model.fc.flash import ParamFlash
-from firmware_model.mavlink import dialect
+from firmware_model.mavlink import Message, dialect
 from firmware_model.params import CONTROL_PARAM_BY_NAME, ParamDef, validate_values
 
 log = logging.getLogger(__name__)
@@ -143,7 +143,7 @@ class ParamService:
 
     # ---- protocol
 
-    def handle(self, msg: dialect.MAVLink_message, now_s: float) -> list[dialect.MAVLink_message]:
+    def handle(self, msg: Message, now_s: float) -> list[Message]:
         """Handle PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET addressed to this FC."""
         kind = msg.get_type()
         if kind == "PARAM_REQUEST_LIST":
@@ -157,7 +157,7 @@ class ParamService:
             return self._handle_set(msg)
         return []
 
-    def tick(self, now_s: float) -> list[dialect.MAVLink_message]:
+    def tick(self, now_s: float) -> list[Message]:
         """Continue a list stream."""
         if not self._queue:
             return []
@@ -167,16 +167,14 @@ class ParamService:
         self._last_s = now_s
         return self._drain()
 
-    def _drain(self) -> list[dialect.MAVLink_message]:
+    def _drain(self) -> list[Message]:
         out = []
         while self._queue and self._tokens >= 1.0:
             out.append(self.value_message(self._queue.pop(0)))
             self._tokens -= 1.0
         return out
 
-    def _error(
-        self, msg: dialect.MAVLink_message, name: str, index: int
-    ) -> list[dialect.MAVLink_message]:
+    def _error(self, msg: Message, name: str, index: int) -> list[Message]:
         if not self._send_error:
             return []
         return [
@@ -189,7 +187,7 @@ class ParamService:
             )
         ]
 
-    def _handle_read(self, msg: dialect.MAVLink_message) -> list[dialect.MAVLink_message]:
+    def _handle_read(self, msg: Message) -> list[Message]:
         index = int(msg.param_index)
         name = _param_name(msg.param_id)
         if index >= 0:
@@ -203,7 +201,7 @@ class ParamService:
             return self._error(msg, name, -1)
         return [self.value_message(found)]
 
-    def _handle_set(self, msg: dialect.MAVLink_message) -> list[dialect.MAVLink_message]:
+    def _handle_set(self, msg: Message) -> list[Message]:
         name = _param_name(msg.param_id)
         index = self._index.get(name)
         if index is None:

@@ -25,10 +25,10 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from firmware_model import modes
-from firmware_model.mavlink import dialect, heading_world_to_yaw_ned, world_to_ned
+from firmware_model.mavlink import Message, dialect, heading_world_to_yaw_ned, world_to_ned
 from firmware_model.schedule import TOLERANCE_S, Periodic
 
-Msg = dialect.MAVLink_message
+Msg = Message
 
 # ---------------------------------------------------------------- message ids
 
@@ -297,19 +297,26 @@ def home_position(
 
 
 def formation_status(data: FormationStatusData, time_boot_ms: int) -> Msg:
+    path, heading, arc, usde_heading, usde_speed, speed, turn_rate = _f32s(
+        (  # (NaN and inf pack as they are)
+            data.path_error,
+            data.heading_error,
+            data.arc_error,
+            data.usde_heading,
+            data.usde_speed,
+            data.speed_cmd,
+            data.turn_rate_cmd,
+        )
+    )
     return _S.MAVLink_formation_status_message(
         time_boot_ms,
-        *_f32s(
-            (  # (NaN and inf pack as they are)
-                data.path_error,
-                data.heading_error,
-                data.arc_error,
-                data.usde_heading,
-                data.usde_speed,
-                data.speed_cmd,
-                data.turn_rate_cmd,
-            )
-        ),
+        path,
+        heading,
+        arc,
+        usde_heading,
+        usde_speed,
+        speed,
+        turn_rate,
         min(data.trigger_count, UINT32_MAX),  # (counters: the rest are enums and uint32s)
         min(data.broadcasts_received, UINT32_MAX),
         _f32(data.neighbour_est_error),

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from firmware_model.mavlink import dialect
+from firmware_model.mavlink import Message, dialect
 from firmware_model.schedule import Periodic
 
-Msg = dialect.MAVLink_message
+Msg = Message
 
 
 class TimeSync:

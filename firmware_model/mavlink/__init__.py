@@ -17,13 +17,20 @@ import operator
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, TypeAlias
 
 import numpy as np
 
 from . import formation_dialect as dialect
 
+Message: TypeAlias = Any
+"""A MAVLink message in annotations: pymavlink's message classes get their fields as
+attributes at run time (``msg.seq``, ``msg.x``), which a type checker cannot see, so a
+message is typed as Any (``dialect.MAVLink_message`` at run time)."""
+
 __all__ = [
     "MISSION_LOCAL_SCALE",
+    "Message",
     "DatagramFaults",
     "parse_datagram",
     "reset_parser",
@@ -152,9 +159,7 @@ def reset_parser(mav: dialect.MAVLink) -> None:
     mav.have_prefix_error = False
 
 
-def parse_datagram(
-    mav: dialect.MAVLink, data: bytes
-) -> tuple[list[dialect.MAVLink_message], DatagramFaults]:
+def parse_datagram(mav: dialect.MAVLink, data: bytes) -> tuple[list[Message], DatagramFaults]:
     """Decode one datagram with a peer's parser; bad and unknown packets are counted, not kept.
 
     Never raises: a datagram pymavlink refuses counts as malformed and resets the parser.
@@ -211,7 +216,7 @@ def whole_v2_frames(data: bytes) -> list[bytes] | None:
     return frames
 
 
-def _plain_layout(msgtype: type) -> bool:
+def _plain_layout(msgtype: Any) -> bool:
     """No arrays and no char fields: the payload unpacks straight into the fields."""
     return all(n == 1 for n in msgtype.lengths) and not set(msgtype.native_format) & set(b"cs")
 
@@ -244,7 +249,7 @@ _WIRE_VALUES = {
 
 def _decode_v2_frames(
     mav: dialect.MAVLink, frames: list[bytes]
-) -> tuple[list[dialect.MAVLink_message], DatagramFaults]:
+) -> tuple[list[Message], DatagramFaults]:
     """pymavlink's decode of whole unsigned MAVLink 2 packets, without its byte-wise parser."""
     faults = DatagramFaults()
     good = []
@@ -282,7 +287,7 @@ def _decode_v2_frames(
     return good, faults
 
 
-def encode(msg: dialect.MAVLink_message, mav: dialect.MAVLink) -> bytes:
+def encode(msg: Message, mav: dialect.MAVLink) -> bytes:
     """``msg.pack(mav)`` (MAVLink 2, as ``mav``'s sender and sequence), the same bytes faster.
 
     Messages without arrays or char fields are packed here; any other message, or a ``mav``

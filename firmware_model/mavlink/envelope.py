@@ -20,7 +20,7 @@ from collections.abc import Mapping
 from typing import NamedTuple
 
 from firmware_model.geometry import MAX_CENTRE_M, MAX_SEMI_AXIS_M, MIN_SEMI_AXIS_M
-from firmware_model.mavlink import dialect
+from firmware_model.mavlink import Message, dialect
 from firmware_model.params import CONTROL_PARAM_BY_NAME, PREDICTOR_STRAIGHT, PREDICTOR_TURN
 from firmware_model.ranges import Range
 
@@ -38,8 +38,8 @@ MAX_ALTITUDE_M = 500.0
 """Largest takeoff altitude (the mission model's and TKO_ALT's bound)."""
 
 
-def _span(limit: float, **kwargs: bool) -> Range:
-    return Range(-limit, limit, **kwargs)
+def _span(limit: float, *, nan_ok: bool = False) -> Range:
+    return Range(-limit, limit, nan_ok=nan_ok)
 
 
 def _choices(*values: float) -> Range:
@@ -142,7 +142,7 @@ def _compile(name: str, rules: Mapping[str, Range]) -> tuple[_Rule, ...]:
 _COMPILED = {name: _compile(name, rules) for name, rules in MESSAGE_ENVELOPES.items()}
 
 
-def check_message(msg: dialect.MAVLink_message) -> Violation | None:
+def check_message(msg: Message) -> Violation | None:
     """The first field of ``msg`` outside its envelope, or None."""
     rules = _COMPILED.get(msg.get_type())
     if rules is None:

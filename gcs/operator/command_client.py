@@ -16,7 +16,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from firmware_model.mavlink import dialect
+from firmware_model.mavlink import Message, dialect
 from firmware_model.mission import MAX_ALTITUDE_M
 from gcs.operator.connection import VEHICLE_COMPID, OperatorConnection
 from gcs.operator.results import CommandResult
@@ -134,7 +134,7 @@ class CommandClient:
         self.timing = timing or CommandTiming()
         self.compid = VEHICLE_COMPID
 
-    def _message(self, sysid: int, cmd: Command, confirmation: int) -> dialect.MAVLink_message:
+    def _message(self, sysid: int, cmd: Command, confirmation: int) -> Message:
         return dialect.MAVLink_command_long_message(
             sysid, self.compid, cmd.command, confirmation % 256, *cmd.params
         )
@@ -145,7 +145,7 @@ class CommandClient:
         loop = asyncio.get_running_loop()
         conn = self.conn
 
-        def for_this(msg: dialect.MAVLink_message) -> bool:
+        def for_this(msg: Message) -> bool:
             if msg.get_type() == "STATUSTEXT":
                 return True
             return msg.command == cmd.command and msg.target_system in (0, conn.sysid)

@@ -32,7 +32,7 @@ import time
 from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 
-from firmware_model.mavlink import dialect, make_mav
+from firmware_model.mavlink import Message, dialect, make_mav
 from firmware_model.warn_once import WarnOnce
 from gcs.operator.tlog import TlogWriter
 from gcs.vehicles import ParserTable, VehicleRegistry
@@ -40,7 +40,7 @@ from gcs.vehicles import ParserTable, VehicleRegistry
 log = logging.getLogger(__name__)
 
 Address = tuple[str, int]
-Msg = dialect.MAVLink_message
+Msg = Message
 
 GCS_SYSID = 255
 GCS_COMPID = dialect.MAV_COMP_ID_MISSIONPLANNER
@@ -193,7 +193,7 @@ class OperatorConnection:
             raise OSError(
                 exc.errno, f"operator: cannot bind UDP {bind[0]}:{bind[1]}: {exc.strerror}"
             ) from None
-        self._transport = transport  # type: ignore[assignment]
+        self._transport = transport
         self._heartbeat_task = loop.create_task(self._heartbeats())
         return self
 

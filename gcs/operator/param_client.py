@@ -22,7 +22,7 @@ import math
 import struct
 from dataclasses import dataclass, field
 
-from firmware_model.mavlink import dialect
+from firmware_model.mavlink import Message, dialect
 from gcs.operator.connection import VEHICLE_COMPID, OperatorConnection
 from gcs.operator.results import OperatorError, ParamSetResult, VehicleTimeoutError
 
@@ -123,7 +123,7 @@ class VehicleParams:
     index: dict[str, int] = field(default_factory=dict)
     count: int | None = None
 
-    def note(self, msg: dialect.MAVLink_message) -> str:
+    def note(self, msg: Message) -> str:
         name = param_name(msg.param_id)
         self.values[name] = float(msg.param_value)
         self.types[name] = int(msg.param_type)
@@ -160,7 +160,7 @@ class ParamClient:
         count: int | None = None
         loop = asyncio.get_running_loop()
 
-        def take(msg: dialect.MAVLink_message) -> None:
+        def take(msg: Message) -> None:
             nonlocal count
             name = known.note(msg)
             if count is None:

@@ -232,7 +232,7 @@ class ControlPanel:
 
         def work():
             value = operator.call(lambda op: op.get_param(first, name), ACTION_TIMEOUT_S)
-            self.param_value.value = float(value)
+            self.param_value.value = float(value)  # type: ignore[misc]  # (viser's typing)
             return f"{name} = {value:g} on {first}"
 
         self.controls.run_action(f"Read {name}", work)

@@ -91,14 +91,15 @@ def vehicle_row(v: VehicleView, leader_sysid: int, trigger_rate_hz: float | None
 def resume_note(snap: Snapshot) -> str:
     """What the operator must do for vehicles left in FAILSAFE / HOLD with their link up
     (the FC does not resume the formation by itself when the link comes back)."""
-    waiting = [v.sysid for v in snap.vehicles if v.mode in RESUMABLE_MODES and v.link_ok]
+    views = [v for v in snap.vehicles if v.mode in RESUMABLE_MODES and v.link_ok]
+    waiting = [v.sysid for v in views]
     if not waiting:
         return ""
     ids = ", ".join(str(k) for k in waiting)
     one = f"'start' for vehicle {waiting[0]}" if len(waiting) == 1 else "'start' per vehicle"
     return (
         f'<div class="fleet-note" data-waiting="{ids}">vehicle{"s" if len(waiting) > 1 else ""} '
-        f"{ids}: link up, still in {'/'.join(sorted({snap.vehicle(k).mode for k in waiting}))}"
+        f"{ids}: link up, still in {'/'.join(sorted({v.mode for v in views}))}"
         f"; the FC does not resume by itself: press Start (all) or {one} to resume</div>"
     )
 

@@ -94,7 +94,8 @@ class TlogReplay:
         if msg is None or msg is self._last_leader_msg:
             return
         self._last_leader_msg = msg
-        self._leader_xy.append(tuple(float(v) for v in ned_to_world(msg.x, msg.y, msg.z)))
+        x, y, z = ned_to_world(msg.x, msg.y, msg.z)
+        self._leader_xy.append((float(x), float(y), float(z)))
         n = len(self._leader_xy)
         if n >= MIN_FIT_POINTS and n >= self._next_fit:
             self._next_fit = n + 30

@@ -168,7 +168,7 @@ class FleetScene:
         self.scene = server.scene
         self.frames = 0
         self._sysids: tuple[int, ...] = ()
-        self._vehicles = None
+        self._vehicles: viser.BatchedMeshHandle | None = None
         self._labels: dict[int, viser.LabelHandle] = {}
         self._label_text: dict[int, str] = {}
         self._label_cursor = 0
@@ -193,7 +193,7 @@ class FleetScene:
         self._lanes = self.scene.add_line_segments(
             "/lanes", np.zeros((1, 2, 3)), LANE_RGB, thickness=0.01, visible=False
         )
-        self._slots = None
+        self._slots: viser.BatchedMeshHandle | None = None
         self._slot_ids: tuple[int, ...] = ()
 
     # ------------------------------------------------------------------ static

@@ -12,18 +12,22 @@ from __future__ import annotations
 
 import contextlib
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from gcs.web.controls import OperatorControls
 from gcs.web.scene import SceneConfig
 from gcs.web.state import GcsSnapshotPublisher, SnapshotSlot
 from gcs.web.view import ViewConfig, WebView
 
+if TYPE_CHECKING:
+    from gcs.app import GroundStation
+
 
 @dataclass
 class GcsViewSession:
     """What :meth:`start` set up."""
 
-    gcs: object
+    gcs: GroundStation
     slot: SnapshotSlot
     view: WebView
     operator: object | None = None
@@ -34,7 +38,7 @@ class GcsViewSession:
     @classmethod
     def start(
         cls,
-        gcs,
+        gcs: GroundStation,
         *,
         host: str = "127.0.0.1",
         port: int = 8080,

@@ -69,14 +69,18 @@ PANEL_SHIFT = 0.2
 sits in the part of the page the docked panel leaves free."""
 
 
-def initial_camera(config: ViewConfig) -> tuple[tuple[float, ...], tuple[float, ...]]:
+Point3 = tuple[float, float, float]
+
+
+def initial_camera(config: ViewConfig) -> tuple[Point3, Point3]:
     """The camera's start (position, look-at): the scene's focus plus the offset, both
     scaled to its view extent."""
     extent = config.scene.view_extent_m
     k = extent / 7.0
     fx, fy, fz = config.scene.focus_m
     look = (fx + PANEL_SHIFT * extent, fy, fz)
-    position = tuple(c + k * o for c, o in zip(look, config.camera_offset_m, strict=True))
+    ox, oy, oz = config.camera_offset_m
+    position = (look[0] + k * ox, look[1] + k * oy, look[2] + k * oz)
     return position, look
 
 

@@ -90,12 +90,12 @@ def start_server(host: str, port: int, gate: Gate) -> viser.ViserServer:
             )
 
     with _SERVE_LOCK:
-        ws_server.serve = GuardedServe
+        ws_server.serve = GuardedServe  # type: ignore[misc]  # (a class, patched for viser)
         try:
             with contextlib.redirect_stdout(io.StringIO()):
                 server = viser.ViserServer(host=host, port=port, verbose=False)
         finally:
-            ws_server.serve = original
+            ws_server.serve = original  # type: ignore[misc]
     if not wrapped or wrapped[-1] is None:
         stop_server(server)
         raise RuntimeError(

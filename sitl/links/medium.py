@@ -91,7 +91,7 @@ class Delivery(NamedTuple):
     t_s: float
     """Exact simulated delivery time (<= the ``now`` of the poll that returned it)."""
     kind: DeliveryKind
-    index: int
+    index: int  # type: ignore[assignment]  # (shadows tuple.index, which nothing calls)
     """The receiving FC (TO_FC, TO_LISTENER) or the vehicle whose edge sends it (TO_EDGE)."""
     data: bytes
     source: int = -1
@@ -358,11 +358,11 @@ class WifiMedium:
                     out.append(Delivery(t, DeliveryKind.TO_FC, j, data))
                 _due(active_down, j, link)
         for j in sorted(active_group):
-            tags = self._group_tags[j]
+            relayed = self._group_tags[j]
             if active_group[j] <= now_s:
                 link = self.grouplinks[j]
                 for t, data in link.poll(now_s):
-                    hit = tags.get(data)
+                    hit = relayed.get(data)
                     src = -1
                     if hit is not None:
                         src = hit[0]
@@ -372,11 +372,11 @@ class WifiMedium:
                     out.append(Delivery(t, DeliveryKind.TO_LISTENER, j, data, src))
                 _due(active_group, j, link)
             self._group_last[j] = now_s
-            while tags:  # forget relays old enough to be surely delivered or lost
-                first = next(iter(tags))
-                if tags[first][2] >= horizon:
+            while relayed:  # forget relays old enough to be surely delivered or lost
+                first = next(iter(relayed))
+                if relayed[first][2] >= horizon:
                     break
-                del tags[first]
+                del relayed[first]
         if len(out) > 1:
             out.sort(key=_delivery_time)
         return out
@@ -386,12 +386,12 @@ class WifiMedium:
 
     def next_event_s(self) -> float | None:
         """Earliest time at which :meth:`poll` can deliver or advance something, or None."""
-        times = [
+        events = [
             self._links(kind)[i].next_event_s()
             for kind, active in enumerate(self._active)
             for i in active
         ]
-        times = [t for t in times if t is not None]
+        times = [t for t in events if t is not None]
         return min(times) if times else None
 
     @property

@@ -214,8 +214,8 @@ class SitlControl:
 
     def _wind(self, req: dict) -> dict:
         scale = req.get("scale")
-        ok = isinstance(scale, (int, float)) and not isinstance(scale, bool)
-        if not ok or not 0 <= scale <= MAX_WIND_SCALE:
+        number = isinstance(scale, (int, float)) and not isinstance(scale, bool)
+        if not isinstance(scale, (int, float)) or not number or not 0 <= scale <= MAX_WIND_SCALE:
             raise ControlError(f"scale must be a number in [0, {MAX_WIND_SCALE:g}], got {scale!r}")
         physics = self.sitl.fleet.physics
         old = physics.wind_scale

@@ -256,7 +256,7 @@ class Sitl:
             raise
         self.restart_clock()  # after the set-up: t = 0 is now
         self.stop_event = threading.Event()
-        self._autostart_pending = config.start_at_s is not None
+        self._autostart_at = config.start_at_s  # (None once done)
 
     def restart_clock(self) -> None:
         """Simulated time 0 is now (before the first tick: workers start together)."""
@@ -321,8 +321,8 @@ class Sitl:
             self.vicon.tick(now, fleet_poses(self.fleet.units))
         if self.config.truth_metrics:
             self.windows.advance(now)
-        if self._autostart_pending and now >= self.config.start_at_s:
-            self._autostart_pending = False
+        if self._autostart_at is not None and now >= self._autostart_at:
+            self._autostart_at = None
             self._autostart(now)
         self._resolve(now)  # what the medium delivers in this tick
         phase = (self.clock.ticks - self.config.first_vehicle) % ENDPOINT_EVERY
@@ -376,8 +376,8 @@ class Sitl:
 
     def close(self) -> None:
         """Close every socket (nothing stays bound) and write the metrics if asked."""
-        write = self.config.metrics_path is not None and hasattr(self, "clock")  # (set-up ok)
-        report = self.report() if write else None
+        path = self.config.metrics_path
+        report = self.report() if path is not None and hasattr(self, "clock") else None
         for api, gcs in self.links:
             for link in (api, gcs):
                 with contextlib.suppress(KeyError, ValueError):
@@ -391,9 +391,9 @@ class Sitl:
         self.selector.close()
         if self.vicon is not None:
             self.vicon.close()
-        if report is not None:
-            self.config.metrics_path.parent.mkdir(parents=True, exist_ok=True)
-            self.config.metrics_path.write_text(json.dumps(report, indent=2))
+        if path is not None and report is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps(report, indent=2))
 
     def report(self) -> dict:
         """Truth metrics of the formation plus the loop's timing and link counters."""

@@ -127,7 +127,7 @@ class UdpLink:
 
     def receive(self) -> list[bytes]:
         """Every datagram waiting on the socket; learns the senders of ``learn`` links."""
-        out = []
+        out: list[bytes] = []
         while True:
             try:
                 data, addr = self.sock.recvfrom(MAX_DATAGRAM)

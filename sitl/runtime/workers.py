@@ -26,6 +26,7 @@ import multiprocessing.connection
 import threading
 import time
 from dataclasses import dataclass
+from typing import cast
 
 from sitl.runtime.fleet import GROUP
 from sitl.runtime.loop import Sitl, SitlConfig, freeze_setup_objects, install_signal_handlers
@@ -186,7 +187,7 @@ class SitlWorkers:
             )
             for k in [k for k in pending if self._conns[k] in ready]:
                 try:
-                    self._reports[k] = self._expect(k, "report")
+                    self._reports[k] = cast(dict, self._expect(k, "report"))
                 except WorkerError:
                     self.stop_event.set()  # the others stop too
                     for j in pending - {k}:

@@ -242,6 +242,7 @@ class FleetPhysics:
             if code == FLOW_NONE:
                 continue
             est = self.estimators[i]
+            assert est is not None  # (flow comes only from attached vehicles)
             if code == FLOW_INADMISSIBLE:
                 est.flow_admissible(0, False, vx, vy)
             else:
@@ -254,5 +255,6 @@ class FleetPhysics:
     def _refill(self) -> None:
         """The next block of draws, each vehicle's from its own generator (reproducible)."""
         for i, rng in enumerate(self.generators):
+            assert rng is not None, f"vehicle {i} is not attached"
             rng.standard_normal(out=self._block[i])  # (the same draws as a new array's)
         self._row = 0
