@@ -1,7 +1,10 @@
-"""Helpers of the GCS tests (no tests here): fake vehicles, a Vicon feeder, a GCS thread.
+"""Helpers of the GCS tests (no tests here): a fake fleet, a Vicon feeder, a GCS thread.
 
-Everything talks real UDP on loopback. ``FakeFleet`` plays the FCs (a socket per vehicle,
-heartbeats to the GCS port, every received packet recorded with its arrival time);
+Everything talks real UDP on loopback. ``FakeFleet`` plays the FCs on the wire (a socket
+per vehicle, heartbeats to the GCS port, every received packet recorded with its arrival
+time, COMMAND_LONGs acknowledged when asked); the FC behind the wire is faked once, in
+fc_harness (``FakeVehicle``, under the real endpoint). The fixtures of tests/conftest.py
+make and close these.
 ``feed_vicon`` sends synthetic Vicon frames (the leader on the lab's 3 m x 2 m ellipse)
 paced at a speed factor of wall time; ``running_gcs`` runs a ``GroundStation`` in a thread.
 Waiting is always on received packets with a timeout, never a bare sleep.
@@ -68,8 +71,8 @@ class Received:
 
 
 @dataclass
-class FakeVehicle:
-    """One fake FC: a socket, an encoder, what it got."""
+class WireVehicle:
+    """One vehicle of a ``FakeFleet`` on the wire: a socket, an encoder, what it got."""
 
     sysid: int
     sock: socket.socket
@@ -93,18 +96,27 @@ class FakeVehicle:
 
 
 class FakeFleet:
-    """Fake vehicles heartbeating to the GCS; a thread records what they receive."""
+    """Fake vehicles heartbeating to the GCS (``gcs_port``); a thread records what they
+    receive and, with ``ack_commands``, answers each COMMAND_LONG with COMMAND_ACK
+    ACCEPTED to its sender (so an operator's action completes at once)."""
 
-    def __init__(self, gcs_port: int, sysids: tuple[int, ...] = (1, 2, 3, 4, 5)) -> None:
-        self.gcs = ("127.0.0.1", gcs_port)
-        self.vehicles: dict[int, FakeVehicle] = {}
+    def __init__(
+        self,
+        gcs_port: int | None,
+        sysids: tuple[int, ...] = (1, 2, 3, 4, 5),
+        *,
+        ack_commands: bool = False,
+    ) -> None:
+        self.gcs = None if gcs_port is None else ("127.0.0.1", gcs_port)
+        self.ack_commands = ack_commands
+        self.vehicles: dict[int, WireVehicle] = {}
         self.selector = selectors.DefaultSelector()
         for s in sysids:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 * 1024 * 1024)
             sock.bind(("127.0.0.1", 0))
             sock.setblocking(False)
-            v = FakeVehicle(s, sock, make_mav(s, 1), make_mav(255, 0))
+            v = WireVehicle(s, sock, make_mav(s, 1), make_mav(255, 0))
             self.vehicles[s] = v
             self.selector.register(sock, selectors.EVENT_READ, v)
         self.cond = threading.Condition()
@@ -115,10 +127,10 @@ class FakeFleet:
     def _loop(self) -> None:
         while not self._stop.is_set():
             for key, _ in self.selector.select(0.05):
-                v: FakeVehicle = key.data
+                v: WireVehicle = key.data
                 while True:
                     try:
-                        data = v.sock.recv(65535)
+                        data, sender = v.sock.recvfrom(65535)
                     except (BlockingIOError, OSError):
                         break
                     now = time.monotonic()
@@ -126,8 +138,33 @@ class FakeFleet:
                     with self.cond:
                         v.inbox.extend(Received(now, m) for m in msgs)
                         self.cond.notify_all()
+                    if self.ack_commands:
+                        self._ack(v, msgs, sender)
+
+    @staticmethod
+    def _ack(v: WireVehicle, msgs: list[Msg], sender: tuple[str, int]) -> None:
+        for msg in msgs:
+            if msg.get_type() == "COMMAND_LONG":
+                ack = dialect.MAVLink_command_ack_message(
+                    msg.command, dialect.MAV_RESULT_ACCEPTED, 0, 0, msg.get_srcSystem(),
+                    msg.get_srcComponent(),
+                )  # fmt: skip
+                v.sock.sendto(ack.pack(v.mav), sender)
+
+    @property
+    def addresses(self) -> dict[int, tuple[str, int]]:
+        """Each vehicle's (host, port), as the operator's ``vehicles`` map takes them."""
+        return {s: v.address for s, v in self.vehicles.items()}
+
+    def commands(self) -> dict[int, list[int]]:
+        """The COMMAND_LONG command ids each vehicle received, in order."""
+        with self.cond:
+            return {
+                s: [m.command for m in v.of_type("COMMAND_LONG")] for s, v in self.vehicles.items()
+            }
 
     def send(self, sysid: int, msg: Msg) -> None:
+        assert self.gcs is not None, "this fleet has no GCS to send to"
         v = self.vehicles[sysid]
         v.sock.sendto(msg.pack(v.mav), self.gcs)
 

@@ -64,8 +64,8 @@ def flying(tmp_path: Path, **kwargs):
 
 @pytest.mark.parametrize("param1", [-1.0, 65536.0, 1e30, math.nan, math.inf, 2.5])
 @pytest.mark.parametrize("kind", ["COMMAND_LONG", "COMMAND_INT"])
-def test_row1_get_message_interval_out_of_range_is_denied(tmp_path: Path, param1, kind) -> None:
-    fc, _, gcs = booted(tmp_path)
+def test_row1_get_message_interval_out_of_range_is_denied(fc: FcStack, param1, kind) -> None:
+    endpoint, _, gcs = fc
     command = D.MAV_CMD_GET_MESSAGE_INTERVAL
     if kind == "COMMAND_LONG":
         msg = D.MAVLink_command_long_message(1, 1, command, 0, param1, 0, 0, 0, 0, 0, 0)
@@ -77,15 +77,15 @@ def test_row1_get_message_interval_out_of_range_is_denied(tmp_path: Path, param1
     assert not of_type(replies, "MESSAGE_INTERVAL")
     (text,) = of_type(replies, "STATUSTEXT")
     assert "GET_MESSAGE_INTERVAL.param1" in text.text
-    assert fc.commands.out_of_envelope.counts["GET_MESSAGE_INTERVAL.param1"] == 1
+    assert endpoint.commands.out_of_envelope.counts["GET_MESSAGE_INTERVAL.param1"] == 1
     # and the FC goes on serving: a valid request is answered
     out = gcs.command(command, D.MAVLINK_MSG_ID_HEARTBEAT)
     assert of_type(out, "MESSAGE_INTERVAL")[0].interval_us == 1_000_000
 
 
-def test_row1_message_interval_replies_always_fit_their_int32(tmp_path: Path) -> None:
+def test_row1_message_interval_replies_always_fit_their_int32(fc: FcStack) -> None:
     """An interval longer than 2^31 - 1 us (a legal SR_* rate of 1e-5 Hz) saturates."""
-    fc, _, gcs = booted(tmp_path)
+    endpoint, _, gcs = fc
     gcs.send(D.MAVLink_param_set_message(1, 1, b"SR_STATUS_HZ", 1e-5, D.MAV_PARAM_TYPE_REAL32))
     out = gcs.command(D.MAV_CMD_GET_MESSAGE_INTERVAL, D.MAVLINK_MSG_ID_FORMATION_STATUS)
     assert of_type(out, "MESSAGE_INTERVAL")[0].interval_us == 2**31 - 1
@@ -113,11 +113,11 @@ def test_row2_absurd_finite_ellipse_is_dropped_and_counted(tmp_path: Path, caplo
     decodable(fc, fc.tick(gcs.now + 0.02))
 
 
-def test_row2_tick_output_that_cannot_be_encoded_is_counted_not_raised(tmp_path: Path) -> None:
+def test_row2_tick_output_that_cannot_be_encoded_is_counted_not_raised(fc: FcStack) -> None:
     """The FC's own output must never raise out of tick: a vehicle message with a value
     its field cannot hold (NEIGHBOUR_STATE seq beyond uint32, x beyond float32) and a
     builder that raises are counted and left out; the rest goes out."""
-    fc, vehicle, gcs = booted(tmp_path)
+    endpoint, vehicle, gcs = fc
     bad = D.MAVLink_formation_neighbour_state_message(1, 2**40, 1e39, 0, 0, 0, 0, 0, 0, 0, 0)
     good = D.MAVLink_formation_neighbour_state_message(1, 7, 1.0, 0, 0, 0, 0, 0, 0, 0, 0)
     vehicle.outbound = [bad, good]
@@ -126,11 +126,11 @@ def test_row2_tick_output_that_cannot_be_encoded_is_counted_not_raised(tmp_path:
         raise ArithmeticError("a model failed")
 
     vehicle.formation_status = broken  # type: ignore[method-assign]
-    out = decodable(fc, fc.tick(gcs.now + 0.5))
+    out = decodable(endpoint, endpoint.tick(gcs.now + 0.5))
     assert [m.seq for m in of_type(out, "FORMATION_NEIGHBOUR_STATE")] == [7]
-    assert fc.stats.dropped["encode FORMATION_NEIGHBOUR_STATE"] == 1
-    assert fc.stats.dropped["build FORMATION_STATUS"] == 1
-    assert of_type(decodable(fc, fc.tick(gcs.now + 1.5)), "HEARTBEAT")
+    assert endpoint.stats.dropped["encode FORMATION_NEIGHBOUR_STATE"] == 1
+    assert endpoint.stats.dropped["build FORMATION_STATUS"] == 1
+    assert of_type(decodable(endpoint, endpoint.tick(gcs.now + 1.5)), "HEARTBEAT")
 
 
 def test_row2_telemetry_saturates_absurd_model_values(tmp_path: Path) -> None:
@@ -190,15 +190,15 @@ def test_row8_invalid_ellipses_never_refresh_the_loss_timer(tmp_path: Path) -> N
     assert fc.stats.dropped_total == sum(fc.stats.dropped.values()) > 15
 
 
-def test_row15_vision_yaw_inf_is_dropped_with_one_warning(tmp_path: Path, caplog) -> None:
-    fc, vehicle, gcs = booted(tmp_path)
+def test_row15_vision_yaw_inf_is_dropped_with_one_warning(fc: FcStack, caplog) -> None:
+    endpoint, vehicle, gcs = fc
     fix = D.MAVLink_vision_position_estimate_message(1, 1.0, 2.0, -1.0, 0.0, 0.0, math.inf)
     with caplog.at_level(logging.DEBUG):
         for _ in range(100):
             gcs.send(fix, gcs.now + 0.02)
     assert vehicle.vision == []
-    assert fc.stats.dropped["VISION_POSITION_ESTIMATE.yaw"] == 100
-    assert fc.stats.handler_errors == 0
+    assert endpoint.stats.dropped["VISION_POSITION_ESTIMATE.yaw"] == 100
+    assert endpoint.stats.handler_errors == 0
     warnings = [r for r in caplog.records if r.levelno >= logging.WARNING]
     assert len(warnings) == 1 and "VISION_POSITION_ESTIMATE.yaw" in warnings[0].getMessage()
     assert not any(r.exc_info for r in caplog.records)

@@ -104,14 +104,14 @@ def test_requests_are_int_only_and_legacy_request_is_answered_with_int(fc_with_m
     assert item.seq == 2 and item.command == fm.CMD_ORBIT
 
 
-def test_legacy_mission_item_upload_is_converted(tmp_path: Path) -> None:
-    fc, _, gcs = booted(tmp_path)
+def test_legacy_mission_item_upload_is_converted(fc: FcStack) -> None:
+    endpoint, _, gcs = fc
     gcs.send(dialect.MAVLink_mission_count_message(1, 1, 1, MISSION))
     legacy = dialect.MAVLink_mission_item_message(
         1, 1, 0, fm.FRAME_LOCAL_NED, fm.CMD_ORBIT, 0, 1, 3.0, 2.0, 0.0, 0.0, 1.25, -0.5, 1.5
     )
     assert final_ack(gcs.send(legacy)) == dialect.MAV_MISSION_ACCEPTED
-    assert (fc.missions.items[0].x, fc.missions.items[0].y) == (12500, -5000)
+    assert (endpoint.missions.items[0].x, endpoint.missions.items[0].y) == (12500, -5000)
 
 
 def expect_rejection(gcs: Gcs, items: list[MissionItem], code: int) -> None:
@@ -183,8 +183,8 @@ def test_out_of_sequence_item_is_re_requested_then_fails(fc_with_mission) -> Non
     assert same(formation_mission(), fc.missions.items)
 
 
-def test_duplicate_item_is_ignored_and_upload_completes(tmp_path: Path) -> None:
-    fc, _, gcs = booted(tmp_path)
+def test_duplicate_item_is_ignored_and_upload_completes(fc: FcStack) -> None:
+    endpoint, _, gcs = fc
     items = formation_mission()
     gcs.send(dialect.MAVLink_mission_count_message(1, 1, len(items), MISSION))
     gcs.send(items[0].to_message(1, 1))
@@ -193,7 +193,7 @@ def test_duplicate_item_is_ignored_and_upload_completes(tmp_path: Path) -> None:
     for item in items[1:]:
         replies = gcs.send(item.to_message(1, 1))
     assert final_ack(replies) == dialect.MAV_MISSION_ACCEPTED
-    assert same(items, fc.missions.items)
+    assert same(items, endpoint.missions.items)
 
 
 def test_timeout_after_retries_keeps_the_stored_mission(fc_with_mission) -> None:
@@ -216,12 +216,12 @@ def test_timeout_after_retries_keeps_the_stored_mission(fc_with_mission) -> None
     assert same(formation_mission(), fc.missions.items)
 
 
-def test_new_count_restarts_the_upload(tmp_path: Path) -> None:
-    fc, _, gcs = booted(tmp_path)
+def test_new_count_restarts_the_upload(fc: FcStack) -> None:
+    endpoint, _, gcs = fc
     gcs.send(dialect.MAVLink_mission_count_message(1, 1, 3, MISSION))
     gcs.send(fm.takeoff_item(0, 1.0).to_message(1, 1))
     assert final_ack(upload(gcs, formation_mission())) == dialect.MAV_MISSION_ACCEPTED
-    assert same(formation_mission(), fc.missions.items)
+    assert same(formation_mission(), endpoint.missions.items)
 
 
 def test_client_cancel_stops_upload_silently(fc_with_mission) -> None:

@@ -44,8 +44,8 @@ def test_table_order_and_names() -> None:
     assert all(len(p.name) <= 16 for p in table)
 
 
-def test_full_list_is_paced_complete_and_stable(tmp_path: Path) -> None:
-    fc, _, gcs = booted(tmp_path)
+def test_full_list_is_paced_complete_and_stable(fc: FcStack) -> None:
+    endpoint, _, gcs = fc
     first = of_type(request_list(gcs), "PARAM_VALUE")
     assert 1 <= len(first) < N_PARAMS  # not one burst
     start = gcs.now
@@ -71,11 +71,11 @@ def test_full_list_is_paced_complete_and_stable(tmp_path: Path) -> None:
     # a second listing gives the same index for every name
     again = of_type(request_list(gcs) + gcs.run(gcs.now + 0.1, heartbeat=False), "PARAM_VALUE")
     assert {v.param_index: v.param_id for v in again} == by_index
-    assert fc.stats.handler_errors == 0
+    assert endpoint.stats.handler_errors == 0
 
 
-def test_read_by_name_and_index(tmp_path: Path) -> None:
-    _, _, gcs = booted(tmp_path)
+def test_read_by_name_and_index(fc: FcStack) -> None:
+    _, _, gcs = fc
     (by_name,) = read(gcs, "FORM_K2")
     assert by_name.param_id == "FORM_K2" and by_name.param_value == pytest.approx(0.5)
     (by_index,) = read(gcs, "IGNORED", by_name.param_index)
@@ -86,8 +86,8 @@ def test_read_by_name_and_index(tmp_path: Path) -> None:
     assert read(gcs, "", N_PARAMS + 3) == []
 
 
-def test_set_get_round_trip_and_on_change(tmp_path: Path) -> None:
-    _, vehicle, gcs = booted(tmp_path)
+def test_set_get_round_trip_and_on_change(fc: FcStack) -> None:
+    _, vehicle, gcs = fc
     (echo,) = param_set(gcs, "FORM_K1", 0.07)
     assert echo.param_id == "FORM_K1" and echo.param_value == pytest.approx(0.07)
     assert echo.param_count == N_PARAMS
@@ -99,11 +99,11 @@ def test_set_get_round_trip_and_on_change(tmp_path: Path) -> None:
     assert vehicle.params["FORM_DIR"] == 1.0
 
 
-def test_float32_value_on_a_bound_is_accepted(tmp_path: Path) -> None:
-    fc, _, gcs = booted(tmp_path)
+def test_float32_value_on_a_bound_is_accepted(fc: FcStack) -> None:
+    endpoint, _, gcs = fc
     (echo,) = param_set(gcs, "FORM_WMAX", float(np.float32(0.01)))  # float32(0.01) < 0.01
     assert echo.param_value == pytest.approx(0.01)
-    assert fc.params.get("FORM_WMAX") == 0.01
+    assert endpoint.params.get("FORM_WMAX") == 0.01
 
 
 @pytest.mark.parametrize(
@@ -118,25 +118,25 @@ def test_float32_value_on_a_bound_is_accepted(tmp_path: Path) -> None:
         ("FORM_UMIN", 55.0, dialect.MAV_PARAM_TYPE_REAL32),  # above FORM_UMAX (cross rule)
     ],
 )
-def test_rejected_set_echoes_the_old_value(tmp_path: Path, name, value, ptype, caplog) -> None:
-    fc, vehicle, gcs = booted(tmp_path)
-    old = fc.params.get(name)
+def test_rejected_set_echoes_the_old_value(fc: FcStack, tmp_path: Path, name, value, ptype, caplog) -> None:
+    endpoint, vehicle, gcs = fc
+    old = endpoint.params.get(name)
     vehicle.params.clear()
     with caplog.at_level(logging.WARNING):
         (echo,) = param_set(gcs, name, value, ptype)
     assert echo.param_id == name
     assert echo.param_value == pytest.approx(old)
-    assert fc.params.get(name) == old
+    assert endpoint.params.get(name) == old
     assert name not in vehicle.params
     assert "rejected" in caplog.text
     assert not param_file(tmp_path, 1).exists()
 
 
-def test_unknown_name_changes_nothing_and_sends_nothing(tmp_path: Path) -> None:
-    fc, _, gcs = booted(tmp_path)
-    before = fc.params.values
+def test_unknown_name_changes_nothing_and_sends_nothing(fc: FcStack) -> None:
+    endpoint, _, gcs = fc
+    before = endpoint.params.values
     assert param_set(gcs, "NOT_A_PARAM", 1.0) == []
-    assert fc.params.values == before
+    assert endpoint.params.values == before
 
 
 def test_param_error_option(tmp_path: Path) -> None:
@@ -147,8 +147,8 @@ def test_param_error_option(tmp_path: Path) -> None:
     assert error.param_id == "NOT_A_PARAM"
 
 
-def test_persistence_across_a_new_endpoint(tmp_path: Path) -> None:
-    _, _, gcs = booted(tmp_path)
+def test_persistence_across_a_new_endpoint(fc: FcStack, tmp_path: Path) -> None:
+    _, _, gcs = fc
     param_set(gcs, "FORM_K3", 0.2)
     param_set(gcs, "FS_ACTION", 2.0, dialect.MAV_PARAM_TYPE_INT32)
     fc2, vehicle2, gcs2 = make_fc(tmp_path)
@@ -162,8 +162,8 @@ def test_persistence_across_a_new_endpoint(tmp_path: Path) -> None:
     assert fc3.params.get("FORM_K3") == pytest.approx(0.06)
 
 
-def test_crash_during_write_keeps_the_old_file(tmp_path: Path, monkeypatch) -> None:
-    fc, _, gcs = booted(tmp_path)
+def test_crash_during_write_keeps_the_old_file(fc: FcStack, tmp_path: Path, monkeypatch) -> None:
+    endpoint, _, gcs = fc
     param_set(gcs, "FORM_K3", 0.2)
     path = param_file(tmp_path, 1)
     before = path.read_bytes()
@@ -231,13 +231,13 @@ def test_corrupt_file_is_moved_aside_and_defaults_used(tmp_path: Path, content, 
     assert "corrupt" in caplog.text
 
 
-def test_reboot_reloads_parameters_from_flash(tmp_path: Path) -> None:
-    fc, vehicle, gcs = booted(tmp_path)
+def test_reboot_reloads_parameters_from_flash(fc: FcStack) -> None:
+    endpoint, vehicle, gcs = fc
     param_set(gcs, "FORM_K2", 0.9)
-    fc.params._values["FORM_K2"] = 0.1  # RAM corrupted behind the service's back
+    endpoint.params._values["FORM_K2"] = 0.1  # RAM corrupted behind the service's back
     gcs.command(dialect.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1)
-    assert fc.boot_count == 2 and vehicle.reboots == 1
-    assert fc.params.get("FORM_K2") == pytest.approx(0.9)
+    assert endpoint.boot_count == 2 and vehicle.reboots == 1
+    assert endpoint.params.get("FORM_K2") == pytest.approx(0.9)
 
 
 def test_validate_refuses_an_int_beyond_float_range_with_a_value_error() -> None:

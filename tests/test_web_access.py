@@ -14,10 +14,8 @@ from __future__ import annotations
 
 import hmac
 import http.client
-import socket
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -27,11 +25,11 @@ import pytest
 import viser
 import viser._messages as vm
 import websockets.sync.client as ws_client
-from gcs_harness import gcs_ports, running_gcs
+from gcs_harness import FakeFleet, gcs_ports, running_gcs
 from sitl_harness import free_port_block
 from websockets.exceptions import InvalidStatus
 
-from firmware_model.mavlink import dialect, make_mav
+from firmware_model.mavlink import dialect
 from gcs.app import GcsConfig
 from gcs.operator import OperatorThread
 from gcs.operator.command_client import CommandTiming
@@ -58,63 +56,10 @@ def _wait_for(predicate: Callable[[], bool], timeout_s: float = 10.0) -> None:
         time.sleep(0.02)
 
 
-class AckingFleet:
-    """Five fake vehicles on loopback: each records the COMMAND_LONGs it receives and
-    answers each with COMMAND_ACK ACCEPTED (so an operator action completes at once)."""
-
-    def __init__(self, sysids: tuple[int, ...] = SYSIDS) -> None:
-        self.socks: dict[int, socket.socket] = {}
-        self.commands: dict[int, list[int]] = {s: [] for s in sysids}
-        self.lock = threading.Lock()
-        self._stop = threading.Event()
-        self._threads = []
-        for s in sysids:
-            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            sock.bind(("127.0.0.1", 0))
-            sock.settimeout(0.05)
-            self.socks[s] = sock
-            thread = threading.Thread(target=self._serve, args=(s, sock), daemon=True)
-            thread.start()
-            self._threads.append(thread)
-
-    @property
-    def addresses(self) -> dict[int, tuple[str, int]]:
-        return {s: sock.getsockname() for s, sock in self.socks.items()}
-
-    def _serve(self, sysid: int, sock: socket.socket) -> None:
-        mav, parser = make_mav(sysid, 1), make_mav(255, 0)
-        while not self._stop.is_set():
-            try:
-                data, sender = sock.recvfrom(65535)
-            except (TimeoutError, OSError):
-                continue
-            for msg in parser.parse_buffer(data) or []:
-                if msg.get_type() != "COMMAND_LONG":
-                    continue
-                with self.lock:
-                    self.commands[sysid].append(msg.command)
-                ack = dialect.MAVLink_command_ack_message(
-                    msg.command, dialect.MAV_RESULT_ACCEPTED, 0, 0, msg.get_srcSystem(),
-                    msg.get_srcComponent(),
-                )  # fmt: skip
-                sock.sendto(ack.pack(mav), sender)
-
-    def received(self) -> dict[int, list[int]]:
-        with self.lock:
-            return {s: list(c) for s, c in self.commands.items()}
-
-    def close(self) -> None:
-        self._stop.set()
-        for thread in self._threads:
-            thread.join(2.0)
-        for sock in self.socks.values():
-            sock.close()
-
-
 @dataclass
 class Live:
     session: GcsViewSession
-    fleet: AckingFleet
+    fleet: FakeFleet
 
     @property
     def view(self) -> WebView:
@@ -131,7 +76,7 @@ class Live:
 
 @pytest.fixture(scope="module")
 def live() -> Iterator[Live]:
-    fleet = AckingFleet()
+    fleet = FakeFleet(None, SYSIDS, ack_commands=True)
     timing = CommandTiming(ack_timeout_s=0.5, retries=2)
     operator = OperatorThread.start(vehicles=fleet.addresses, command_timing=timing)
     mav_port, vicon_port = gcs_ports()
@@ -201,7 +146,7 @@ def test_a_foreign_origin_is_refused_at_the_handshake_even_with_the_token(live) 
         assert live.gate.token.encode() not in bytes(refused.value.response.body)
     assert gate.stats.refused_origin == before + len(foreign)
     assert gate.stats.operator_connections + gate.stats.viewer_connections == opened
-    assert live.fleet.received() == {s: [] for s in SYSIDS}
+    assert live.fleet.commands() == {s: [] for s in SYSIDS}
 
 
 def test_without_the_token_a_right_origin_client_cannot_arm_and_the_operator_can(live) -> None:
@@ -232,12 +177,12 @@ def test_without_the_token_a_right_origin_client_cannot_arm_and_the_operator_can
     assert gate.stats.wrong_token == wrong0 + 1
     assert len(controls.panels) == 1, "a viewer got controls"
     assert controls.last == {}, controls.last
-    assert live.fleet.received() == {s: [] for s in SYSIDS}
+    assert live.fleet.commands() == {s: [] for s in SYSIDS}
     # the same click from the operator's client arms all five, once each
     _send(operator, _click(arm_uuid))
     _wait_for(lambda: controls.last.get("ok") == 5)
     assert controls.last["action"] == "Arm all"
-    assert live.fleet.received() == {s: [ARM] for s in SYSIDS}
+    assert live.fleet.commands() == {s: [ARM] for s in SYSIDS}
     for ws in [operator, *viewers]:
         ws.close()
     _wait_for(lambda: not controls.panels)

@@ -1,0 +1,141 @@
+"""Shared fixtures of the test suite, and a guard on the process's global state.
+
+The harness modules next to this file hold the test doubles (no tests): fc_harness (the
+one fake vehicle, under a real FC endpoint, with a byte-level GCS), gcs_harness (a fake
+fleet on the wire, a Vicon feeder, a GCS in a thread), sitl_harness (a SITL subprocess).
+The fixtures below make them and always close them:
+
+* ``fc`` -> ``(endpoint, vehicle, gcs)``: an FC past BOOT on the fake vehicle, its flash
+  in ``tmp_path``; ``make_fc(**kwargs)`` the same for other arguments (not booted).
+* ``fake_fleet(gcs_port, sysids, ack_commands=...)``: a ``FakeFleet``, closed afterwards.
+* ``gcs_ports`` -> ``(mavlink_port, vicon_port)``, both free; ``gcs_runner(config)``: a
+  ``GroundStation`` serving in a thread until the test ends.
+* ``sitl_runner(*args, vehicles=5)``: a SITL subprocess, stopped (and checked to exit
+  cleanly) when the test ends unless the test stopped it.
+
+``guard_global_state`` (autouse) fails a test that leaves the process changed for the tests
+after it: the environment, the working directory, the SIGINT/SIGTERM handlers, the default
+socket timeout, numpy's error handling, the root logger, the numba cache directory, the
+websockets function the web view patches (python-control's conftest does the same for its
+defaults).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import signal
+import socket
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import websockets.asyncio.server as ws_server
+from fc_harness import FakeVehicle, Gcs, booted
+from fc_harness import make_fc as _make_fc
+from gcs_harness import FakeFleet, running_gcs
+from gcs_harness import gcs_ports as _gcs_ports
+from sitl_harness import SitlHandle, running_sitl
+
+from firmware_model.fc.endpoint import FlightControllerEndpoint
+from gcs.app import GcsConfig, GroundStation
+
+
+def _global_state() -> dict[str, object]:
+    from numba.core import config as numba_config
+
+    root = logging.getLogger()
+    return {
+        "environment": dict(os.environ),
+        "working directory": os.getcwd(),
+        "SIGINT handler": signal.getsignal(signal.SIGINT),
+        "SIGTERM handler": signal.getsignal(signal.SIGTERM),
+        "default socket timeout": socket.getdefaulttimeout(),
+        "numpy error handling": np.geterr(),
+        "root logger": (root.level, list(root.handlers)),
+        "numba cache directory": numba_config.CACHE_DIR,
+        "websockets serve": ws_server.serve,
+    }
+
+
+@pytest.fixture(autouse=True)
+def guard_global_state() -> Iterator[None]:
+    """Fail the test that changes the process's global state (and restore it)."""
+    before = _global_state()
+    yield
+    after = _global_state()
+    changed = [key for key in before if after[key] != before[key]]
+    if changed:
+        os.environ.clear()
+        os.environ.update(before["environment"])  # type: ignore[arg-type]
+        os.chdir(before["working directory"])  # type: ignore[arg-type]
+        signal.signal(signal.SIGINT, before["SIGINT handler"])  # type: ignore[arg-type]
+        signal.signal(signal.SIGTERM, before["SIGTERM handler"])  # type: ignore[arg-type]
+        pytest.fail(f"the test changed the process's global state: {', '.join(changed)}")
+
+
+# ---------------------------------------------------------------- the flight controller
+
+
+@pytest.fixture
+def fc(tmp_path: Path) -> tuple[FlightControllerEndpoint, FakeVehicle, Gcs]:
+    """An FC endpoint past BOOT on the fake vehicle (flash files in ``tmp_path``)."""
+    return booted(tmp_path)
+
+
+@pytest.fixture
+def make_fc(
+    tmp_path: Path,
+) -> Callable[..., tuple[FlightControllerEndpoint, FakeVehicle, Gcs]]:
+    """``make_fc(flash=tmp_path, sysid=1, **endpoint_kwargs)``: a new, not booted FC."""
+
+    def make(
+        flash: object = None, sysid: int = 1, **kwargs: object
+    ) -> tuple[FlightControllerEndpoint, FakeVehicle, Gcs]:
+        return _make_fc(tmp_path if flash is None else flash, sysid, **kwargs)  # type: ignore[arg-type]
+
+    return make
+
+
+# ---------------------------------------------------------------- the ground station
+
+
+@pytest.fixture
+def gcs_ports() -> tuple[int, int]:
+    """(MAVLink port, Vicon port) of a GCS, both free."""
+    return _gcs_ports()
+
+
+@pytest.fixture
+def fake_fleet() -> Iterator[Callable[..., FakeFleet]]:
+    """``fake_fleet(gcs_port, sysids=(1..5), ack_commands=False)``: closed at the end."""
+    fleets: list[FakeFleet] = []
+
+    def make(gcs_port: int | None, *args: object, **kwargs: object) -> FakeFleet:
+        fleet = FakeFleet(gcs_port, *args, **kwargs)  # type: ignore[arg-type]
+        fleets.append(fleet)
+        return fleet
+
+    yield make
+    for fleet in fleets:
+        fleet.close()
+
+
+@pytest.fixture
+def gcs_runner() -> Iterator[Callable[[GcsConfig], GroundStation]]:
+    """``gcs_runner(config)``: a GroundStation serving in a thread until the test ends."""
+    with contextlib.ExitStack() as stack:
+        yield lambda config: stack.enter_context(running_gcs(config))
+
+
+# ---------------------------------------------------------------- the SITL
+
+
+@pytest.fixture
+def sitl_runner(tmp_path: Path) -> Iterator[Callable[..., SitlHandle]]:
+    """``sitl_runner(*args, vehicles=5, flash_dir=None)``: a SITL subprocess until the test
+    ends (it must then exit with code 0); ``handle.stop()`` stops it earlier."""
+    with contextlib.ExitStack() as stack:
+        yield lambda *args, **kwargs: stack.enter_context(running_sitl(tmp_path, *args, **kwargs))
