@@ -22,11 +22,13 @@ from firmware_model.geometry import (
     PATH_R0,
     arc_coordinate,
     desired_heading,
+    desired_heading_rate,
+    level_set_curvature,
     path_function,
     wrap_angle,
     wrap_arc,
 )
-from firmware_model.params import HEADING_MODE_PAPER
+from firmware_model.params import HEADING_FF_WIND, HEADING_MODE_PAPER, SPEED_LAW_PAPER
 from firmware_model.slots import (
     O_ARC,
     O_C,
@@ -40,10 +42,13 @@ from firmware_model.slots import (
     O_OMEGA,
     O_PATH_M,
     O_SIZE,
+    O_TURN_GAIN,
     O_U,
+    P_ALIGN,
     P_CINV_HI,
     P_CINV_LO,
     P_DMAX,
+    P_HDG_FF,
     P_HDG_MODE,
     P_JUMP,
     P_K1,
@@ -51,12 +56,16 @@ from firmware_model.slots import (
     P_K3,
     P_LANE,
     P_SIGMA,
+    P_SIGMA_UP,
     P_SLOT,
+    P_SPD_LAW,
+    P_TURN_USE,
     P_U0,
     P_UMAX,
     P_UMIN,
     P_VS_V,
     P_VS_W,
+    P_WIND_FF,
     P_WMAX,
     S_EHF,
     S_H1F,
@@ -67,6 +76,8 @@ from firmware_model.slots import (
     S_OMEGAF,
     S_SIZE,
     S_U,
+    S_WX,
+    S_WY,
 )
 
 
@@ -111,6 +122,9 @@ def sliding_variable(
     """Heading-law terms: (m, h1, e_theta or e_chi, e_p, metric path error e_p/|grad|).
 
     Mode W (course) uses the ground course and ground speed, mode P the heading and airspeed.
+    h1 is the known part of m' besides omega; with FORM_HDG_FF = 1 it also carries
+    -theta_d', the turn of the desired course along the measured ground velocity (the
+    path's curvature), which the paper leaves to the USDE.
     """
     k1 = params[P_K1]
     gamma, gx, gy, gnorm = path_function(path, x, y)
@@ -124,7 +138,78 @@ def sliding_variable(
         speed = math.hypot(vgx, vgy)
     m = wrap_angle(e_th - path[PATH_LAM] * math.atan(k1 * e_p))
     h1 = k1 * gnorm * speed * math.sin(e_th) / (1.0 + (k1 * e_p) ** 2)
+    if int(params[P_HDG_FF]) != 0:
+        h1 -= desired_heading_rate(path, x, y, vgx, vgy)
     return m, h1, e_th, e_p, e_p / gnorm
+
+
+@njit(cache=True)
+def heading_alignment(
+    params: np.ndarray, path: np.ndarray, x: float, y: float, heading: float
+) -> float:
+    """The heading's angle from the course the heading law wants, wrap(theta - theta_d)
+    - lam arctan(k1 e_p): mode P's sliding variable, independent of the airspeed."""
+    gamma, gx, gy, _ = path_function(path, x, y)
+    approach = path[PATH_LAM] * math.atan(params[P_K1] * (gamma - params[P_LANE]))
+    return wrap_angle(heading - desired_heading(path, gx, gy) - approach)
+
+
+@njit(cache=True)
+def course_rate_gain(airspeed_mps: float, heading_rad: float, vgx: float, vgy: float) -> float:
+    """d(course)/d(heading) in a steady wind: u (V_g . heading) / |V_g|^2, kept in [0.2, 5].
+
+    The course turns faster than the heading into the wind and slower downwind; with the
+    gain known, the heading USDE no longer sees (gain - 1) omega, which is its own command
+    one step late (an algebraic loop that diverges once the gain exceeds 2, i.e. a wind
+    along the heading above half the airspeed).
+    """
+    vg2 = vgx * vgx + vgy * vgy
+    if vg2 < 1e-12:
+        return 1.0
+    along = vgx * math.cos(heading_rad) + vgy * math.sin(heading_rad)
+    return _clip(airspeed_mps * along / vg2, 0.2, 5.0)
+
+
+@njit(cache=True)
+def saturation_aware_speed(
+    params: np.ndarray,
+    path: np.ndarray,
+    x: float,
+    y: float,
+    e_h_bar: float,
+    d_hat: float,
+    c_tilde: float,
+    heading_error: float,
+) -> float:
+    """Airspeed of speed law 1: the paper's small-signal gain, the authority the limits allow.
+
+    * desired arc rate v* = u0 - D tanh(k e / D), k = u0 sigma k3 (the paper's slope at
+      e = 0), D = sigma u0 to slow down and FORM_SIGMA_UP u0 to catch up;
+    * turn first: with the heading (not the course: it moves with the airspeed in a
+      crosswind, which would close a loop through this law) more than FORM_ALIGN off the
+      course the heading law wants, the airspeed is u_min; it rises linearly in the
+      cosine to the law's value at FORM_ALIGN / 2 and above, so a vehicle pointing away
+      turns on a tight circle instead of flying off at the speed its arc error asks for;
+    * the lane's curvature caps the airspeed where the turn it needs exceeds
+      FORM_TURN_USE x omega_max.
+    """
+    u0 = params[P_U0]
+    gain = u0 * params[P_SIGMA] * params[P_K3]
+    authority = u0 * (params[P_SIGMA] if e_h_bar > 0.0 else params[P_SIGMA_UP])
+    if authority > 0.0:
+        v_star = u0 - authority * math.tanh(gain * e_h_bar / authority) - d_hat
+    else:
+        v_star = u0 - d_hat
+    u = v_star / c_tilde
+    u_min = params[P_UMIN]
+    align = params[P_ALIGN]
+    if align > 0.0:
+        cos_lo = math.cos(align)
+        weight = (math.cos(heading_error) - cos_lo) / (math.cos(0.5 * align) - cos_lo)
+        u = u_min + (u - u_min) * _clip(weight, 0.0, 1.0)
+    kappa = abs(level_set_curvature(path, x, y))
+    u_turn = params[P_TURN_USE] * params[P_WMAX] / max(kappa, 1e-9)
+    return _clip(min(u, u_turn), u_min, params[P_UMAX])
 
 
 @njit(cache=True)
@@ -168,21 +253,40 @@ def follower_control(
     for j in range(nb_weight.shape[0]):
         degree += nb_weight[j]
         nb_rate_sum += nb_weight[j] * nb_arc_rate[j]
-    c_gain = ell_x * math.cos(heading) + ell_y * math.sin(heading)
+    cos_h = math.cos(heading)
+    sin_h = math.sin(heading)
+    c_gain = ell_x * cos_h + ell_y * sin_h
     c_bar = 1.0 / (1.0 + params[P_LANE] / path[PATH_R0])
     c_tilde = _clip(c_gain, params[P_CINV_LO] * c_bar, params[P_CINV_HI] * c_bar)
+    # wind-vector estimate: the ground velocity minus the airspeed vector of the last
+    # command, low-passed; its along-track part is known where the wind is, so the turn of
+    # the path under a steady wind is no longer a disturbance for the speed USDE
+    wind_ff = int(params[P_WIND_FF]) != 0
+    if wind_ff:
+        wx_meas = vgx - state[S_U] * cos_h
+        wy_meas = vgy - state[S_U] * sin_h
+        if state[S_INIT] == 0.0:
+            state[S_WX] = wx_meas
+            state[S_WY] = wy_meas
+        d_ff = ell_x * state[S_WX] + ell_y * state[S_WY]
+    else:
+        d_ff = 0.0
 
     if state[S_INIT] == 0.0:
         state[S_EHF] = e_h_bar
-        state[S_H2F] = degree * c_gain * u0 - nb_rate_sum - leader_weight * u0
+        state[S_H2F] = degree * c_gain * u0 + degree * d_ff - nb_rate_sum - leader_weight * u0
     elif int(params[P_JUMP]) != 0:
         state[S_EHF] += e_h_jump_m
     f_v_hat = (e_h_bar - state[S_EHF]) / vs_v - state[S_H2F]
     dmax = params[P_DMAX]
-    d_hat = _clip(f_v_hat / degree, -dmax, dmax) if degree > 0.0 else 0.0
-    v_star = u0 * (1.0 - params[P_SIGMA] * math.tanh(params[P_K3] * e_h_bar)) - d_hat
-    u = _clip(v_star / c_tilde, params[P_UMIN], params[P_UMAX])
-    h2 = degree * c_gain * u - nb_rate_sum - leader_weight * u0
+    d_hat = _clip(d_ff + f_v_hat / degree, -dmax, dmax) if degree > 0.0 else 0.0
+    if int(params[P_SPD_LAW]) == SPEED_LAW_PAPER:
+        v_star = u0 * (1.0 - params[P_SIGMA] * math.tanh(params[P_K3] * e_h_bar)) - d_hat
+        u = _clip(v_star / c_tilde, params[P_UMIN], params[P_UMAX])
+    else:
+        heading_error = heading_alignment(params, path, x, y, heading)
+        u = saturation_aware_speed(params, path, x, y, e_h_bar, d_hat, c_tilde, heading_error)
+    h2 = degree * c_gain * u + degree * d_ff - nb_rate_sum - leader_weight * u0
 
     # --- heading law (SPEC 3, 4) ---
     m, h1, e_th, e_p, path_err = sliding_variable(params, path, x, y, heading, vgx, vgy, u)
@@ -194,16 +298,24 @@ def follower_control(
         state[S_INIT] = 1.0
     f_w_hat = wrap_angle(m - state[S_MF]) / vs_w - state[S_OMEGAF] - state[S_H1F]
     wmax = params[P_WMAX]
-    omega = _clip(-h1 - params[P_K2] * m - f_w_hat, -wmax, wmax)
+    turn_gain = 1.0
+    if int(params[P_HDG_FF]) == HEADING_FF_WIND and int(params[P_HDG_MODE]) != HEADING_MODE_PAPER:
+        turn_gain = course_rate_gain(
+            u, heading, vgx + (u - state[S_U]) * cos_h, vgy + (u - state[S_U]) * sin_h
+        )
+    omega = _clip((-h1 - params[P_K2] * m - f_w_hat) / turn_gain, -wmax, wmax)
 
     # --- filter updates with the applied commands (SPEC 5) ---
     a_w = dt_s / vs_w
     a_v = dt_s / vs_v
     state[S_MF] = wrap_angle(state[S_MF] + a_w * wrap_angle(m - state[S_MF]))
-    state[S_OMEGAF] += a_w * (omega - state[S_OMEGAF])
+    state[S_OMEGAF] += a_w * (turn_gain * omega - state[S_OMEGAF])
     state[S_H1F] += a_w * (h1 - state[S_H1F])
     state[S_EHF] += a_v * (e_h_bar - state[S_EHF])
     state[S_H2F] += a_v * (h2 - state[S_H2F])
+    if wind_ff:
+        state[S_WX] += a_v * (wx_meas - state[S_WX])
+        state[S_WY] += a_v * (wy_meas - state[S_WY])
     state[S_U] = u
     state[S_OMEGA] = omega
 
@@ -219,6 +331,7 @@ def follower_control(
     out[O_H1] = h1
     out[O_ARC] = arc
     out[O_C] = c_gain
+    out[O_TURN_GAIN] = turn_gain
 
 
 def new_state(airspeed_mps: float) -> np.ndarray:

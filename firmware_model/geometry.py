@@ -145,6 +145,14 @@ def desired_heading_rate(path: np.ndarray, x: float, y: float, vx: float, vy: fl
 
 
 @njit(cache=True)
+def level_set_curvature(path: np.ndarray, x: float, y: float) -> float:
+    """Curvature [1/m] of the level set of gamma through (x, y): div(grad / |grad|)."""
+    _, gx, gy, gnorm = path_function(path, x, y)
+    gxx, gyy, gxy = path_hessian(path, x, y)
+    return (gxx * gy * gy - 2.0 * gxy * gx * gy + gyy * gx * gx) / gnorm**3
+
+
+@njit(cache=True)
 def arc_coordinate(path: np.ndarray, x: float, y: float) -> tuple[float, float, float]:
     """Projected arc coordinate ell in [0, P) and its world gradient (ell_x, ell_y).
 

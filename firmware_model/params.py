@@ -69,6 +69,11 @@ ETM_STATIC = 0
 ETM_DYNAMIC = 1
 PREDICTOR_STRAIGHT = 0  # straight-line dead reckoning (the paper)
 PREDICTOR_TURN = 1  # constant turn rate of the ground velocity (better)
+HEADING_FF_NONE = 0  # the paper: the USDE estimates everything but h1
+HEADING_FF_CURVATURE = 1  # the desired course's turn along the ground velocity is known
+HEADING_FF_WIND = 2  # and the wind triangle's course-rate gain (mode W)
+SPEED_LAW_PAPER = 0  # u0 (1 - sigma tanh(k3 e_h)), inverted by c (SPEC 8)
+SPEED_LAW_SATURATION_AWARE = 1  # the paper's slope, asymmetric authority, turn first
 
 CONTROL_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("FORM_U0", 20.0, 0.05, 60.0, "m/s", "nominal (leader) speed u0"),
@@ -100,6 +105,42 @@ CONTROL_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("USDE_JUMP", 1, 0, 1, "", "shift the speed USDE by neighbour-estimate jumps", "int"),
     ParamDef("ETM_TMAX", 0.0, 0.0, 60.0, "s", "maximum inter-event time (0: off, the paper)"),
     ParamDef("ETM_HORIZON", 0.0, 0.0, 60.0, "s", "neighbour prediction horizon, then along path"),
+    ParamDef(
+        "FORM_HDG_FF",
+        0,
+        0,
+        2,
+        "",
+        "heading feedforward: 0 none (paper), 1 curvature, 2 + wind",
+        "int",
+    ),
+    ParamDef(
+        "FORM_WIND_FF",
+        0,
+        0,
+        1,
+        "",
+        "along-track wind from a wind-vector estimate: 0 off, 1 on",
+        "int",
+    ),
+    ParamDef("FORM_SPD_LAW", 0, 0, 1, "", "speed law: 0 paper tanh, 1 saturation-aware", "int"),
+    ParamDef("FORM_SIGMA_UP", 0.31, 0.0, 5.0, "", "law 1: authority to catch up, x u0"),
+    ParamDef(
+        "FORM_TURN_USE",
+        0.8,
+        0.05,
+        1.0,
+        "",
+        "law 1: turn rate the lane's curvature may use, x omega_max",
+    ),
+    ParamDef(
+        "FORM_ALIGN",
+        1.5708,
+        0.0,
+        3.1416,
+        "rad",
+        "law 1: course error at which the airspeed is u_min (0: off)",
+    ),
 )
 
 CONTROL_PARAM_BY_NAME: dict[str, ParamDef] = {p.name: p for p in CONTROL_PARAMS}

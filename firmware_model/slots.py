@@ -39,6 +39,12 @@ P_ETM_THETA = _P["ETM_THETA"]
 P_ETM_TMIN = _P["ETM_TMIN"]
 P_ETM_TMAX = _P["ETM_TMAX"]
 P_ETM_HORIZON = _P["ETM_HORIZON"]
+P_HDG_FF = _P["FORM_HDG_FF"]
+P_WIND_FF = _P["FORM_WIND_FF"]
+P_SPD_LAW = _P["FORM_SPD_LAW"]
+P_SIGMA_UP = _P["FORM_SIGMA_UP"]
+P_TURN_USE = _P["FORM_TURN_USE"]
+P_ALIGN = _P["FORM_ALIGN"]
 P_SIZE = len(CONTROL_PARAMS)
 
 # controller state
@@ -52,7 +58,9 @@ S_U = 6  # last applied airspeed command [m/s]
 S_OMEGA = 7  # last applied turn-rate command [rad/s]
 S_ETA = 8  # dynamic ETM internal variable [m^2]
 S_TRIGGERS = 9  # broadcasts sent, the initial one excluded
-S_SIZE = 10
+S_WX = 10  # wind-vector estimate (FORM_WIND_FF) [m/s]
+S_WY = 11
+S_SIZE = 12
 
 # diagnostic outputs of one control step
 O_U = 0  # airspeed command [m/s]
@@ -67,7 +75,8 @@ O_M = 8  # sliding variable m [rad]
 O_H1 = 9  # known heading part h1 [rad/s]
 O_ARC = 10  # own arc coordinate ell [m]
 O_C = 11  # along-track gain c_i
-O_SIZE = 12
+O_TURN_GAIN = 12  # course-rate gain d(course)/d(heading) the heading law inverted (1: none)
+O_SIZE = 13
 
 # one neighbour broadcast (FORMATION_NEIGHBOUR_STATE)
 B_X = 0  # position at trigger [m]

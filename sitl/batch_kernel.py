@@ -25,6 +25,7 @@ from firmware_model.slots import (
     O_FW_HAT,
     O_OMEGA,
     O_SIZE,
+    O_TURN_GAIN,
     O_U,
     P_ETM_HORIZON,
     P_ETM_PRED,
@@ -65,7 +66,7 @@ A_USDE_V_SS = 9  # sum of squared along-track estimate errors after t_usde [(m/s
 A_USDE_N = 10
 A_NB_ERR_MAX = 11  # max |x_hat - x| of this follower's broadcast prediction [m]
 A_ACC_MAX = 12  # max |ground acceleration| for the Zeno bound [m/s^2]
-A_M_PREV = 13  # scratch: previous true m, applied omega, true h1 (USDE reference)
+A_M_PREV = 13  # scratch: previous true m, known turn input, true h1 (USDE reference)
 A_W_PREV = 14
 A_H1_PREV = 15
 A_VGX_PREV = 16  # scratch: previous true ground velocity
@@ -198,7 +199,7 @@ def run_steps(
         true_vg = np.empty((n_followers, 2))
         wind_now = np.empty((n_followers, 2))
         meas = np.empty((n_followers, 5))
-        commands = np.empty((n_followers, 2))
+        commands = np.empty((n_followers, 3))  # airspeed, turn rate, course-rate gain
         e_h_bar = np.empty(n_followers)
         for k in range(n_steps):
             step = k_start + k
@@ -280,6 +281,7 @@ def run_steps(
                 omega = out[O_OMEGA]
                 commands[i, 0] = u
                 commands[i, 1] = omega
+                commands[i, 2] = out[O_TURN_GAIN]
                 e_h_bar[i] = out[O_EH_BAR]
                 acc[r, i, A_FW_HAT] = out[O_FW_HAT]
                 acc[r, i, A_DHAT] = out[O_DHAT]
@@ -344,7 +346,7 @@ def run_steps(
                     acc[r, i, A_USDE_V_SS] += (acc[r, i, A_DHAT] - along_true) ** 2
                     acc[r, i, A_USDE_N] += 1.0
                 acc[r, i, A_M_PREV] = m_true
-                acc[r, i, A_W_PREV] = commands[i, 1]
+                acc[r, i, A_W_PREV] = commands[i, 1] * commands[i, 2]  # the known turn input
                 acc[r, i, A_H1_PREV] = h1_true
                 e_h = _true_arc_error(
                     perimeter, i, true_arc, leader_arc, adjacency, leader_w, slots
