@@ -61,6 +61,7 @@ from firmware_model.slots import (
     P_SPD_LAW,
     P_TURN_USE,
     P_U0,
+    P_U_LAG,
     P_UMAX,
     P_UMIN,
     P_VS_V,
@@ -76,6 +77,7 @@ from firmware_model.slots import (
     S_OMEGAF,
     S_SIZE,
     S_U,
+    S_U_AIR,
     S_WX,
     S_WY,
 )
@@ -263,8 +265,8 @@ def follower_control(
     # the path under a steady wind is no longer a disturbance for the speed USDE
     wind_ff = int(params[P_WIND_FF]) != 0
     if wind_ff:
-        wx_meas = vgx - state[S_U] * cos_h
-        wy_meas = vgy - state[S_U] * sin_h
+        wx_meas = vgx - state[S_U_AIR] * cos_h
+        wy_meas = vgy - state[S_U_AIR] * sin_h
         if state[S_INIT] == 0.0:
             state[S_WX] = wx_meas
             state[S_WY] = wy_meas
@@ -299,9 +301,15 @@ def follower_control(
     f_w_hat = wrap_angle(m - state[S_MF]) / vs_w - state[S_OMEGAF] - state[S_H1F]
     wmax = params[P_WMAX]
     turn_gain = 1.0
+    u_air = state[S_U_AIR]
+    lag = params[P_U_LAG]
+    u_air_next = u_air + (u - u_air) * (1.0 - math.exp(-dt_s / lag)) if lag > 0.0 else u
     if int(params[P_HDG_FF]) == HEADING_FF_WIND and int(params[P_HDG_MODE]) != HEADING_MODE_PAPER:
         turn_gain = course_rate_gain(
-            u, heading, vgx + (u - state[S_U]) * cos_h, vgy + (u - state[S_U]) * sin_h
+            u_air_next,
+            heading,
+            vgx + (u_air_next - u_air) * cos_h,
+            vgy + (u_air_next - u_air) * sin_h,
         )
     omega = _clip((-h1 - params[P_K2] * m - f_w_hat) / turn_gain, -wmax, wmax)
 
@@ -317,6 +325,7 @@ def follower_control(
         state[S_WX] += a_v * (wx_meas - state[S_WX])
         state[S_WY] += a_v * (wy_meas - state[S_WY])
     state[S_U] = u
+    state[S_U_AIR] = u_air_next
     state[S_OMEGA] = omega
 
     out[O_U] = u
@@ -338,6 +347,7 @@ def new_state(airspeed_mps: float) -> np.ndarray:
     """A fresh controller state (filters initialise on the first step)."""
     state = np.zeros(S_SIZE)
     state[S_U] = airspeed_mps
+    state[S_U_AIR] = airspeed_mps
     return state
 
 

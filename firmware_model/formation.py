@@ -47,6 +47,7 @@ from firmware_model.slots import (
     P_ETM_PRED,
     P_SLOT,
     P_U0,
+    S_TICKS,
     S_TRIGGERS,
     S_U,
     param_index,
@@ -163,6 +164,7 @@ def guidance_kernel(
         return False
     turn = course_rate(u, out[O_OMEGA], heading, vgx_new, vgy_new)
     write_broadcast(own, x, y, vgx_new, vgy_new, turn, t_s)
+    state[S_TICKS] = 0.0
     return True
 
 

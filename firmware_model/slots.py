@@ -45,6 +45,7 @@ P_SPD_LAW = _P["FORM_SPD_LAW"]
 P_SIGMA_UP = _P["FORM_SIGMA_UP"]
 P_TURN_USE = _P["FORM_TURN_USE"]
 P_ALIGN = _P["FORM_ALIGN"]
+P_U_LAG = _P["FORM_U_LAG"]
 P_SIZE = len(CONTROL_PARAMS)
 
 # controller state
@@ -60,7 +61,9 @@ S_ETA = 8  # dynamic ETM internal variable [m^2]
 S_TRIGGERS = 9  # broadcasts sent, the initial one excluded
 S_WX = 10  # wind-vector estimate (FORM_WIND_FF) [m/s]
 S_WY = 11
-S_SIZE = 12
+S_TICKS = 12  # guidance steps since the own last broadcast (ETM_TMIN, ETM_TMAX)
+S_U_AIR = 13  # modelled actual airspeed: the commands through FORM_U_LAG [m/s]
+S_SIZE = 14
 
 # diagnostic outputs of one control step
 O_U = 0  # airspeed command [m/s]

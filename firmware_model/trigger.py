@@ -45,6 +45,7 @@ from firmware_model.slots import (
     P_ETM_TMAX,
     P_ETM_TMIN,
     S_ETA,
+    S_TICKS,
     S_TRIGGERS,
 )
 
@@ -125,7 +126,9 @@ def event_trigger(
     """Decide whether to broadcast now; updates the dynamic-ETM variable in ``state``.
 
     ``own_broadcast`` is the agent's last broadcast; the caller writes the new one when this
-    returns True (and counts it).
+    returns True (and counts it). The broadcast's age for ETM_TMIN and ETM_TMAX is counted
+    in guidance steps (``S_TICKS``), not as a difference of float times: 0.5 s at 100 Hz is
+    50 steps, where ``t - t_k >= 0.5`` held only at the 51st.
     """
     xh, yh, _, _ = predict(own_broadcast, t_s, int(params[P_ETM_PRED]))
     ex = xh - x
@@ -135,16 +138,24 @@ def event_trigger(
     dynamic = int(params[P_ETM_MODE]) == ETM_DYNAMIC
     eta = state[S_ETA]
     limit = threshold + eta / params[P_ETM_THETA] if dynamic else threshold
-    since_s = t_s - own_broadcast[B_T]
+    ticks = state[S_TICKS] + 1.0
+    state[S_TICKS] = ticks
     tmax = params[P_ETM_TMAX]
-    overdue = tmax > 0.0 and since_s >= tmax  # refreshes what a lost broadcast left stale
-    fire = (err2 >= limit or overdue) and since_s >= params[P_ETM_TMIN]
+    overdue = tmax > 0.0 and ticks >= steps_for(tmax, dt_s)  # refreshes a lost broadcast
+    fire = (err2 >= limit or overdue) and ticks >= steps_for(params[P_ETM_TMIN], dt_s)
     if dynamic:
         residual = threshold if fire else threshold - err2  # e resets to 0 at a trigger
         state[S_ETA] = max(0.0, eta + dt_s * (-params[P_ETM_BETA] * eta + residual))
     if fire:
         state[S_TRIGGERS] += 1.0
+        state[S_TICKS] = 0.0
     return fire
+
+
+@njit(cache=True)
+def steps_for(duration_s: float, dt_s: float) -> float:
+    """The number of guidance steps of ``dt_s`` that first reach ``duration_s``."""
+    return math.ceil(duration_s / dt_s - 1e-6)
 
 
 def new_broadcast() -> np.ndarray:

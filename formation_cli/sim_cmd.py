@@ -32,7 +32,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="Run a scenario headless (batch kernel, perfect network) and print metrics.",
     )
     p.add_argument("scenario", help="shipped scenario name (paper, lab) or a TOML path")
-    p.add_argument("--runs", type=int, default=1, help="Monte-Carlo runs (randomised)")
+    p.add_argument(
+        "--runs",
+        type=int,
+        default=1,
+        help="randomised Monte-Carlo runs besides the nominal one (1: the nominal run only)",
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--json", type=Path, help="write the metrics as JSON here")
     p.add_argument("--plots", type=Path, help="write PNG figures into this folder")
@@ -44,7 +49,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="KEY=VALUE",
         help="override a scenario key, e.g. wind.scale=0.5 or FORM_K1=0.05 (repeatable)",
     )
-    p.add_argument("--check", action="store_true", help="exit 1 if run 0 misses a threshold")
+    p.add_argument(
+        "--check", action="store_true", help="exit 1 if the nominal run misses a threshold"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -104,14 +111,19 @@ def run(args: argparse.Namespace) -> int:
     result = run_batch(scenario, runs=args.runs, seed=args.seed, record=True, progress=progress)
     if bar is not None:
         bar.close()
+    kernel_runs = result.accumulators.shape[0]
+    runs = "the nominal run" + (f" + {result.runs} randomised" if kernel_runs > 1 else "")
     print(
-        f"scenario {scenario.name}: {result.runs} run(s), {result.sim_time_s:g} s simulated "
+        f"scenario {scenario.name}: {runs}, {result.sim_time_s:g} s simulated each "
         f"in {result.wall_time_s:.2f} s wall "
-        f"({result.runs * result.sim_time_s / max(result.wall_time_s, 1e-9):.0f}x real time)"
+        f"({kernel_runs * result.sim_time_s / max(result.wall_time_s, 1e-9):.0f}x real time)"
     )
+    if kernel_runs > 1:
+        print("nominal run (the scenario as written):")
     print(format_table(follower_metrics(result, 0)))
-    if result.runs > 1:
-        print(f"\ndistribution over {result.runs} runs:")
+    if kernel_runs > 1:
+        missed = sum(1 for r in result.sweep_runs if check_thresholds(result, r))
+        print(f"\ndistribution over the {result.runs} randomised runs ({missed} missed a claim):")
         print(format_distribution(distribution(result)))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -124,5 +136,5 @@ def run(args: argparse.Namespace) -> int:
         print(f"{len(files)} figures written to {args.plots}")
     failures = check_thresholds(result, 0)
     for line in failures:
-        print(f"threshold missed: {line}")
+        print(f"threshold missed (nominal run): {line}")
     return 1 if args.check and failures else 0

@@ -3,6 +3,11 @@
 ``run_batch`` turns a ``Scenario`` into the compiled kernel's arrays, advances them in
 chunks (so random draws stay small and a progress bar can follow), and returns the
 accumulated metrics plus, for run 0, decimated histories and trigger instants.
+
+Run 0 is always the nominal run: the scenario as written (its noise and gusts included),
+drawn from ``default_rng(seed)`` exactly as a single run, so a sweep's run 0 *is*
+``run_batch(scenario, seed=seed)``. A sweep of N runs adds runs 1..N with randomised
+initial poses and wind phases (``[monte_carlo]``), drawn from a second generator.
 """
 
 from __future__ import annotations
@@ -51,7 +56,13 @@ class BatchResult:
 
     @property
     def runs(self) -> int:
-        return int(self.accumulators.shape[0])
+        """Randomised runs of a sweep (1 for a single nominal run)."""
+        return max(1, int(self.accumulators.shape[0]) - 1)
+
+    @property
+    def sweep_runs(self) -> range:
+        """Indices of the randomised runs (empty for a single nominal run)."""
+        return range(1, int(self.accumulators.shape[0]))
 
 
 @dataclass
@@ -75,8 +86,14 @@ class KernelInputs:
     accumulators: np.ndarray
 
 
-def prepare(scenario: Scenario, runs: int, rng: np.random.Generator) -> KernelInputs:
-    """Arrays for ``runs`` runs; with ``runs > 1`` initial poses and wind phases are random."""
+def prepare(
+    scenario: Scenario,
+    runs: int,
+    rng: np.random.Generator,
+    sweep_rng: np.random.Generator | None = None,
+) -> KernelInputs:
+    """Arrays for ``runs`` kernel runs: run 0 nominal (its gusts from ``rng``), runs 1.. with
+    initial poses, wind phases and gusts from ``sweep_rng``."""
     n = len(scenario.followers)
     spec = scenario.path
     path = make_path(
@@ -113,14 +130,17 @@ def prepare(scenario: Scenario, runs: int, rng: np.random.Generator) -> KernelIn
         vehicles[:, i, V_THETA] = f.heading_rad
     vehicles[:, :, V_U] = u0
     wind_phase = np.zeros((runs, n))
-    if runs > 1:
+    swept = runs - 1
+    if swept > 0:
+        if sweep_rng is None:
+            raise ValueError("a sweep needs its own random generator")
         mc = scenario.monte_carlo
-        vehicles[:, :, V_X] += rng.uniform(-1, 1, (runs, n)) * mc.position_spread_m
-        vehicles[:, :, V_Y] += rng.uniform(-1, 1, (runs, n)) * mc.position_spread_m
-        vehicles[:, :, V_THETA] += rng.uniform(-1, 1, (runs, n)) * mc.heading_spread_rad
-        wind_phase = rng.uniform(0, 1, (runs, n)) * mc.wind_phase_spread_s
+        vehicles[1:, :, V_X] += sweep_rng.uniform(-1, 1, (swept, n)) * mc.position_spread_m
+        vehicles[1:, :, V_Y] += sweep_rng.uniform(-1, 1, (swept, n)) * mc.position_spread_m
+        vehicles[1:, :, V_THETA] += sweep_rng.uniform(-1, 1, (swept, n)) * mc.heading_spread_rad
+        wind_phase[1:] = sweep_rng.uniform(0, 1, (swept, n)) * mc.wind_phase_spread_s
     if scenario.wind.gust_std_mps > 0:
-        gusts = rng.standard_normal((runs, n, 2)) * scenario.wind.gust_std_mps
+        gusts = _draws(rng, sweep_rng, runs, (n, 2)) * scenario.wind.gust_std_mps
         vehicles[:, :, V_GUST_X] = gusts[..., 0]
         vehicles[:, :, V_GUST_Y] = gusts[..., 1]
     controllers = np.stack([np.stack([new_state(u0) for _ in range(n)])] * runs)
@@ -148,6 +168,17 @@ def prepare(scenario: Scenario, runs: int, rng: np.random.Generator) -> KernelIn
     )
 
 
+def _draws(
+    rng: np.random.Generator, sweep_rng: np.random.Generator | None, runs: int, shape: tuple
+) -> np.ndarray:
+    """Standard normals for ``runs`` runs: run 0 from ``rng``, the others from ``sweep_rng``."""
+    nominal = rng.standard_normal((1, *shape))
+    if runs == 1:
+        return nominal
+    assert sweep_rng is not None
+    return np.concatenate([nominal, sweep_rng.standard_normal((runs - 1, *shape))])
+
+
 def run_batch(
     scenario: Scenario,
     runs: int = 1,
@@ -156,11 +187,15 @@ def run_batch(
     progress: Callable[[int, int], None] | None = None,
     chunk_s: float = 2.0,
 ) -> BatchResult:
-    """Simulate ``runs`` runs of ``scenario``; ``progress(done_steps, total_steps)`` if given."""
+    """Simulate ``scenario``: the nominal run, plus ``runs`` randomised ones when ``runs > 1``;
+    ``progress(done_steps, total_steps)`` if given."""
     if runs < 1:
         raise ValueError(f"runs must be >= 1, got {runs}")
     rng = np.random.default_rng(seed)
-    inputs = prepare(scenario, runs, rng)
+    sweep_rng = np.random.default_rng([seed, 1]) if runs > 1 else None
+    kernel_runs = runs + 1 if runs > 1 else 1
+    inputs = prepare(scenario, kernel_runs, rng, sweep_rng)
+    runs = kernel_runs
     dt = scenario.control_dt_s
     n = len(scenario.followers)
     total = int(round(scenario.duration_s / dt))
@@ -181,7 +216,9 @@ def run_batch(
     while done < total:
         steps = min(chunk, total - done)
         noise = (
-            rng.standard_normal((runs, steps, n, kernel.N_SIZE)) if noisy else kernel.empty_noise()
+            _draws(rng, sweep_rng, runs, (steps, n, kernel.N_SIZE))
+            if noisy
+            else kernel.empty_noise()
         )
         kernel.run_steps(
             done,

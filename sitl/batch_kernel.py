@@ -19,6 +19,7 @@ from numba import njit, prange
 from firmware_model.controller import estimate_jump, follower_control, sliding_variable
 from firmware_model.geometry import PATH_PERIMETER, arc_coordinate, wrap_angle
 from firmware_model.slots import (
+    B_SEQ,
     B_T,
     O_DHAT,
     O_EH_BAR,
@@ -65,16 +66,19 @@ A_USDE_W_SS = 8  # sum of squared heading-USDE errors after t_usde [(rad/s)^2]
 A_USDE_V_SS = 9  # sum of squared along-track estimate errors after t_usde [(m/s)^2]
 A_USDE_N = 10
 A_NB_ERR_MAX = 11  # max |x_hat - x| of this follower's broadcast prediction [m]
-A_ACC_MAX = 12  # max |ground acceleration| for the Zeno bound [m/s^2]
+A_ERR_ACC_MAX = 12  # max |e''| of the own trigger error, for the Zeno bound [m/s^2]
 A_M_PREV = 13  # scratch: previous true m, known turn input, true h1 (USDE reference)
 A_W_PREV = 14
 A_H1_PREV = 15
-A_VGX_PREV = 16  # scratch: previous true ground velocity
-A_VGY_PREV = 17
+A_ERR_X = 16  # scratch: the own trigger error e at the last step (measured position)
+A_ERR_Y = 17
 A_FINAL_PATH = 18  # |path error| at the end [m]
 A_FW_HAT = 19  # scratch: this step's USDE estimates
 A_DHAT = 20
-A_SIZE = 21
+A_ERR_X2 = 21  # scratch: e one step earlier
+A_ERR_Y2 = 22
+A_ERR_SEQ = 23  # scratch: the broadcast e was measured against
+A_SIZE = 24
 
 # recorded fields (run 0)
 R_X = 0
@@ -126,6 +130,35 @@ def _true_arc_error(
             gap = (arcs[i] - arcs[j] + 0.5 * perimeter) % perimeter - 0.5 * perimeter
             e_h += w * (gap - (slots[i] - slots[j]))
     return e_h
+
+
+@njit(cache=True)
+def _trigger_error_acceleration(
+    acc: np.ndarray, broadcast: np.ndarray, xh: float, yh: float, meas: np.ndarray, dt_s: float
+) -> None:
+    """Sampled |e''| of a follower's own trigger error e = x_hat - x (the FC's position).
+
+    A broadcast at step b makes e_b = 0; the first step after it counts 2 |e_b+1| / dt^2,
+    later ones the second difference |e_k - 2 e_k-1 + e_k-2| / dt^2. With a_bar the largest,
+    |e_b+n| <= a_bar (n dt)^2 / 2 holds exactly, so sqrt(2 sqrt(mu) / a_bar) bounds every
+    event-triggered interval (docs/control.md, "Event trigger and Zeno").
+    """
+    ex = xh - meas[0]
+    ey = yh - meas[1]
+    if broadcast[B_SEQ] != acc[A_ERR_SEQ]:  # a new broadcast: e was 0 one step ago
+        a = 2.0 * math.hypot(ex, ey)
+        acc[A_ERR_SEQ] = broadcast[B_SEQ]
+        acc[A_ERR_X2] = 0.0
+        acc[A_ERR_Y2] = 0.0
+    else:
+        ddx = ex - 2.0 * acc[A_ERR_X] + acc[A_ERR_X2]
+        ddy = ey - 2.0 * acc[A_ERR_Y] + acc[A_ERR_Y2]
+        a = math.hypot(ddx, ddy)
+        acc[A_ERR_X2] = acc[A_ERR_X]
+        acc[A_ERR_Y2] = acc[A_ERR_Y]
+    acc[A_ERR_X] = ex
+    acc[A_ERR_Y] = ey
+    acc[A_ERR_ACC_MAX] = max(acc[A_ERR_ACC_MAX], a / (dt_s * dt_s))
 
 
 @njit(cache=True)
@@ -216,12 +249,6 @@ def run_steps(
                 vgx, vgy = ground_velocity(v, wind_now[i, 0], wind_now[i, 1])
                 true_vg[i, 0] = vgx
                 true_vg[i, 1] = vgy
-                if step > 0:
-                    ax = (vgx - acc[r, i, A_VGX_PREV]) / dt_s
-                    ay = (vgy - acc[r, i, A_VGY_PREV]) / dt_s
-                    acc[r, i, A_ACC_MAX] = max(acc[r, i, A_ACC_MAX], math.hypot(ax, ay))
-                acc[r, i, A_VGX_PREV] = vgx
-                acc[r, i, A_VGY_PREV] = vgy
                 meas[i, 0] = v[V_X]
                 meas[i, 1] = v[V_Y]
                 meas[i, 2] = v[V_THETA]
@@ -248,6 +275,8 @@ def run_steps(
                 xh, yh, _, _ = predict(broadcasts[r, j], t, pred_j)
                 err = math.hypot(xh - vehicles[r, j, V_X], yh - vehicles[r, j, V_Y])
                 acc[r, j, A_NB_ERR_MAX] = max(acc[r, j, A_NB_ERR_MAX], err)
+                if step > 0:  # (step 0 predicts from the initial poses, not a broadcast)
+                    _trigger_error_acceleration(acc[r, j], broadcasts[r, j], xh, yh, meas[j], dt_s)
                 if recording:
                     record[rec_row, j, R_NB_ERR] = err
             # guidance of every FC

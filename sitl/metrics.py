@@ -7,8 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from firmware_model.params import ETM_STATIC
-from firmware_model.slots import P_ETM_MODE, P_ETM_MU
+from firmware_model.slots import P_ETM_MU
 from sitl import batch_kernel as k
 from sitl.batch import BatchResult
 
@@ -42,9 +41,8 @@ def _follower_metrics(result: BatchResult, run: int, i: int) -> dict[str, float 
     usde_n = max(acc[k.A_USDE_N], 1.0)
     rate = triggers / duration
     mu = result.params[i, P_ETM_MU]
-    a_bar = acc[k.A_ACC_MAX]
-    static = int(result.params[i, P_ETM_MODE]) == ETM_STATIC
-    zeno = math.sqrt(2.0 * math.sqrt(mu) / a_bar) if static and a_bar > 0 else None
+    a_bar = acc[k.A_ERR_ACC_MAX]
+    zeno = math.sqrt(2.0 * math.sqrt(mu) / a_bar) if a_bar > 0 else None
     return {
         "max_path_error_after_30s_m": float(acc[k.A_MAX_PATH]),
         "settle_time_s": settle,
@@ -69,11 +67,12 @@ def follower_metrics(result: BatchResult, run: int = 0) -> list[dict[str, Any]]:
 
 
 def distribution(result: BatchResult) -> list[dict[str, Any]]:
-    """Per follower and metric: mean, std, min, p50, p95, max over the runs (and failures)."""
+    """Per follower and metric: mean, std, min, p50, p95, max over the randomised runs (not
+    the nominal run 0) and how many had no value."""
     n = result.accumulators.shape[1]
     rows = []
     for i in range(n):
-        per_run = [_follower_metrics(result, r, i) for r in range(result.runs)]
+        per_run = [_follower_metrics(result, r, i) for r in result.sweep_runs]
         row: dict[str, Any] = {"id": i + 2}
         for key in METRIC_KEYS:
             values = np.array([m[key] for m in per_run if m[key] is not None], dtype=float)
@@ -129,7 +128,8 @@ def threshold_failures(
 
 
 def check_thresholds(result: BatchResult, run: int = 0) -> list[str]:
-    """Failed claims of a run, as human-readable lines (empty when everything holds)."""
+    """Failed claims of a run (default: the nominal one), as human-readable lines (empty
+    when everything holds)."""
     failures = []
     for m in follower_metrics(result, run):
         failures += threshold_failures(
@@ -167,7 +167,8 @@ def check_sitl_rows(rows: list[dict[str, Any]], thresholds, after_s: float) -> l
 
 
 def to_json(result: BatchResult) -> dict[str, Any]:
-    """The JSON document of a run (a sweep adds per-metric distributions)."""
+    """The JSON document of a run: the nominal run's ``followers``; a sweep adds the
+    per-metric distributions over its randomised runs."""
     doc: dict[str, Any] = {
         "scenario": result.scenario.name,
         "runs": result.runs,
