@@ -5,7 +5,8 @@ Every tunable of the control core is a named parameter with a MAVLink-legal id
 The flight controllers expose exactly this table (plus their own FC parameters) over the
 MAVLink parameter protocol, and scenarios/``--set`` address the same names.
 
-Defaults are the paper scale (SPEC.md section 11, with the calibrated ETM threshold).
+Defaults are the paper scale and this project's law (docs/control.md, "Beyond the paper"):
+the paper's Table 2 law and calibrated trigger are the documented ``PAPER_LAW`` overrides.
 Integer-valued enums are declared ``kind="int"`` and travel as MAV_PARAM_TYPE_INT32.
 
 The order is the MAVLink param_index and the slot order of the compiled parameter vector:
@@ -83,10 +84,10 @@ CONTROL_PARAMS: tuple[ParamDef, ...] = (
     ParamDef(
         "FORM_DIR", -1, -1, 1, "", "direction of travel: -1 clockwise, +1 CCW", "int", (-1, 1)
     ),
-    ParamDef("FORM_K1", 0.03, 1e-4, 100.0, "1/m", "path-error gain k1 in arctan(k1 e_p)"),
-    ParamDef("FORM_K2", 0.5, 1e-3, 50.0, "1/s", "heading gain k2"),
-    ParamDef("FORM_K3", 0.06, 1e-4, 100.0, "1/m", "arc-error gain k3 in tanh(k3 e_h)"),
-    ParamDef("FORM_SIGMA", 0.31, 0.0, 1.0, "", "speed-law authority sigma (zeta_i1)"),
+    ParamDef("FORM_K1", 0.05, 1e-4, 100.0, "1/m", "path-error gain k1 in arctan(k1 e_p)"),
+    ParamDef("FORM_K2", 2.0, 1e-3, 50.0, "1/s", "heading gain k2"),
+    ParamDef("FORM_K3", 0.08, 1e-4, 100.0, "1/m", "arc-error gain k3 in tanh(k3 e_h)"),
+    ParamDef("FORM_SIGMA", 0.6, 0.0, 1.0, "", "speed-law authority sigma (zeta_i1)"),
     ParamDef("FORM_HDG_MODE", 0, 0, 1, "", "heading law: 0 course (W), 1 paper-literal (P)", "int"),
     ParamDef("FORM_LANE", 0.0, -1000.0, 1000.0, "m", "own lane offset s_d (level-set units)"),
     ParamDef("FORM_SLOT", 0.0, -10000.0, 10000.0, "m", "own arc slot p_i behind the leader"),
@@ -96,25 +97,40 @@ CONTROL_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("USDE_VS_V", 0.3, 1e-3, 10.0, "s", "USDE filter time constant, speed"),
     ParamDef("USDE_DMAX", 10.0, 0.0, 100.0, "m/s", "clip of the along-track disturbance estimate"),
     ParamDef("ETM_MODE", 0, 0, 1, "", "event trigger: 0 static (paper), 1 dynamic (Girard)", "int"),
-    ParamDef("ETM_PRED", 0, 0, 1, "", "neighbour predictor: 0 straight line, 1 const turn", "int"),
+    ParamDef("ETM_PRED", 1, 0, 1, "", "neighbour predictor: 0 straight line, 1 const turn", "int"),
     ParamDef("ETM_TAU", 1e-6, 0.0, 1.0, "", "relative trigger gain tau"),
-    ParamDef("ETM_MU", 2.5e-3, 1e-9, 100.0, "m^2", "absolute trigger threshold mu"),
+    ParamDef("ETM_MU", 1e-3, 1e-9, 100.0, "m^2", "absolute trigger threshold mu"),
     ParamDef("ETM_BETA", 5.0, 0.0, 1000.0, "1/s", "dynamic ETM decay rate beta"),
     ParamDef("ETM_THETA", 0.05, 1e-4, 1000.0, "s", "dynamic ETM weight theta_e"),
     ParamDef("ETM_TMIN", 0.0, 0.0, 10.0, "s", "minimum inter-event time"),
     ParamDef("USDE_JUMP", 1, 0, 1, "", "shift the speed USDE by neighbour-estimate jumps", "int"),
     ParamDef("ETM_TMAX", 0.0, 0.0, 60.0, "s", "maximum inter-event time (0: off, the paper)"),
     ParamDef("ETM_HORIZON", 0.0, 0.0, 60.0, "s", "neighbour prediction horizon, then along path"),
-    ParamDef("FORM_HDG_FF", 0, 0, 2, "", "heading feedforward: 0 off, 1 curvature, 2 +wind", "int"),
-    ParamDef("FORM_WIND_FF", 0, 0, 1, "", "along-track wind from a wind vector, 0 off", "int"),
+    ParamDef("FORM_HDG_FF", 2, 0, 2, "", "heading feedforward: 0 off, 1 curvature, 2 +wind", "int"),
+    ParamDef("FORM_WIND_FF", 1, 0, 1, "", "along-track wind from a wind vector, 0 off", "int"),
     ParamDef("FORM_U_LAG", 0.0, 0.0, 10.0, "s", "airspeed response time the wind estimate assumes"),
-    ParamDef("FORM_SPD_LAW", 0, 0, 1, "", "speed law: 0 paper tanh, 1 saturation-aware", "int"),
-    ParamDef("FORM_SIGMA_UP", 0.31, 0.0, 5.0, "", "speed law 1: authority to catch up, x u0"),
+    ParamDef("FORM_SPD_LAW", 1, 0, 1, "", "speed law: 0 paper tanh, 1 saturation-aware", "int"),
+    ParamDef("FORM_SIGMA_UP", 0.6, 0.0, 5.0, "", "speed law 1: authority to catch up, x u0"),
     ParamDef("FORM_TURN_USE", 0.8, 0.05, 1.0, "", "speed law 1: turn rate for curvature, x wmax"),
-    ParamDef("FORM_ALIGN", 0.0, 0.0, 3.1416, "rad", "speed law 1: heading error for u_min, 0 off"),
+    ParamDef("FORM_ALIGN", 1.2, 0.0, 3.1416, "rad", "speed law 1: heading error for u_min, 0 off"),
 )
 
 CONTROL_PARAM_BY_NAME: dict[str, ParamDef] = {p.name: p for p in CONTROL_PARAMS}
+
+# The paper's law (Table 2 gains, its heading and speed laws, straight-line dead reckoning)
+# and this project's calibrated trigger threshold: ``formation sim paper`` with these as
+# ``--set NAME=VALUE`` reproduces the figures of the paper law (docs/reproduction.md).
+PAPER_LAW: dict[str, float] = {
+    "FORM_K1": 0.03,
+    "FORM_K2": 0.5,
+    "FORM_K3": 0.06,
+    "FORM_SIGMA": 0.31,
+    "FORM_HDG_FF": 0,
+    "FORM_WIND_FF": 0,
+    "FORM_SPD_LAW": 0,
+    "ETM_PRED": 0,
+    "ETM_MU": 2.8e-3,
+}
 
 
 def default_values() -> dict[str, float]:

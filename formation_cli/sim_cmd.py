@@ -112,9 +112,9 @@ def run(args: argparse.Namespace) -> int:
     if bar is not None:
         bar.close()
     kernel_runs = result.accumulators.shape[0]
-    runs = "the nominal run" + (f" + {result.runs} randomised" if kernel_runs > 1 else "")
+    runs = "the nominal run" + (f" + {result.runs} randomised, each" if kernel_runs > 1 else ",")
     print(
-        f"scenario {scenario.name}: {runs}, {result.sim_time_s:g} s simulated each "
+        f"scenario {scenario.name}: {runs} {result.sim_time_s:g} s simulated "
         f"in {result.wall_time_s:.2f} s wall "
         f"({kernel_runs * result.sim_time_s / max(result.wall_time_s, 1e-9):.0f}x real time)"
     )
