@@ -75,6 +75,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="upload the mission but do not arm/start (use the view's buttons)",
     )
+    p.add_argument(
+        "--assign-slots",
+        action="store_true",
+        help="give the followers the places of least arc travel from where they are, on upload",
+    )
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("-v", "--verbose", action="store_true")
     p.set_defaults(func=run)
@@ -180,6 +185,11 @@ def formation_mission(scenario):
         slots_m={1: 0.0, **slots},
         direction=p.direction,
     )
+
+
+async def assigned_places(op, mission):
+    """``mission`` with the places of least arc travel from the vehicles' last positions."""
+    return mission.with_assigned_places(op.positions(op.select("all")))
 
 
 def scene_config(scenario, lab_scale: bool):
@@ -444,9 +454,15 @@ def run_live(args: argparse.Namespace) -> int:
         waiting = op.call(lambda o: wait_until_ready(o, 30.0), 60.0)
         if waiting:
             print(f"no healthy vision fix after 30 s: vehicles {waiting}", file=sys.stderr)
-        operator_ok &= _report(
-            "upload mission", op.call(lambda o: o.upload_mission(formation_mission(scenario)), 60)
-        )
+        mission = formation_mission(scenario)
+        if args.assign_slots:
+            mission = op.call(lambda o: assigned_places(o, mission), 10)
+            places = ", ".join(
+                f"{k}: lane {mission.lane_m(k):g} slot {mission.slot_m(k):g}"
+                for k in range(2, n + 1)
+            )
+            print(f"slots assigned (least arc travel): {places}", flush=True)
+        operator_ok &= _report("upload mission", op.call(lambda o: o.upload_mission(mission), 60))
         if not args.no_start and operator_ok:
             operator_ok &= _report("arm", op.call(lambda o: o.arm("all"), 30))
             operator_ok &= _report("start", op.call(lambda o: o.start_formation("all"), 30))

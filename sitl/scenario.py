@@ -25,6 +25,8 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 from firmware_model import topology as topo
+from firmware_model.assignment import assign_places
+from firmware_model.geometry import make_path
 from firmware_model.params import CONTROL_PARAM_BY_NAME, validate_values
 from sitl.link_model import LinkProfile, load_profile, override_profile
 
@@ -348,6 +350,9 @@ class Scenario:
     thresholds: ThresholdSpec = field(default_factory=ThresholdSpec)
     links: LinksSpec = field(default_factory=LinksSpec)
     vicon: ViconSpec = field(default_factory=ViconSpec)
+    assign_slots: bool = False
+    """Give the followers the places (lane, slot) that minimise the travel from their
+    initial poses (``firmware_model.assignment``), as the ground station does on join."""
 
     def check(self) -> None:
         _positive(self, "duration_s", "control_dt_s")
@@ -369,6 +374,26 @@ class Scenario:
         self.links.check()
         self.vicon.check()
         self.topology.build(len(self.followers))
+
+    def with_assigned_places(self) -> Scenario:
+        """The followers' places permuted to the minimum-travel assignment from their
+        initial poses (the places themselves are the file's)."""
+        p = self.path
+        path = make_path(
+            p.center_x_m, p.center_y_m, p.semi_major_m, p.semi_minor_m, p.rotation_rad, p.direction
+        )
+        places = [(f.lane_m, f.slot_m) for f in self.followers]
+        order = assign_places(
+            path,
+            (self.leader.x_m, self.leader.y_m),
+            [(f.x_m, f.y_m) for f in self.followers],
+            places,
+        )
+        followers = tuple(
+            dataclasses.replace(f, lane_m=places[r][0], slot_m=places[r][1])
+            for f, r in zip(self.followers, order, strict=True)
+        )
+        return dataclasses.replace(self, followers=followers)
 
     def control_values(self, follower: int) -> dict[str, float]:
         """Parameter-table values for one follower (its lane, slot and direction set)."""
@@ -558,4 +583,4 @@ def load_scenario(name_or_path: str | Path, overrides: list[str] | None = None) 
         scenario.check()
     except ScenarioError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
-    return scenario
+    return scenario.with_assigned_places() if scenario.assign_slots else scenario

@@ -22,6 +22,7 @@ from collections.abc import Awaitable, Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
+from firmware_model.mavlink import ned_to_world
 from firmware_model.mission import MissionItem
 from gcs.operator import command_client as cc
 from gcs.operator.command_client import CommandClient, CommandTiming
@@ -213,12 +214,32 @@ class Operator:
     ) -> dict[int, TransferResult]:
         """Upload to every selected vehicle at once: a FormationMission gives each its own
         items (``to_items(sysid)``), a list of items goes to all. ``progress(sysid, done,
-        total)`` is called as items are taken."""
+        total)`` is called as items are taken. A FormationMission with ``assign_slots`` is
+        first given the minimum-travel places from the vehicles' last LOCAL_POSITION_NED
+        (ValueError naming the vehicles without one; nothing is uploaded then)."""
+        if isinstance(mission, FormationMission) and mission.assign_slots:
+            mission = mission.with_assigned_places(self.positions(self.select(vehicles)))
 
         def items_for(k: int) -> Sequence[MissionItem]:
             return mission.to_items(k) if isinstance(mission, FormationMission) else mission
 
         return await self._each(vehicles, lambda k: self.missions.upload(k, items_for(k), progress))
+
+    def positions(self, sysids: Sequence[int]) -> dict[int, tuple[float, float]]:
+        """World (x east, y north) of each vehicle's last LOCAL_POSITION_NED; ValueError
+        naming those without one."""
+        out, missing = {}, []
+        for k in sysids:
+            state = self.vehicle_state(k)
+            msg = None if state is None else state.last.get("LOCAL_POSITION_NED")
+            if msg is None:
+                missing.append(k)
+                continue
+            x, y, _ = ned_to_world(msg.x, msg.y, msg.z)
+            out[k] = (float(x), float(y))
+        if missing:
+            raise ValueError(f"no LOCAL_POSITION_NED yet from vehicle(s) {missing}")
+        return out
 
     async def download_mission(self, vehicle: int) -> list[MissionItem]:
         """The mission stored on ``vehicle`` (MissionTransferError if it cannot be read)."""

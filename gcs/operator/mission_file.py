@@ -11,10 +11,12 @@ formation mission of docs/protocol.md section 5.3::
 Lanes and slots are per system id; vehicles without an entry get the SITL lab scenario's
 (by role in a group of five: leader lane 0 / slot 0, F1-F4 lanes 0, 0.5, 0, 0.5 m and slots
 -0.5, -0.5, -1.0, -1.0 m), so a mission with only the ellipse, altitude and speed is
-complete for the whole fleet. The TOML file (``.toml``) holds the same fields at the top
-level plus ``[lanes_m]`` / ``[slots_m]`` tables keyed by system id; errors name the file and
-the line of the offending key. :func:`load_mission_file` reads either this or a QGC WPL 110
-file (``.waypoints``, ``.txt``, ``.mission``).
+complete for the whole fleet. With ``assign_slots`` the operator API permutes each group's
+follower places on upload to the minimum arc travel from where the vehicles are
+(:meth:`FormationMission.with_assigned_places`). The TOML file (``.toml``) holds the same
+fields at the top level plus ``[lanes_m]`` / ``[slots_m]`` tables keyed by system id; errors
+name the file and the line of the offending key. :func:`load_mission_file` reads either
+this or a QGC WPL 110 file (``.waypoints``, ``.txt``, ``.mission``).
 """
 
 from __future__ import annotations
@@ -22,10 +24,12 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Mapping
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from firmware_model.assignment import assign_places
+from firmware_model.geometry import make_path
 from firmware_model.mission import (
     FRAME_LOCAL_NED,
     MissionItem,
@@ -93,6 +97,9 @@ class FormationMission:
     """continue / hold / land (0 / 1 / 2), the FC's action on ellipse or GCS loss."""
     land: bool = True
     """End the mission with a NAV_LAND item."""
+    assign_slots: bool = False
+    """On upload, give each group's followers the places (lane, slot) that minimise their
+    total arc travel from where they are (``firmware_model.assignment``)."""
 
     def __post_init__(self) -> None:
         for name in ("center_x_m", "center_y_m", "rotation_rad"):
@@ -116,8 +123,9 @@ class FormationMission:
         if isinstance(self.direction, bool) or self.direction not in (-1, 1):
             raise ValueError(f"direction must be -1 (clockwise) or +1, got {self.direction!r}")
         object.__setattr__(self, "failsafe_action", failsafe_number(self.failsafe_action))
-        if not isinstance(self.land, bool):
-            raise ValueError(f"land must be true or false, got {self.land!r}")
+        for name in ("land", "assign_slots"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         for table, param in (("lanes_m", "FORM_LANE"), ("slots_m", "FORM_SLOT")):
             checked = {}
             for sysid, value in dict(getattr(self, table)).items():
@@ -138,6 +146,37 @@ class FormationMission:
     def slot_m(self, sysid: int) -> float:
         """Arc slot of ``sysid`` (the lab default by role when not given)."""
         return self.slots_m.get(sysid, LAB_SLOTS_M[(sysid - 1) % GROUP])
+
+    def with_assigned_places(
+        self, positions: Mapping[int, tuple[float, float]]
+    ) -> FormationMission:
+        """The mission with each group's followers given the places that minimise their arc
+        travel from ``positions`` (sysid -> world x, y; the vehicles to upload to, leaders
+        included). The places are the mission's own (given or lab default by role); the
+        leader of each group of five keeps its place. ValueError if a group's leader has no
+        position."""
+        path = make_path(
+            self.center_x_m,
+            self.center_y_m,
+            self.semi_major_m,
+            self.semi_minor_m,
+            self.rotation_rad,
+            self.direction,
+        )
+        lanes, slots = dict(self.lanes_m), dict(self.slots_m)
+        groups: dict[int, list[int]] = {}
+        for sysid in sorted(positions):
+            if (sysid - 1) % GROUP:
+                groups.setdefault(sysid - (sysid - 1) % GROUP, []).append(sysid)
+        for leader, followers in groups.items():
+            if leader not in positions:
+                raise ValueError(f"assign_slots: no position of vehicle {leader}, the leader")
+            places = [(self.lane_m(k), self.slot_m(k)) for k in followers]
+            starts = [positions[k] for k in followers]
+            order = assign_places(path, positions[leader], starts, places)
+            for k, r in zip(followers, order, strict=True):
+                lanes[k], slots[k] = places[r]
+        return replace(self, lanes_m=lanes, slots_m=slots, assign_slots=False)
 
     def to_items(self, sysid: int, frame: int = FRAME_LOCAL_NED) -> list[MissionItem]:
         """Vehicle ``sysid``'s mission items."""
