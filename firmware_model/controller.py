@@ -23,6 +23,7 @@ from firmware_model.geometry import (
     arc_coordinate,
     desired_heading,
     desired_heading_rate,
+    gap_error,
     level_set_curvature,
     path_function,
     wrap_angle,
@@ -99,14 +100,15 @@ def cooperative_arc_error(
     nb_weight: np.ndarray,
     nb_slot_m: np.ndarray,
 ) -> float:
-    """e_h = sum_j a_ij (wrapP(ell_i - ell_j) - s_ij) + b_i (wrapP(ell_i - ell_0) - s_i0)."""
+    """e_h = sum_j a_ij (wrapP(ell_i - ell_j) - s_ij) + b_i (wrapP(ell_i - ell_0) - s_i0),
+    each term wrapped again if a desired gap beyond P/2 takes it out (``gap_error``)."""
     perimeter = path[PATH_PERIMETER]
     slot = params[P_SLOT]
-    e_h = leader_weight * (wrap_arc(own_arc_m - leader_arc_m, perimeter) - slot)
+    e_h = leader_weight * gap_error(own_arc_m - leader_arc_m, slot, perimeter)
     for j in range(nb_weight.shape[0]):
         w = nb_weight[j]
         if w != 0.0:
-            e_h += w * (wrap_arc(own_arc_m - nb_arc_m[j], perimeter) - (slot - nb_slot_m[j]))
+            e_h += w * gap_error(own_arc_m - nb_arc_m[j], slot - nb_slot_m[j], perimeter)
     return e_h
 
 

@@ -78,6 +78,15 @@ def wrap_arc(d_m: float, perimeter_m: float) -> float:
 
 
 @njit(cache=True)
+def gap_error(gap_m: float, desired_m: float, perimeter_m: float) -> float:
+    """wrapP(gap) - desired, itself wrapped once it leaves [-P/2, P/2): on a closed path a
+    desired gap beyond half the perimeter (a ring formation) is the same place as its
+    wrapped value, and unwrapped it could never be reached."""
+    error = wrap_arc(gap_m, perimeter_m) - desired_m
+    return error if abs(error) <= 0.5 * perimeter_m else wrap_arc(error, perimeter_m)
+
+
+@njit(cache=True)
 def body_coords(path: np.ndarray, x: float, y: float) -> tuple[float, float, float]:
     """Body-frame coordinates (p, q) and normalised radius rho (>= 1e-9)."""
     c = path[PATH_COS]

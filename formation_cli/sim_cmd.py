@@ -12,6 +12,7 @@ TABLE_COLUMNS = (
     ("max_path_error_after_30s_m", "path>30s m", "{:.3f}"),
     ("settle_time_s", "settle s", "{:.1f}"),
     ("max_arc_error_after_30s_m", "e_h>30s m", "{:.3f}"),
+    ("arc_settle_time_s", "e_h settle s", "{:.1f}"),
     ("max_gap_error_after_30s_m", "gap>30s m", "{:.3f}"),
     ("triggers", "triggers", "{:d}"),
     ("mean_interval_s", "mean int s", "{:.3f}"),

@@ -148,6 +148,7 @@ def prepare(
     kernel.initial_broadcasts(params, vehicles, wind, broadcasts)
     accumulators = np.zeros((runs, n, kernel.A_SIZE))
     accumulators[:, :, kernel.A_LAST_OUT] = -1.0
+    accumulators[:, :, kernel.A_LAST_ARC_OUT] = -1.0
     leader = scenario.leader
     return KernelInputs(
         path=path,
@@ -227,6 +228,7 @@ def run_batch(
             scenario.metrics_after_s,
             scenario.usde_after_s,
             scenario.thresholds.path_error_m,
+            scenario.thresholds.arc_error_m,
             inputs.path,
             inputs.params,
             inputs.adjacency,

@@ -17,7 +17,13 @@ import numpy as np
 from numba import njit, prange
 
 from firmware_model.controller import estimate_jump, follower_control, sliding_variable
-from firmware_model.geometry import PATH_PERIMETER, arc_coordinate, wrap_angle
+from firmware_model.geometry import (
+    PATH_PERIMETER,
+    arc_coordinate,
+    gap_error,
+    wrap_angle,
+    wrap_arc,
+)
 from firmware_model.slots import (
     B_SEQ,
     B_T,
@@ -78,7 +84,9 @@ A_DHAT = 20
 A_ERR_X2 = 21  # scratch: e one step earlier
 A_ERR_Y2 = 22
 A_ERR_SEQ = 23  # scratch: the broadcast e was measured against
-A_SIZE = 24
+A_LAST_ARC_OUT = 24  # last time |e_h| > the arc tolerance [s], -1 if never
+A_FINAL_ARC = 25  # |e_h| at the end [m]
+A_SIZE = 26
 
 # recorded fields (run 0)
 R_X = 0
@@ -122,13 +130,15 @@ def _true_arc_error(
     leader_w: np.ndarray,
     slots: np.ndarray,
 ) -> float:
-    e_h = leader_w[i] * ((arcs[i] - leader_arc + 0.5 * perimeter) % perimeter - 0.5 * perimeter)
-    e_h -= leader_w[i] * slots[i]
+    lead = wrap_arc(arcs[i] - leader_arc, perimeter)
+    if abs(lead - slots[i]) <= 0.5 * perimeter:
+        e_h = leader_w[i] * lead - leader_w[i] * slots[i]
+    else:  # a slot beyond half the perimeter (gap_error)
+        e_h = leader_w[i] * wrap_arc(lead - slots[i], perimeter)
     for j in range(arcs.shape[0]):
         w = adjacency[i, j]
         if w != 0.0:
-            gap = (arcs[i] - arcs[j] + 0.5 * perimeter) % perimeter - 0.5 * perimeter
-            e_h += w * (gap - (slots[i] - slots[j]))
+            e_h += w * gap_error(arcs[i] - arcs[j], slots[i] - slots[j], perimeter)
     return e_h
 
 
@@ -186,6 +196,7 @@ def run_steps(
     t_metrics_s: float,
     t_usde_s: float,
     tolerance_m: float,
+    arc_tolerance_m: float,
     path: np.ndarray,
     params: np.ndarray,
     adjacency: np.ndarray,
@@ -383,19 +394,18 @@ def run_steps(
                 if abs(d_true) > tolerance_m:
                     acc[r, i, A_LAST_OUT] = t
                 acc[r, i, A_FINAL_PATH] = abs(d_true)
+                if abs(e_h) > arc_tolerance_m:
+                    acc[r, i, A_LAST_ARC_OUT] = t
+                acc[r, i, A_FINAL_ARC] = abs(e_h)
                 if late:
                     acc[r, i, A_MAX_PATH] = max(acc[r, i, A_MAX_PATH], abs(d_true))
                     acc[r, i, A_MAX_EH] = max(acc[r, i, A_MAX_EH], abs(e_h))
-                    gap_err = abs(
-                        (true_arc[i] - leader_arc + 0.5 * perimeter) % perimeter
-                        - 0.5 * perimeter
-                        - slots[i]
-                    )
+                    gap_err = abs(gap_error(true_arc[i] - leader_arc, slots[i], perimeter))
                     for j in range(n_followers):
                         if j != i:
-                            gap = (true_arc[i] - true_arc[j] + 0.5 * perimeter) % perimeter
-                            err = abs(gap - 0.5 * perimeter - (slots[i] - slots[j]))
-                            gap_err = max(gap_err, err)
+                            desired = slots[i] - slots[j]
+                            err = gap_error(true_arc[i] - true_arc[j], desired, perimeter)
+                            gap_err = max(gap_err, abs(err))
                     acc[r, i, A_MAX_GAP] = max(acc[r, i, A_MAX_GAP], gap_err)
                 if recording:
                     record[rec_row, i, R_X] = v[V_X]

@@ -17,6 +17,7 @@ METRIC_KEYS = (
     "max_path_error_after_30s_m",
     "settle_time_s",
     "max_arc_error_after_30s_m",
+    "arc_settle_time_s",
     "max_gap_error_after_30s_m",
     "triggers",
     "mean_interval_s",
@@ -38,6 +39,9 @@ def _follower_metrics(result: BatchResult, run: int, i: int) -> dict[str, float 
     last_out = acc[k.A_LAST_OUT]
     final_out = acc[k.A_FINAL_PATH] > result.scenario.thresholds.path_error_m
     settle = None if final_out else (0.0 if last_out < 0 else float(last_out + dt))
+    arc_out = acc[k.A_LAST_ARC_OUT]
+    arc_final_out = acc[k.A_FINAL_ARC] > result.scenario.thresholds.arc_error_m
+    arc_settle = None if arc_final_out else (0.0 if arc_out < 0 else float(arc_out + dt))
     usde_n = max(acc[k.A_USDE_N], 1.0)
     rate = triggers / duration
     mu = result.params[i, P_ETM_MU]
@@ -47,6 +51,7 @@ def _follower_metrics(result: BatchResult, run: int, i: int) -> dict[str, float 
         "max_path_error_after_30s_m": float(acc[k.A_MAX_PATH]),
         "settle_time_s": settle,
         "max_arc_error_after_30s_m": float(acc[k.A_MAX_EH]),
+        "arc_settle_time_s": arc_settle,
         "max_gap_error_after_30s_m": float(acc[k.A_MAX_GAP]),
         "triggers": triggers,
         "mean_interval_s": float(acc[k.A_SUM_INTERVAL] / triggers) if triggers else None,

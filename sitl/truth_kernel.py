@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numba import njit
 
-from firmware_model.geometry import PATH_PERIMETER, path_function, wrap_arc
+from firmware_model.geometry import PATH_PERIMETER, gap_error, path_function, wrap_arc
 from firmware_model.slots import B_VALID, P_ETM_HORIZON, P_ETM_PRED, P_LANE, P_SLOT
 from firmware_model.trigger import predict, predict_arc
 
@@ -46,10 +46,10 @@ def follower_truth_sample(
     gamma, _, _, gnorm = path_function(path, x, y)
     d = (gamma - params[P_LANE]) / gnorm
     slot = params[P_SLOT]
-    e_h = leader_weight * (wrap_arc(arcs[k] - arcs[0], perimeter) - slot)
+    e_h = leader_weight * gap_error(arcs[k] - arcs[0], slot, perimeter)
     for n in range(len(nb_rows)):
         other = nb_members[n]
-        e_h += nb_weights[n] * (wrap_arc(arcs[k] - arcs[other], perimeter) - (slot - slots[other]))
+        e_h += nb_weights[n] * gap_error(arcs[k] - arcs[other], slot - slots[other], perimeter)
     own_error = 0.0
     if own[B_VALID]:
         xh, yh, _, _ = predict(own, now_s, int(params[P_ETM_PRED]))
