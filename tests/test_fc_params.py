@@ -13,7 +13,7 @@ import pytest
 from fc_harness import Gcs, booted, make_fc, of_type
 
 from firmware_model.mavlink import dialect
-from firmware_model.params import CONTROL_PARAMS
+from firmware_model.params import CONTROL_PARAM_BY_NAME, CONTROL_PARAMS
 from sitl.fc import flash
 from sitl.fc.fc_params import FC_PARAMS, all_params
 from sitl.fc.flash import ParamFlash, atomic_write_json, param_file
@@ -55,9 +55,9 @@ def test_full_list_is_paced_complete_and_stable(tmp_path: Path) -> None:
         got = of_type(gcs.tick(t), "PARAM_VALUE")
         per_tick.append(len(got))
         values += got
-    # 1 at once, then 8 per 10 ms tick: ~50 ms for the ~40 parameters of the table
+    # 1 at once, then 8 per 10 ms tick: ~70 ms for the ~50 parameters of the table
     assert t - start <= math.ceil((N_PARAMS - 1) / 8) * 0.01 + 1e-9
-    assert t - start <= 0.06
+    assert t - start <= 0.07
     assert max(per_tick) < N_PARAMS
     assert sorted(v.param_index for v in values) == list(range(N_PARAMS))
     assert {v.param_count for v in values} == {N_PARAMS}
@@ -75,7 +75,8 @@ def test_full_list_is_paced_complete_and_stable(tmp_path: Path) -> None:
 def test_read_by_name_and_index(tmp_path: Path) -> None:
     _, _, gcs = booted(tmp_path)
     (by_name,) = read(gcs, "FORM_K2")
-    assert by_name.param_id == "FORM_K2" and by_name.param_value == pytest.approx(0.5)
+    default = CONTROL_PARAM_BY_NAME["FORM_K2"].default
+    assert by_name.param_id == "FORM_K2" and by_name.param_value == pytest.approx(default)
     (by_index,) = read(gcs, "IGNORED", by_name.param_index)
     assert by_index.param_id == "FORM_K2"
     (sixteen,) = read(gcs, "FS_ELL_TIMEOUT")
@@ -157,7 +158,7 @@ def test_persistence_across_a_new_endpoint(tmp_path: Path) -> None:
     assert got.param_value == pytest.approx(0.2)
     # other vehicles in the same flash directory are independent
     fc3, _, _ = make_fc(tmp_path, sysid=3)
-    assert fc3.params.get("FORM_K3") == pytest.approx(0.06)
+    assert fc3.params.get("FORM_K3") == pytest.approx(CONTROL_PARAM_BY_NAME["FORM_K3"].default)
 
 
 def test_crash_during_write_keeps_the_old_file(tmp_path: Path, monkeypatch) -> None:
@@ -223,7 +224,7 @@ def test_corrupt_file_is_moved_aside_and_defaults_used(tmp_path: Path, content, 
     with caplog.at_level(logging.WARNING):
         fc, _, _ = make_fc(tmp_path)
     assert fc.params.load_report.corrupt
-    assert fc.params.get("FORM_K1") == 0.03
+    assert fc.params.get("FORM_K1") == CONTROL_PARAM_BY_NAME["FORM_K1"].default
     assert not path.exists()
     assert path.with_name(path.name + ".corrupt").read_text() == content
     assert "corrupt" in caplog.text

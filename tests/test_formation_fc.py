@@ -7,6 +7,7 @@ import pytest
 
 from firmware_model.formation import LEADER_SYSID, FormationGuidance
 from firmware_model.geometry import arc_coordinate, make_path
+from firmware_model.params import CONTROL_PARAM_BY_NAME, PAPER_LAW
 from firmware_model.slots import P_U0
 from sitl import batch_kernel as k
 from sitl.batch import prepare, run_batch
@@ -27,8 +28,16 @@ def _fleet(scenario, path):
     return fleet
 
 
-def test_per_fc_guidance_matches_the_batch_kernel() -> None:
-    scenario = load_scenario("paper", ["duration_s=30"])
+PAPER_LAW_SET = [f"{name}={value:g}" for name, value in PAPER_LAW.items()]
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [[], PAPER_LAW_SET, ["wind.scale=2", "vehicle.speed_lag_s=0.2", "FORM_U_LAG=0.2"]],
+    ids=["project-law", "paper-law", "wind-and-lag"],
+)
+def test_per_fc_guidance_matches_the_batch_kernel(overrides: list[str]) -> None:
+    scenario = load_scenario("paper", ["duration_s=30", *overrides])
     batch = run_batch(scenario)
     inputs = prepare(scenario, 1, np.random.default_rng(0))
     path = inputs.path
@@ -134,7 +143,7 @@ def test_neighbour_table_rejects_stale_and_foreign_broadcasts() -> None:
     assert g.on_neighbour_state(1, 0, 0, 1, 0, 0, 2.0, 1)  # the leader
     with pytest.raises(ValueError, match="FORM_K1"):
         g.set_param("FORM_K1", -1)
-    assert g.param_values()["FORM_K1"] == 0.03
+    assert g.param_values()["FORM_K1"] == CONTROL_PARAM_BY_NAME["FORM_K1"].default
 
 
 def test_follower_anchors_the_leader_reference_by_position_on_its_own_ellipse() -> None:

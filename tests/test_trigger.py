@@ -17,6 +17,7 @@ from firmware_model.slots import (
     P_ETM_PRED,
     P_ETM_TMIN,
     S_ETA,
+    S_SIZE,
     S_TRIGGERS,
     param_vector,
 )
@@ -26,6 +27,7 @@ from firmware_model.trigger import (
     new_broadcast,
     predict,
     predict_arc,
+    steps_for,
     write_broadcast,
 )
 
@@ -71,7 +73,7 @@ def test_course_rate_equals_turn_rate_without_wind_and_scales_with_wind() -> Non
 
 def _trigger_times(params: np.ndarray, duration_s: float, dt_s: float) -> list[float]:
     """Fly a circle and return the trigger instants (straight predictor)."""
-    state = np.zeros(10)
+    state = np.zeros(S_SIZE)
     bc = new_broadcast()
     x, y, vx, vy, w = _circle(0.0)
     write_broadcast(bc, x, y, vx, vy, w, 0.0)
@@ -112,7 +114,16 @@ def test_maximum_inter_event_time_forces_a_broadcast_on_an_exact_prediction() ->
     params = param_vector({"ETM_MU": 0.05**2, "ETM_PRED": PREDICTOR_TURN, "ETM_TMAX": 0.5})
     times = _trigger_times(params, 5.0, 0.001)
     assert len(times) == 9  # 0.5 s .. 4.5 s
-    assert np.diff([0.0, *times]) == pytest.approx(0.5, abs=1.5e-3)
+    assert np.diff([0.0, *times]) == pytest.approx(0.5, abs=1e-9)
+
+
+def test_maximum_inter_event_time_is_counted_in_guidance_steps() -> None:
+    """At 100 Hz a 0.5 s maximum is 50 steps; ``t - t_k >= 0.5`` on float times first held
+    at the 51st (0.51 s intervals)."""
+    params = param_vector({"ETM_MU": 0.05**2, "ETM_PRED": PREDICTOR_TURN, "ETM_TMAX": 0.5})
+    times = _trigger_times(params, 5.0, 0.01)
+    assert np.round(np.diff([0.0, *times]) / 0.01).astype(int).tolist() == [50] * 9
+    assert steps_for(0.5, 0.01) == 50 and steps_for(0.505, 0.01) == 51
 
 
 def test_prediction_past_the_horizon_follows_the_path() -> None:
@@ -146,7 +157,7 @@ def test_dynamic_trigger_keeps_eta_non_negative_and_fires_less_often() -> None:
     dynamic = static.copy()
     dynamic[P_ETM_MODE] = ETM_DYNAMIC
     n_static = len(_trigger_times(static, 5.0, 0.002))
-    state = np.zeros(10)
+    state = np.zeros(S_SIZE)
     bc = new_broadcast()
     write_broadcast(bc, *_circle(0.0), 0.0)
     fired = 0
@@ -165,7 +176,7 @@ def test_constant_turn_predictor_triggers_far_less_on_a_circle() -> None:
     params[P_ETM_PRED] = PREDICTOR_STRAIGHT
     straight = len(_trigger_times(params, 5.0, 0.002))
     params[P_ETM_PRED] = PREDICTOR_TURN
-    state = np.zeros(10)
+    state = np.zeros(S_SIZE)
     bc = new_broadcast()
     write_broadcast(bc, *_circle(0.0), 0.0)
     turn = 0
