@@ -41,14 +41,15 @@ def test_sim_monte_carlo_prints_distributions(tmp_path: Path) -> None:
     out = tmp_path / "mc.json"
     done = _formation("sim", "lab", "--runs", "4", "--seed", "2", "--json", str(out))
     assert done.returncode == 0, done.stderr
-    assert "distribution over 4 runs" in done.stdout
+    assert "nominal run (the scenario as written):" in done.stdout
+    assert "distribution over the 4 randomised runs" in done.stdout
     assert json.loads(out.read_text())["distribution"][0]["triggers"]["mean"] > 0
 
 
 def test_check_fails_when_a_threshold_is_missed() -> None:
     done = _formation("sim", "paper", "--set", "FORM_HDG_MODE=1", "--check")
     assert done.returncode == 1
-    assert "threshold missed: vehicle 4: path error" in done.stdout
+    assert "threshold missed (nominal run): vehicle 4: path error" in done.stdout
 
 
 def test_bad_input_is_an_error_naming_the_key_not_a_traceback() -> None:

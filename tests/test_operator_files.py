@@ -21,7 +21,12 @@ from firmware_model.mavlink import dialect
 from firmware_model.mission import land_item, orbit_item, slot_item, takeoff_item
 from gcs.operator import FormationMission, MissionFileError, load_mission_file
 from gcs.operator.mission_client import same_mission
-from gcs.operator.mission_file import LAB_LANES_M, LAB_SLOTS_M, parse_mission_toml
+from gcs.operator.mission_file import (
+    LAB_LANES_M,
+    LAB_SLOTS_M,
+    format_mission_toml,
+    parse_mission_toml,
+)
 from gcs.operator.param_files import (
     ParamFileError,
     diff_params,
@@ -145,6 +150,34 @@ def test_formation_mission_file_with_lanes_slots_and_failsafe(tmp_path: Path) ->
         2.0,
     )
     assert mission.to_items(2)[1].param2 == -0.5, "others keep the lab slots"
+
+
+def test_assigned_places_permute_each_groups_followers() -> None:
+    """Two groups of five: every follower takes the place of least arc travel from where
+    it is; the leaders keep theirs, and the mission no longer asks for an assignment."""
+    mission = parse_mission_toml(MINIMAL_TOML + "assign_slots = true\n")
+    assert mission.assign_slots
+    top = (0.5, 1.75)  # the ellipse (centre (0.5, -0.25), 3 x 2 m) at its top vertex
+    # F1..F4 of group 1 sit at F4, F3, F2, F1's places (the slots count back, clockwise)
+    arc_back = {-0.5: (-0.02, 1.75), -1.0: (-0.5, 1.72)}
+    starts = {
+        2: arc_back[-1.0],
+        3: arc_back[-1.0],
+        4: arc_back[-0.5],
+        5: arc_back[-0.5],
+    }
+    positions = {1: top, **starts, 6: top, 7: arc_back[-0.5]}
+    assigned = mission.with_assigned_places(positions)
+    assert not assigned.assign_slots
+    assert [assigned.slot_m(k) for k in (1, 2, 3, 4, 5)] == [0.0, -1.0, -1.0, -0.5, -0.5]
+    assert sorted((assigned.lane_m(k), assigned.slot_m(k)) for k in (2, 3, 4, 5)) == sorted(
+        zip(LAB_LANES_M[1:], LAB_SLOTS_M[1:], strict=True)
+    )
+    assert (assigned.lane_m(7), assigned.slot_m(7)) == (0.0, -0.5), "a group of one follower"
+    text = format_mission_toml(mission)
+    assert "assign_slots = true" in text and parse_mission_toml(text) == mission
+    with pytest.raises(ValueError, match="vehicle 6, the leader"):
+        mission.with_assigned_places({k: v for k, v in positions.items() if k != 6})
 
 
 @pytest.mark.parametrize(

@@ -11,6 +11,7 @@ import asyncio
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -81,6 +82,29 @@ def test_formation_mission_with_defaults_gives_each_vehicle_its_own(sitl) -> Non
     for k in ALL:
         assert same_mission(stored[k], LAB.to_items(k))
     assert [stored[k][1].param2 for k in ALL] == [0.0, -0.5, -0.5, -1.0, -1.0], "lab slots"
+
+
+def test_assign_slots_gives_the_places_of_least_travel_from_the_positions(sitl) -> None:
+    mission = replace(LAB, assign_slots=True)
+
+    async def body():
+        op = await connect(sitl)
+        try:
+            missing = await op.wait_until(lambda v: "LOCAL_POSITION_NED" in v.last, "all", 10.0)
+            assert not missing, missing
+            positions = op.positions(ALL)
+            results = await op.upload_mission(mission)
+            return positions, results, {k: await op.download_mission(k) for k in ALL}
+        finally:
+            await op.close()
+
+    positions, results, stored = run(body())
+    assert all(r.ok for r in results.values()), results
+    assigned = mission.with_assigned_places(positions)
+    for k in ALL:
+        assert same_mission(stored[k], assigned.to_items(k))
+    places = sorted((stored[k][1].param1, stored[k][1].param2) for k in ALL)
+    assert places == sorted((LAB.lane_m(k), LAB.slot_m(k)) for k in ALL), "the same places"
 
 
 def test_upload_cancelled_midway_keeps_every_previous_mission(sitl) -> None:
