@@ -33,6 +33,10 @@ PARTITION_RUN_S = 95.0
 PARTITIONED = 3  # follower F2: heard by three FCs, the most connected one
 PARTITION = (45.0, 50.0)
 RECOVERY_FROM_S = 60.0
+# On links that lose a third of the broadcasts or more (``degraded``) the refresh of the
+# lab default (ETM_TMAX = 0.7 s, <= 2 Hz) leaves listeners stale for too long: the setting
+# docs/links.md recommends there refreshes every 0.5 s (2.0-2.1 Hz).
+LOSSY_LINK_SET = ["--set", "ETM_TMAX=0.5", "--set", "ETM_HORIZON=1.0"]
 WANTED = {
     dialect.MAVLINK_MSG_ID_FORMATION_LINK_STATS,
     dialect.MAVLINK_MSG_ID_HEARTBEAT,
@@ -158,10 +162,11 @@ def esp32_straight_run(tmp_path_factory) -> tuple[dict, LabGcs]:
     )  # fmt: skip
 
 
-def _partition_run(tmp: Path, profile: str) -> tuple[dict, LabGcs]:
+def _partition_run(tmp: Path, profile: str, *extra: str) -> tuple[dict, LabGcs]:
     start, end = PARTITION
     return fly_lab(
         tmp,
+        *extra,
         "--set", f"links.profile={profile}",  # through the scenario overrides
         "--set", f"links.partitions=[[{PARTITIONED}, {start}, {end}]]",
         "--start-at", "3",
@@ -178,7 +183,7 @@ def esp32_partition_run(tmp_path_factory) -> tuple[dict, LabGcs]:
 
 @pytest.fixture(scope="module")
 def degraded_run(tmp_path_factory) -> tuple[dict, LabGcs]:
-    return _partition_run(tmp_path_factory.mktemp("degraded"), "degraded")
+    return _partition_run(tmp_path_factory.mktemp("degraded"), "degraded", *LOSSY_LINK_SET)
 
 
 def _path_within_threshold(rows: list[dict]) -> None:
@@ -211,7 +216,7 @@ def test_esp32_formation_holds_the_path_threshold_and_the_issue_arc_bound(esp32_
 
 def test_esp32_formation_meets_the_lab_arc_threshold_with_the_turn_predictor(esp32_run) -> None:
     """The shipped lab controller (constant-turn predictor, a broadcast at least every
-    ETM_TMAX = 0.5 s, along-path prediction past ETM_HORIZON = 1 s) repairs what a lost
+    ETM_TMAX = 0.7 s, along-path prediction past ETM_HORIZON = 1.4 s) repairs what a lost
     broadcast leaves stale: the lab's arc threshold holds over esp32 links."""
     rows = esp32_run[0]["followers"]
     _arc_within_threshold(rows)
@@ -334,8 +339,9 @@ def test_degraded_partitioned_follower_recovers(degraded_run) -> None:
 
 def test_degraded_arc_error_recovers_after_the_partition(degraded_run) -> None:
     """From 10 s after the partition every follower is back within the issue's 0.5 m arc
-    bound, with its RMS within the lab threshold (seed 0 in process: max 0.12-0.23 m, on links
-    that lose 35-55 % of the broadcasts per listener; docs/links.md, "Measured")."""
+    bound, with its RMS within the lab threshold (seed 0 in process, LOSSY_LINK_SET: max
+    0.07-0.19 m, on links that lose 35-55 % of the broadcasts per listener; docs/links.md,
+    "Measured")."""
     for r in degraded_run[0]["followers_from"]["followers"]:
         assert r["max_arc_error_m"] <= 0.5, r
         assert r["rms_arc_error_m"] <= THRESHOLDS.arc_error_m, r
