@@ -160,14 +160,34 @@ def trigger_rates() -> str:
     return table(header, rows) + "\n\nRanges over the four followers."
 
 
+RANDOM_START_LADDER = (
+    ("paper law", ()),
+    ("+ feedforwards, constant-turn trigger", FEEDFORWARDS := (
+        "FORM_HDG_FF=2", "FORM_WIND_FF=1", "ETM_PRED=1", "ETM_MU=1e-3")),
+    ("+ sigma 0.6, k3 0.08 (linear gain x 2.6)", (*FEEDFORWARDS, "FORM_SIGMA=0.6", "FORM_K3=0.08")),
+    ("+ saturation-aware speed law, no turn first", (
+        *FEEDFORWARDS, "FORM_SIGMA=0.6", "FORM_K3=0.08", "FORM_SPD_LAW=1", "FORM_ALIGN=0")),
+    ("+ k1 0.05, k2 2", (*FEEDFORWARDS, "FORM_SIGMA=0.6", "FORM_K3=0.08", "FORM_SPD_LAW=1",
+                         "FORM_ALIGN=0", "FORM_K1=0.05", "FORM_K2=2")),
+)  # fmt: skip
+
+
 def random_starts() -> str:
-    """benchmarks/bench_random_starts.py for both laws (slow)."""
+    """benchmarks/bench_random_starts.py: the paper law, each step to this project's law."""
     from bench_random_starts import sweep
     from bench_random_starts import table as sweep_table
 
+    results = []
+    for name, extra in RANDOM_START_LADDER:
+        result = sweep("paper", 250, 1, extra)
+        result.law = name
+        results.append(result)
+    final = sweep("project", 250, 1)
+    final.law = "+ turn first = this project's law"
     return (
-        sweep_table([sweep("project", 250, 1), sweep("paper", 250, 1)])
-        + "\n\n`python benchmarks/bench_random_starts.py` (250 starts per direction, seed 1)."
+        sweep_table([*results, final])
+        + "\n\n`python benchmarks/bench_random_starts.py` (250 starts per direction, seed 1;"
+        " the rows between the laws add `--set` values to the paper law)."
     )
 
 
