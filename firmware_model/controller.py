@@ -21,11 +21,12 @@ from firmware_model.geometry import (
     PATH_PERIMETER,
     PATH_R0,
     arc_coordinate,
+    course_turn,
+    curvature,
     desired_heading,
-    desired_heading_rate,
     gap_error,
-    level_set_curvature,
     path_function,
+    path_local,
     wrap_angle,
     wrap_arc,
 )
@@ -126,12 +127,35 @@ def sliding_variable(
     """Heading-law terms: (m, h1, e_theta or e_chi, e_p, metric path error e_p/|grad|).
 
     Mode W (course) uses the ground course and ground speed, mode P the heading and airspeed.
-    h1 is the known part of m' besides omega; with FORM_HDG_FF = 1 it also carries
+    h1 is the known part of m' besides omega; with FORM_HDG_FF >= 1 it also carries
     -theta_d', the turn of the desired course along the measured ground velocity (the
     path's curvature), which the paper leaves to the USDE.
     """
+    if int(params[P_HDG_FF]) == 0:
+        gamma, gx, gy, gnorm = path_function(path, x, y)
+        turn = 0.0
+    else:
+        gamma, gx, gy, gnorm, gxx, gyy, gxy = path_local(path, x, y)
+        turn = course_turn(gx, gy, gnorm, gxx, gyy, gxy, vgx, vgy)
+    return _sliding(params, path, gamma, gx, gy, gnorm, turn, heading, vgx, vgy, airspeed)
+
+
+@njit(cache=True)
+def _sliding(
+    params: np.ndarray,
+    path: np.ndarray,
+    gamma: float,
+    gx: float,
+    gy: float,
+    gnorm: float,
+    course_turn_radps: float,
+    heading: float,
+    vgx: float,
+    vgy: float,
+    airspeed: float,
+) -> tuple[float, float, float, float, float]:
+    """``sliding_variable`` from the path's local terms (theta_d' used with FORM_HDG_FF)."""
     k1 = params[P_K1]
-    gamma, gx, gy, gnorm = path_function(path, x, y)
     e_p = gamma - params[P_LANE]
     theta_d = desired_heading(path, gx, gy)
     if int(params[P_HDG_MODE]) == HEADING_MODE_PAPER:
@@ -143,17 +167,16 @@ def sliding_variable(
     m = wrap_angle(e_th - path[PATH_LAM] * math.atan(k1 * e_p))
     h1 = k1 * gnorm * speed * math.sin(e_th) / (1.0 + (k1 * e_p) ** 2)
     if int(params[P_HDG_FF]) != 0:
-        h1 -= desired_heading_rate(path, x, y, vgx, vgy)
+        h1 -= course_turn_radps
     return m, h1, e_th, e_p, e_p / gnorm
 
 
 @njit(cache=True)
 def heading_alignment(
-    params: np.ndarray, path: np.ndarray, x: float, y: float, heading: float
+    params: np.ndarray, path: np.ndarray, gamma: float, gx: float, gy: float, heading: float
 ) -> float:
     """The heading's angle from the course the heading law wants, wrap(theta - theta_d)
     - lam arctan(k1 e_p): mode P's sliding variable, independent of the airspeed."""
-    gamma, gx, gy, _ = path_function(path, x, y)
     approach = path[PATH_LAM] * math.atan(params[P_K1] * (gamma - params[P_LANE]))
     return wrap_angle(heading - desired_heading(path, gx, gy) - approach)
 
@@ -177,9 +200,7 @@ def course_rate_gain(airspeed_mps: float, heading_rad: float, vgx: float, vgy: f
 @njit(cache=True)
 def saturation_aware_speed(
     params: np.ndarray,
-    path: np.ndarray,
-    x: float,
-    y: float,
+    kappa: float,
     e_h_bar: float,
     d_hat: float,
     c_tilde: float,
@@ -194,7 +215,7 @@ def saturation_aware_speed(
       course the heading law wants, the airspeed is u_min; it rises linearly in the
       cosine to the law's value at FORM_ALIGN / 2 and above, so a vehicle pointing away
       turns on a tight circle instead of flying off at the speed its arc error asks for;
-    * the lane's curvature caps the airspeed where the turn it needs exceeds
+    * the lane's curvature ``kappa`` caps the airspeed where the turn it needs exceeds
       FORM_TURN_USE x omega_max.
     """
     u0 = params[P_U0]
@@ -211,8 +232,7 @@ def saturation_aware_speed(
         cos_lo = math.cos(align)
         weight = (math.cos(heading_error) - cos_lo) / (math.cos(0.5 * align) - cos_lo)
         u = u_min + (u - u_min) * _clip(weight, 0.0, 1.0)
-    kappa = abs(level_set_curvature(path, x, y))
-    u_turn = params[P_TURN_USE] * params[P_WMAX] / max(kappa, 1e-9)
+    u_turn = params[P_TURN_USE] * params[P_WMAX] / max(abs(kappa), 1e-9)
     return _clip(min(u, u_turn), u_min, params[P_UMAX])
 
 
@@ -284,16 +304,26 @@ def follower_control(
     f_v_hat = (e_h_bar - state[S_EHF]) / vs_v - state[S_H2F]
     dmax = params[P_DMAX]
     d_hat = _clip(d_ff + f_v_hat / degree, -dmax, dmax) if degree > 0.0 else 0.0
-    if int(params[P_SPD_LAW]) == SPEED_LAW_PAPER:
+    law = int(params[P_SPD_LAW])
+    if law == SPEED_LAW_PAPER and int(params[P_HDG_FF]) == 0:
+        gamma, gx, gy, gnorm = path_function(path, x, y)
+        kappa = turn = 0.0
+    else:
+        gamma, gx, gy, gnorm, gxx, gyy, gxy = path_local(path, x, y)
+        kappa = curvature(gx, gy, gnorm, gxx, gyy, gxy)
+        turn = course_turn(gx, gy, gnorm, gxx, gyy, gxy, vgx, vgy)
+    if law == SPEED_LAW_PAPER:
         v_star = u0 * (1.0 - params[P_SIGMA] * math.tanh(params[P_K3] * e_h_bar)) - d_hat
         u = _clip(v_star / c_tilde, params[P_UMIN], params[P_UMAX])
     else:
-        heading_error = heading_alignment(params, path, x, y, heading)
-        u = saturation_aware_speed(params, path, x, y, e_h_bar, d_hat, c_tilde, heading_error)
+        heading_error = heading_alignment(params, path, gamma, gx, gy, heading)
+        u = saturation_aware_speed(params, kappa, e_h_bar, d_hat, c_tilde, heading_error)
     h2 = degree * c_gain * u + degree * d_ff - nb_rate_sum - leader_weight * u0
 
     # --- heading law (SPEC 3, 4) ---
-    m, h1, e_th, e_p, path_err = sliding_variable(params, path, x, y, heading, vgx, vgy, u)
+    m, h1, e_th, e_p, path_err = _sliding(
+        params, path, gamma, gx, gy, gnorm, turn, heading, vgx, vgy, u
+    )
 
     if state[S_INIT] == 0.0:
         state[S_MF] = m

@@ -104,9 +104,9 @@ def body_coords(path: np.ndarray, x: float, y: float) -> tuple[float, float, flo
 
 
 @njit(cache=True)
-def path_function(path: np.ndarray, x: float, y: float) -> tuple[float, float, float, float]:
-    """gamma and its world gradient: (gamma, gx, gy, |grad|)."""
-    p, q, rho = body_coords(path, x, y)
+def _gradient(
+    path: np.ndarray, p: float, q: float, rho: float
+) -> tuple[float, float, float, float]:
     a = path[PATH_A]
     b = path[PATH_B]
     r0 = path[PATH_R0]
@@ -120,9 +120,7 @@ def path_function(path: np.ndarray, x: float, y: float) -> tuple[float, float, f
 
 
 @njit(cache=True)
-def path_hessian(path: np.ndarray, x: float, y: float) -> tuple[float, float, float]:
-    """World Hessian of gamma: (gxx, gyy, gxy)."""
-    p, q, rho = body_coords(path, x, y)
+def _hessian(path: np.ndarray, p: float, q: float, rho: float) -> tuple[float, float, float]:
     a2 = path[PATH_A] ** 2
     b2 = path[PATH_B] ** 2
     r0 = path[PATH_R0]
@@ -139,6 +137,46 @@ def path_hessian(path: np.ndarray, x: float, y: float) -> tuple[float, float, fl
 
 
 @njit(cache=True)
+def path_function(path: np.ndarray, x: float, y: float) -> tuple[float, float, float, float]:
+    """gamma and its world gradient: (gamma, gx, gy, |grad|)."""
+    p, q, rho = body_coords(path, x, y)
+    return _gradient(path, p, q, rho)
+
+
+@njit(cache=True)
+def path_hessian(path: np.ndarray, x: float, y: float) -> tuple[float, float, float]:
+    """World Hessian of gamma: (gxx, gyy, gxy)."""
+    p, q, rho = body_coords(path, x, y)
+    return _hessian(path, p, q, rho)
+
+
+@njit(cache=True)
+def path_local(
+    path: np.ndarray, x: float, y: float
+) -> tuple[float, float, float, float, float, float, float]:
+    """``path_function`` and ``path_hessian`` at one point, from one projection:
+    (gamma, gx, gy, |grad|, gxx, gyy, gxy)."""
+    p, q, rho = body_coords(path, x, y)
+    gamma, gx, gy, gnorm = _gradient(path, p, q, rho)
+    gxx, gyy, gxy = _hessian(path, p, q, rho)
+    return gamma, gx, gy, gnorm, gxx, gyy, gxy
+
+
+@njit(cache=True)
+def course_turn(
+    gx: float, gy: float, gnorm: float, gxx: float, gyy: float, gxy: float, vx: float, vy: float
+) -> float:
+    """d(theta_d)/dt along (vx, vy) from the gradient and the Hessian (SPEC 3)."""
+    return ((gx * gxy - gy * gxx) * vx + (gx * gyy - gy * gxy) * vy) / (gnorm * gnorm)
+
+
+@njit(cache=True)
+def curvature(gx: float, gy: float, gnorm: float, gxx: float, gyy: float, gxy: float) -> float:
+    """Curvature [1/m] of the level set through the point: div(grad / |grad|)."""
+    return (gxx * gy * gy - 2.0 * gxy * gx * gy + gyy * gx * gx) / gnorm**3
+
+
+@njit(cache=True)
 def desired_heading(path: np.ndarray, gx: float, gy: float) -> float:
     """theta_d = atan2(lam gx, -lam gy): the tangent of the level set in the travel direction."""
     lam = path[PATH_LAM]
@@ -148,17 +186,15 @@ def desired_heading(path: np.ndarray, gx: float, gy: float) -> float:
 @njit(cache=True)
 def desired_heading_rate(path: np.ndarray, x: float, y: float, vx: float, vy: float) -> float:
     """d(theta_d)/dt along a ground velocity (vx, vy); independent of the direction sign."""
-    _, gx, gy, gnorm = path_function(path, x, y)
-    gxx, gyy, gxy = path_hessian(path, x, y)
-    return ((gx * gxy - gy * gxx) * vx + (gx * gyy - gy * gxy) * vy) / (gnorm * gnorm)
+    _, gx, gy, gnorm, gxx, gyy, gxy = path_local(path, x, y)
+    return course_turn(gx, gy, gnorm, gxx, gyy, gxy, vx, vy)
 
 
 @njit(cache=True)
 def level_set_curvature(path: np.ndarray, x: float, y: float) -> float:
     """Curvature [1/m] of the level set of gamma through (x, y): div(grad / |grad|)."""
-    _, gx, gy, gnorm = path_function(path, x, y)
-    gxx, gyy, gxy = path_hessian(path, x, y)
-    return (gxx * gy * gy - 2.0 * gxy * gx * gy + gyy * gx * gx) / gnorm**3
+    _, gx, gy, gnorm, gxx, gyy, gxy = path_local(path, x, y)
+    return curvature(gx, gy, gnorm, gxx, gyy, gxy)
 
 
 @njit(cache=True)
