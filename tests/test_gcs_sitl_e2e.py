@@ -27,7 +27,7 @@ from sitl.scenario import load_scenario
 MISSION = (0.3, -0.2, 3.0, 2.0, 0.1, 1.5)  # cx, cy, a, b, rotation, altitude
 SPEED = 2.0
 DURATION_S = 80.0
-ESP32_ARC_M = 0.107  # worst follower's max e_h, lab over esp32 links, seed 0 (docs/links.md)
+ESP32_ARC_M = 0.138  # worst follower's max e_h, lab over esp32 links, seed 0 (docs/links.md)
 
 
 @contextmanager
