@@ -34,7 +34,7 @@ import enum
 import math
 import operator
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
@@ -74,6 +74,7 @@ _STD_SLOTS = np.array(
     [F_AX + A_PP, F_AY + A_PP, F_AZ + A_PP, F_AX + A_VV, F_AY + A_VV, F_AZ + A_VV, F_YPP]
 )  # the variances std() takes the roots of
 _horizontal_variances = operator.itemgetter(F_AX + A_PP, F_AY + A_PP, F_AX + A_VV, F_AY + A_VV)
+_positions = operator.itemgetter(F_AX + A_P, F_AY + A_P, F_AZ + A_P)
 _NO_OVERFLOW = 1e308  # values whose magnitudes sum to this sum to a finite float in any order
 
 # ring row: the snapshot ``f`` after the step, then that step's inputs
@@ -155,7 +156,10 @@ def _axis_predict(f: np.ndarray, o: int, dt: float, a: float, q_acc: float, q_b:
     a_vv = pvv - dt * pvb
     a_vb = pvb - dt * pbb
     dt2 = dt * dt
-    f[o + A_PP] = a_pp + dt * a_pv - h * a_pb + q_acc * dt2 * dt / 3.0
+    # the sample gives the mean acceleration, not when in the interval it acted (a velocity
+    # step at its start moves the body 0.5 u dt^2 further): that much position uncertainty
+    q_timing = (h * u) ** 2
+    f[o + A_PP] = a_pp + dt * a_pv - h * a_pb + q_acc * dt2 * dt / 3.0 + q_timing
     f[o + A_PV] = a_pv - dt * a_pb + q_acc * 0.5 * dt2
     f[o + A_PB] = a_pb
     f[o + A_VV] = a_vv - dt * a_vb + q_acc * dt
@@ -526,6 +530,12 @@ class EstimatorConfig:
     """Diverged when the horizontal velocity std exceeds this."""
     reject_diverged_s: float = 0.2
     """Diverged when every vision fix of this long has been rejected."""
+    max_position_m: float = 10_000.0
+    """Diverged when |x|, |y| or |z| of the estimate exceeds this: no fix outside it gets in
+    (the FC's inbound envelope, ``firmware_model.mavlink.envelope.MAX_COORDINATE_M``)."""
+    max_dead_reckoning_s: float = 2.0
+    """Diverged when no vision fix has been accepted for this long (measurement time):
+    IMU and flow alone bound the velocity, not the position (FC parameter FS_VIS_TIMEOUT)."""
     reset_after_s: float = 0.5
     """Re-initialise from vision after this long of rejected fixes (and at least 3)."""
 
@@ -543,6 +553,8 @@ class EstimatorConfig:
             "vision_timeout_s",
             "flow_timeout_s",
             "imu_timeout_s",
+            "max_dead_reckoning_s",
+            "max_position_m",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
@@ -597,7 +609,8 @@ class EstimatorHealth:
     imu_ok: bool
     """A finite IMU sample within ``imu_timeout_s``."""
     diverged: bool
-    """Initialised but untrustworthy: non-finite, std too large, or vision rejected too long."""
+    """Initialised but untrustworthy: non-finite, std too large, vision rejected too long, or
+    no vision fix accepted for ``max_dead_reckoning_s``."""
     pos_std_m: float
     vel_std_mps: float
     yaw_std_rad: float
@@ -971,16 +984,45 @@ class OnboardEstimator:
             bits |= HEALTH_DIVERGED
         return bits
 
+    def set_max_dead_reckoning(self, seconds: float) -> None:
+        """Change ``config.max_dead_reckoning_s`` (the FC's FS_VIS_TIMEOUT); must be > 0."""
+        if not (math.isfinite(seconds) and seconds > 0.0):
+            raise ValueError(f"max_dead_reckoning_s must be finite and > 0, got {seconds}")
+        self.config = replace(self.config, max_dead_reckoning_s=float(seconds))
+
+    def fault(self, now_s: float | None = None) -> str:
+        """Why the estimate must not be flown on at ``now_s`` ("" if it may: ``position_ok``):
+        a short, stable reason (it becomes the FC's failsafe reason and STATUSTEXT)."""
+        now = self._t_imu if now_s is None else now_s
+        if not self.initialised:
+            return "estimator not initialised"
+        if now - self._t_imu > self.config.imu_timeout_s:
+            return "IMU silent"
+        return self._divergence(now)
+
     def _diverged(self, now_s: float) -> bool:
-        """Untrustworthy once initialised: non-finite, std too large, or rejecting too long."""
+        return bool(self._divergence(now_s))
+
+    def _divergence(self, now_s: float) -> str:
+        """Why the initialised estimate is untrustworthy ("" if it is not): non-finite,
+        outside the envelope, std too large, every fix rejected too long, or dead-reckoning
+        too long."""
         cfg = self.config
         f = self._f.tolist()  # (Python floats: several times cheaper than numpy calls here)
         # Non-finite: numpy's sum of the state is (a NaN or inf anywhere propagates). Values
         # whose magnitudes sum to a finite float this small sum to one in any order, numpy's
         # too; otherwise (NaN, inf or huge values) ask numpy's sum itself.
         if not sum(map(abs, f)) <= _NO_OVERFLOW and not math.isfinite(float(self._f.sum())):
-            return True
+            return "estimate not finite"
+        if max(map(abs, _positions(f))) > cfg.max_position_m:
+            return "estimate outside the envelope"
         var_x, var_y, var_vx, var_vy = _horizontal_variances(f)
-        if max(var_x, var_y) > cfg.max_pos_std_m**2 or max(var_vx, var_vy) > cfg.max_vel_std_mps**2:
-            return True
-        return self._reject_streak > 0 and now_s - self._reject_since >= cfg.reject_diverged_s
+        if max(var_x, var_y) > cfg.max_pos_std_m**2:
+            return "position std too large"
+        if max(var_vx, var_vy) > cfg.max_vel_std_mps**2:
+            return "velocity std too large"
+        if self._reject_streak > 0 and now_s - self._reject_since >= cfg.reject_diverged_s:
+            return "vision fixes rejected"
+        if now_s - self._t_vision > cfg.max_dead_reckoning_s:
+            return "no vision fix (dead reckoning)"
+        return ""

@@ -10,8 +10,8 @@ the paper's Table 2 law and calibrated trigger are the documented ``PAPER_LAW`` 
 Integer-valued enums are declared ``kind="int"`` and travel as MAV_PARAM_TYPE_INT32.
 
 The order is the MAVLink param_index and the slot order of the compiled parameter vector:
-append new parameters at the end, never reorder (numba's on-disk cache keys on source files,
-not on the slot constants imported from here; after an edit, delete ``__pycache__``).
+append new parameters at the end, never reorder (the kernels index the vector by the slot
+constants imported from here; ``firmware_model.numba_cache`` recompiles them after any edit).
 """
 
 from __future__ import annotations
@@ -48,6 +48,8 @@ class ParamDef:
             raise ValueError(f"{self.name}: boolean is not a number")
         try:
             number = float(value)
+        except OverflowError as exc:  # an int beyond float range, e.g. 10**400
+            raise ValueError(f"{self.name}: {value!r} is too large") from exc
         except (TypeError, ValueError) as exc:
             raise ValueError(f"{self.name}: {value!r} is not a number") from exc
         if not math.isfinite(number):
@@ -73,7 +75,7 @@ PREDICTOR_TURN = 1  # constant turn rate of the ground velocity (better)
 HEADING_FF_NONE = 0  # the paper: the USDE estimates everything but h1
 HEADING_FF_CURVATURE = 1  # the desired course's turn along the ground velocity is known
 HEADING_FF_WIND = 2  # and the wind triangle's course-rate gain (mode W)
-SPEED_LAW_PAPER = 0  # u0 (1 - sigma tanh(k3 e_h)), inverted by c (SPEC 8)
+SPEED_LAW_PAPER = 0  # u0 (1 - sigma tanh(k3 e_h)), inverted by c (docs/control.md, speed law)
 SPEED_LAW_SATURATION_AWARE = 1  # the paper's slope, asymmetric authority, turn first
 
 CONTROL_PARAMS: tuple[ParamDef, ...] = (

@@ -12,6 +12,11 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from formation_cli.arg_types import DURATION_S, PORT, PORT_OR_OFF
+from formation_cli.ports import port_help, resolve
+
+MAX_CONFIG_BYTES = 1_000_000
+
 
 def _body(text: str) -> tuple[str, int]:
     name, sep, sysid = text.partition("=")
@@ -48,9 +53,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("--host", default=None, help="MAVLink bind address (127.0.0.1)")
-    p.add_argument("--port", type=int, default=None, help="MAVLink UDP port (14550)")
+    p.add_argument(
+        "--port", type=PORT, default=None, help=port_help("FORMATION_GCS_PORT", "MAVLink UDP port")
+    )
     p.add_argument("--vicon-host", default=None, help="Vicon bind address (127.0.0.1)")
-    p.add_argument("--vicon-port", type=int, default=None, help="Vicon UDP port (51001)")
+    p.add_argument(
+        "--vicon-port",
+        type=PORT,
+        default=None,
+        help=port_help("FORMATION_VICON_PORT", "Vicon UDP port"),
+    )
     p.add_argument("--pose-rate", type=float, default=None, help="pose forwarding Hz (40, 0 off)")
     p.add_argument("--ellipse-rate", type=float, default=None, help="ellipse uplink Hz (20)")
     p.add_argument(
@@ -82,21 +94,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", type=Path, help="TOML file with GcsConfig keys (CLI wins)")
     p.add_argument(
         "--view-port",
-        type=int,
+        type=PORT_OR_OFF,
         default=None,
         help="serve the live 3D web view on this port (0: any free one; default: no view)",
     )
     p.add_argument("--view-host", default="127.0.0.1", help="web view address (127.0.0.1)")
     p.add_argument(
+        "--allow-remote-view",
+        action="store_true",
+        help="let --view-host be beyond loopback (the view is then reachable from the network)",
+    )
+    p.add_argument(
         "--api-base",
-        type=int,
-        default=14540,
-        help="the vehicles' API ports for the view's operator controls (14540)",
+        type=PORT,
+        help=port_help("FORMATION_API_BASE", "the vehicles' API ports for the view's controls"),
     )
     p.add_argument("--tlog", type=Path, metavar="FILE", help="record every MAVLink packet here")
-    p.add_argument("--duration", type=float, help="stop after this many wall seconds")
+    p.add_argument("--duration", type=DURATION_S, help="stop after this many wall seconds")
     p.add_argument("--status-json", type=Path, help="write the status here on exit")
-    p.add_argument("-v", "--verbose", action="store_true")
+    p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     p.set_defaults(func=run)
 
 
@@ -107,10 +123,14 @@ def _config_table(args: argparse.Namespace) -> dict[str, Any]:
             import tomllib
         except ModuleNotFoundError:  # Python 3.10
             import tomli as tomllib  # type: ignore[no-redef]
+        with open(args.config, "rb") as handle:
+            raw = handle.read(MAX_CONFIG_BYTES + 1)
+        if len(raw) > MAX_CONFIG_BYTES:
+            raise ValueError(f"{args.config}: larger than {MAX_CONFIG_BYTES} bytes")
         try:
-            table = dict(tomllib.loads(args.config.read_text()))
-        except tomllib.TOMLDecodeError as exc:
-            raise ValueError(f"{args.config}: {exc}") from None
+            table = dict(tomllib.loads(raw.decode("utf-8")))
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError) as exc:
+            raise ValueError(f"{args.config}: not a TOML configuration: {exc}") from None
     if args.bodies:
         table["bodies"] = dict(args.bodies)
     if args.mission is not None:
@@ -120,6 +140,14 @@ def _config_table(args: argparse.Namespace) -> dict[str, Any]:
     if args.leader_gets_fit:
         table["leader_flies_mission"] = False
     return table
+
+
+def _port(given: int | None, table: dict[str, Any], key: str, variable: str) -> int | None:
+    """The option if given, else the config file's key (None: let the table set it), else
+    the environment variable or the default."""
+    if given is not None or key in table:
+        return given
+    return resolve(None, variable)
 
 
 def _write_json(path: Path, data: dict) -> None:
@@ -132,16 +160,21 @@ def _write_json(path: Path, data: dict) -> None:
 def run(args: argparse.Namespace) -> int:
     from gcs.app import GcsConfig, GroundStation
 
+    if args.view_port is not None:  # before anything binds
+        from gcs.web.access import check_view_host
+
+        check_view_host(args.view_host, args.allow_remote_view)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
+    table = _config_table(args)
     config = GcsConfig.from_mapping(
-        _config_table(args),
+        table,
         host=args.host,
-        port=args.port,
+        port=_port(args.port, table, "port", "FORMATION_GCS_PORT"),
         vicon_host=args.vicon_host,
-        vicon_port=args.vicon_port,
+        vicon_port=_port(args.vicon_port, table, "vicon_port", "FORMATION_VICON_PORT"),
         pose_rate_hz=args.pose_rate,
         ellipse_rate_hz=args.ellipse_rate,
         leader_sysid=args.leader,
@@ -192,9 +225,13 @@ def _start_view(args: argparse.Namespace, gcs, config):
     from gcs.web.session import GcsViewSession
 
     session = GcsViewSession.start(
-        gcs, host=args.view_host, port=args.view_port, api_base=args.api_base
+        gcs,
+        host=args.view_host,
+        port=args.view_port,
+        allow_remote=args.allow_remote_view,
+        api_base=resolve(args.api_base, "FORMATION_API_BASE"),
     )
-    print(f"web view: {session.view.url}", flush=True)
+    print(f"web view: {session.view.url}", flush=True)  # with the operator token
     return session
 
 

@@ -108,6 +108,7 @@ class SitlConfig:
     vicon_host: str = "127.0.0.1"
     vicon_port: int | None = None  # the Vicon Object Stream goes here at 120 Hz; None: off
     control_port: int | None = None  # the SITL control channel (sitl/control.py); None: off
+    vicon_source_port: int = 0  # the Vicon stream's local port (0: any free one)
     truth_metrics: bool = True  # sample the truth metrics (the CLI: only for --metrics-json)
     first_vehicle: int = 0  # a worker of a larger fleet (sitl/workers.py): its first index
     fleet_vehicles: int | None = None  # that fleet's size (None: this SITL is the fleet)
@@ -119,6 +120,10 @@ class SitlConfig:
     @property
     def total_vehicles(self) -> int:
         return self.fleet_vehicles if self.fleet_vehicles is not None else self.vehicles
+
+
+def _is_loopback(host: str) -> bool:
+    return host == "localhost" or host.startswith("127.")
 
 
 def message_id(packet: bytes) -> int:
@@ -140,6 +145,15 @@ class Sitl:
             )
         if config.vicon_port is not None and not 1 <= config.vicon_port <= 65535:
             raise ValueError(f"vicon_port must be a UDP port 1-65535, got {config.vicon_port}")
+        if (
+            config.vicon_port is not None
+            and _is_loopback(config.ports.host)
+            and not _is_loopback(config.vicon_host)
+        ):
+            raise ValueError(
+                f"vicon_host {config.vicon_host} is not on loopback, but the Vicon sender binds "
+                f"the SITL's host {config.ports.host}: pass --host with an address that reaches it"
+            )
         self.config = config
         warm_up_compiled_code(config.scenario)
         self.fleet: Fleet = build_fleet(
@@ -195,6 +209,8 @@ class Sitl:
                     config.vicon_port,
                     np.random.default_rng([VICON_SEED_TAG, config.seed]),
                     vicon_config(config.scenario.vicon),
+                    bind_host=ports.host,
+                    source_port=config.vicon_source_port,
                 )
             for index in range(config.vehicles):
                 slot = config.first_vehicle + index  # the port scheme is the whole fleet's
@@ -355,6 +371,8 @@ class Sitl:
 
     def close(self) -> None:
         """Close every socket (nothing stays bound) and write the metrics if asked."""
+        write = self.config.metrics_path is not None and hasattr(self, "clock")  # (set-up ok)
+        report = self.report() if write else None
         for api, gcs in self.links:
             for link in (api, gcs):
                 with contextlib.suppress(KeyError, ValueError):
@@ -368,9 +386,9 @@ class Sitl:
         self.selector.close()
         if self.vicon is not None:
             self.vicon.close()
-        if self.config.metrics_path is not None and hasattr(self, "clock"):  # not if set-up failed
+        if report is not None:
             self.config.metrics_path.parent.mkdir(parents=True, exist_ok=True)
-            self.config.metrics_path.write_text(json.dumps(self.report(), indent=2))
+            self.config.metrics_path.write_text(json.dumps(report, indent=2))
 
     def report(self) -> dict:
         """Truth metrics of the formation plus the loop's timing and link counters."""
@@ -398,6 +416,7 @@ class Sitl:
                     "messages_out": unit.endpoint.stats.messages_out,
                     "ellipse_packets": unit.endpoint.stats.ellipses,
                     "ellipse_rate_hz": unit.endpoint.stats.ellipse_rate_hz,
+                    "dropped": dict(unit.endpoint.stats.dropped),
                 }
                 for unit in self.fleet.units
             ],
@@ -407,6 +426,19 @@ class Sitl:
                 seed_offset=self.config.scenario.links.seed_offset,
             ),
             "vicon": self.vicon.report() if self.vicon is not None else None,
+            "api_ports": [
+                {
+                    "sysid": self.config.first_sysid + index,
+                    "peers": len(api.peers),
+                    "not_mavlink": api.counters.not_mavlink,
+                    "peers_replaced": api.counters.peers_replaced,
+                    "peers_expired": api.counters.peers_expired,
+                }
+                for index, (api, _) in enumerate(self.links)
+            ],
+            "control": None
+            if self.control is None
+            else {"requests": self.control.requests, "errors": self.control.errors},
         }
         if self._from_fleet is not None:
             report["followers_from"] = {

@@ -48,7 +48,7 @@ def test_the_defaults_meet_the_project_goals_on_every_follower(project_law: list
         assert m["neighbour_estimate_error_max_m"] <= 0.1, m
         assert m["rate_hz"] <= 2.0, m
         assert m["min_interval_s"] >= 0.02, m
-        # no Zeno behaviour: the observed minimum is above the analytic bound (SPEC 9)
+        # no Zeno behaviour: the observed minimum is above the analytic bound (docs/control.md)
         assert 0.0 < m["zeno_bound_s"] <= m["min_interval_s"], m
 
 
@@ -77,8 +77,8 @@ def test_the_paper_law_meets_the_papers_claims(paper_law: list[dict]) -> None:
         assert m["mean_interval_s"] >= 0.15, m
         assert 0.0 < m["zeno_bound_s"] <= m["min_interval_s"], m
         assert m["reduction_vs_20hz"] > 0.6, m
-        assert m["usde_heading_rms"] < 0.01, m  # rad/s (SPEC 15: 0.002-0.010)
-        assert m["usde_speed_rms"] < 0.15, m  # m/s (SPEC 15: 0.02-0.14)
+        assert m["usde_heading_rms"] < 0.01, m  # rad/s (reference: 0.002-0.010)
+        assert m["usde_speed_rms"] < 0.15, m  # m/s (reference: 0.02-0.14)
 
 
 def test_the_project_law_beats_the_paper_law_on_every_follower(
@@ -114,7 +114,8 @@ def test_each_law_removes_its_source_of_error() -> None:
 
 
 def test_paper_literal_heading_law_cannot_hold_the_lane() -> None:
-    """Mode P: the crosswind leaves a bias ~ v_perp / (k1 u) (SPEC 4), metres for F3."""
+    """Mode P: the crosswind leaves a bias ~ v_perp / (k1 u) (docs/control.md, heading law),
+    metres for F3."""
     literal = _metrics("paper", *PAPER_LAW_SET, "FORM_HDG_MODE=1", "ETM_MU=1e-5")
     worst = max(m["max_path_error_after_30s_m"] for m in literal)
     assert worst > 3.0  # F3: 2.5 m/s crosswind / (0.03 * 20) = 4.2 m
