@@ -6,6 +6,17 @@ every vehicle's pose at 40 Hz over the emulated esp32 links; the FCs fuse only t
 (``--vision mavlink``). The ground station is given a mission ellipse away from the
 scenario's (centre +0.3/-0.2 m, rotated 0.1 rad): the leader flies that one, so the
 ellipse the followers end up flying can only have come from the fit.
+
+The arc error of this run is not reproducible: which broadcasts the esp32 link model loses,
+and when the ground station's streams arrive between the SITL's ticks, follow the wall
+clock. Its bound (``E2E_ARC_M``) is therefore set from the measured spread, not from one
+run: 20 runs of this flight with the lab defaults (ETM_TMAX 0.7 s, ETM_HORIZON 1.4 s) gave
+a worst follower's max e_h of 0.100-0.226 m, mean 0.168 m, standard deviation 0.035 m, with
+no relation to the SITL's late ticks (the highest came from a run with 32 of 16,000 late);
+the bound is the mean plus 4 standard deviations. The in-process lab over esp32 links
+spans 0.097-0.184 m over 16 link seeds (docs/links.md); before issue 17 (the paper's law,
+ETM_TMAX 0.5 s, ETM_HORIZON 1 s) five runs of this flight gave 0.110-0.115 m, and this
+project's law with that setting 0.108-0.129 m in three (docs/gcs.md, section 8).
 """
 
 from __future__ import annotations
@@ -27,7 +38,7 @@ from sitl.scenario import load_scenario
 MISSION = (0.3, -0.2, 3.0, 2.0, 0.1, 1.5)  # cx, cy, a, b, rotation, altitude
 SPEED = 2.0
 DURATION_S = 80.0
-ESP32_ARC_M = 0.138  # worst follower's max e_h, lab over esp32 links, seed 0 (docs/links.md)
+E2E_ARC_M = 0.31  # bound on every follower's max e_h: mean + 4 sd of 20 runs (module doc)
 
 
 @contextmanager
@@ -80,10 +91,9 @@ def batch_lab() -> list[dict]:
 def test_followers_fly_the_gcs_fitted_ellipse_within_the_batch_accuracy(gcs_run, batch_lab) -> None:
     metrics, status = gcs_run
     worst_path = max(m["max_path_error_after_30s_m"] for m in batch_lab)
-    # The batch run has a perfect network; over esp32 links lost broadcasts add arc error:
-    # the in-process lab run over esp32 links (benchmarks/formation_links.py, seed 0, the
-    # scenario's own ellipse) reaches ESP32_ARC_M, so that is the arc accuracy to meet.
-    worst_arc = max(ESP32_ARC_M, *(m["max_arc_error_after_30s_m"] for m in batch_lab))
+    # The batch run has a perfect network; over esp32 links lost broadcasts add arc error,
+    # which varies from run to run (module doc): E2E_ARC_M is the bound from its spread.
+    worst_arc = max(E2E_ARC_M, *(m["max_arc_error_after_30s_m"] for m in batch_lab))
     rows = metrics["followers"]
     assert [r["id"] for r in rows] == [2, 3, 4, 5]
     sent = status["ellipse"]["last_sent"]
@@ -91,7 +101,7 @@ def test_followers_fly_the_gcs_fitted_ellipse_within_the_batch_accuracy(gcs_run,
     for r in rows:
         assert r["samples"] > 3000, r  # > 30 s in formation after the first 30 s
         assert r["max_path_error_m"] <= 1.2 * worst_path, (r, worst_path)
-        assert r["max_arc_error_m"] <= 1.2 * worst_arc, (r, worst_arc)
+        assert r["max_arc_error_m"] <= worst_arc, (r, worst_arc)
         flown = r["commanded_ellipse"]
         # the ellipse the follower flew is the ground station's fit ...
         assert flown["center_x_m"] == pytest.approx(sent["center_x"], abs=0.005)
