@@ -213,18 +213,25 @@ def test_row14_two_million_line_wpl_is_refused_early_in_bounded_memory(
         for first in range(0, 2_000_000, 100_000):
             f.write(orbit_lines(100_000, first))
     assert path.stat().st_size > 70e6
-    args = ["mission", "upload", str(path), *recorder.target()]
-    done = subprocess.run(
-        [sys.executable, "-c", PEAK_RSS, *args],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert done.returncode == 2, done.stdout + done.stderr
-    assert f"{path}:502: more than 500 items (the vehicle's capacity)" in done.stderr
-    assert "Traceback" not in done.stderr
-    peak_mb = int(done.stderr.rsplit("peak-rss-kb ", 1)[1]) / 1024
-    assert peak_mb < 250, f"peak RSS {peak_mb:.0f} MB"
+    # The same refusal of a 501-item file is the baseline: the interpreter and its
+    # imports (numpy, scipy, pymavlink: ~250 MB) cost the same in both runs.
+    small = tmp_path / "small.waypoints"
+    small.write_text("QGC WPL 110\n" + orbit_lines(501, 0))
+
+    def refuse(wpl: Path) -> float:
+        done = subprocess.run(
+            [sys.executable, "-c", PEAK_RSS, "mission", "upload", str(wpl), *recorder.target()],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert done.returncode == 2, done.stdout + done.stderr
+        assert f"{wpl}:502: more than 500 items (the vehicle's capacity)" in done.stderr
+        assert "Traceback" not in done.stderr
+        return int(done.stderr.rsplit("peak-rss-kb ", 1)[1]) / 1024
+
+    growth_mb = refuse(path) - refuse(small)
+    assert growth_mb < 50, f"peak RSS {growth_mb:.0f} MB above the small file's"
     assert recorder.received() == []
 
 

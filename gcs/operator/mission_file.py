@@ -29,9 +29,10 @@ from pathlib import Path
 from typing import Any
 
 from firmware_model.assignment import assign_places
-from firmware_model.geometry import make_path
+from firmware_model.geometry import MAX_CENTRE_M, MAX_SEMI_AXIS_M, MIN_SEMI_AXIS_M, make_path
 from firmware_model.mission import (
     FRAME_LOCAL_NED,
+    MAX_ALTITUDE_M,
     MissionItem,
     land_item,
     orbit_item,
@@ -55,7 +56,6 @@ LAB_SLOTS_M = (0.0, -0.5, -0.5, -1.0, -1.0)
 """The lab scenario's arc slot p_i by role (leader, F1-F4)."""
 FAILSAFE_ACTIONS = {"continue": 0, "hold": 1, "land": 2}
 WPL_SUFFIXES = (".waypoints", ".txt", ".mission", ".wpl")
-MAX_CENTER_M = 100_000.0
 """Ellipse centre bound per axis (the MISSION_ITEM_INT int32 x/y hold +-214 km at 1e-4 m)."""
 MAX_TOML_BYTES = 1_000_000
 """A formation mission file is a few hundred bytes; a larger file is refused unread."""
@@ -85,11 +85,11 @@ class FormationMission:
     """What the operator plans; every field is checked on construction (ValueError)."""
 
     center_x_m: float
-    """Ellipse centre, world x (east), m, within +-MAX_CENTER_M."""
+    """Ellipse centre, world x (east), m, within +-MAX_CENTRE_M."""
     center_y_m: float
-    """Ellipse centre, world y (north), m, within +-MAX_CENTER_M."""
+    """Ellipse centre, world y (north), m, within +-MAX_CENTRE_M."""
     semi_major_m: float
-    """(0, 10000] m, as the FC checks."""
+    """[MIN_SEMI_AXIS_M, MAX_SEMI_AXIS_M] m, as the FC checks."""
     semi_minor_m: float
     rotation_rad: float
     """Rotation of the semi-major axis, CCW from world +x (east), in [-2 pi, 2 pi]."""
@@ -114,8 +114,8 @@ class FormationMission:
     def __post_init__(self) -> None:
         for name in ("center_x_m", "center_y_m"):
             value = _finite(name, getattr(self, name))
-            if not abs(value) <= MAX_CENTER_M:
-                raise ValueError(f"{name} must be in [-{MAX_CENTER_M:g}, {MAX_CENTER_M:g}] m")
+            if not abs(value) <= MAX_CENTRE_M:
+                raise ValueError(f"{name} must be in [-{MAX_CENTRE_M:g}, {MAX_CENTRE_M:g}] m")
             object.__setattr__(self, name, value)
         rotation = _finite("rotation_rad", self.rotation_rad)
         if not abs(rotation) <= 2 * math.pi:
@@ -123,12 +123,16 @@ class FormationMission:
         object.__setattr__(self, "rotation_rad", rotation)
         for name in ("semi_major_m", "semi_minor_m"):
             value = _finite(name, getattr(self, name))
-            if not 0 < value <= 10_000:
-                raise ValueError(f"{name} must be in (0, 10000] m, got {value:g}")
+            if not MIN_SEMI_AXIS_M <= value <= MAX_SEMI_AXIS_M:
+                raise ValueError(
+                    f"{name} must be in [{MIN_SEMI_AXIS_M:g}, {MAX_SEMI_AXIS_M:g}] m, got {value:g}"
+                )
             object.__setattr__(self, name, value)
         alt = _finite("altitude_m", self.altitude_m)
-        if not 0 < alt <= 500:
-            raise ValueError(f"altitude_m must be in (0, 500] m (positive up), got {alt:g}")
+        if not 0 < alt <= MAX_ALTITUDE_M:
+            raise ValueError(
+                f"altitude_m must be in (0, {MAX_ALTITUDE_M:g}] m (positive up), got {alt:g}"
+            )
         object.__setattr__(self, "altitude_m", alt)
         speed = _finite("speed_mps", self.speed_mps)
         if speed != 0:
