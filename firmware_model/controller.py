@@ -21,12 +21,16 @@ from firmware_model.geometry import (
     PATH_PERIMETER,
     PATH_R0,
     arc_coordinate,
+    course_turn,
+    curvature,
     desired_heading,
+    gap_error,
     path_function,
+    path_local,
     wrap_angle,
     wrap_arc,
 )
-from firmware_model.params import HEADING_MODE_PAPER
+from firmware_model.params import HEADING_FF_WIND, HEADING_MODE_PAPER, SPEED_LAW_PAPER
 from firmware_model.slots import (
     O_ARC,
     O_C,
@@ -40,10 +44,13 @@ from firmware_model.slots import (
     O_OMEGA,
     O_PATH_M,
     O_SIZE,
+    O_TURN_GAIN,
     O_U,
+    P_ALIGN,
     P_CINV_HI,
     P_CINV_LO,
     P_DMAX,
+    P_HDG_FF,
     P_HDG_MODE,
     P_JUMP,
     P_K1,
@@ -51,12 +58,17 @@ from firmware_model.slots import (
     P_K3,
     P_LANE,
     P_SIGMA,
+    P_SIGMA_UP,
     P_SLOT,
+    P_SPD_LAW,
+    P_TURN_USE,
     P_U0,
+    P_U_LAG,
     P_UMAX,
     P_UMIN,
     P_VS_V,
     P_VS_W,
+    P_WIND_FF,
     P_WMAX,
     S_EHF,
     S_H1F,
@@ -67,6 +79,9 @@ from firmware_model.slots import (
     S_OMEGAF,
     S_SIZE,
     S_U,
+    S_U_AIR,
+    S_WX,
+    S_WY,
 )
 
 
@@ -86,14 +101,15 @@ def cooperative_arc_error(
     nb_weight: np.ndarray,
     nb_slot_m: np.ndarray,
 ) -> float:
-    """e_h = sum_j a_ij (wrapP(ell_i - ell_j) - s_ij) + b_i (wrapP(ell_i - ell_0) - s_i0)."""
+    """e_h = sum_j a_ij (wrapP(ell_i - ell_j) - s_ij) + b_i (wrapP(ell_i - ell_0) - s_i0),
+    each term wrapped again if a desired gap beyond P/2 takes it out (``gap_error``)."""
     perimeter = path[PATH_PERIMETER]
     slot = params[P_SLOT]
-    e_h = leader_weight * (wrap_arc(own_arc_m - leader_arc_m, perimeter) - slot)
+    e_h = leader_weight * gap_error(own_arc_m - leader_arc_m, slot, perimeter)
     for j in range(nb_weight.shape[0]):
         w = nb_weight[j]
         if w != 0.0:
-            e_h += w * (wrap_arc(own_arc_m - nb_arc_m[j], perimeter) - (slot - nb_slot_m[j]))
+            e_h += w * gap_error(own_arc_m - nb_arc_m[j], slot - nb_slot_m[j], perimeter)
     return e_h
 
 
@@ -111,9 +127,35 @@ def sliding_variable(
     """Heading-law terms: (m, h1, e_theta or e_chi, e_p, metric path error e_p/|grad|).
 
     Mode W (course) uses the ground course and ground speed, mode P the heading and airspeed.
+    h1 is the known part of m' besides omega; with FORM_HDG_FF >= 1 it also carries
+    -theta_d', the turn of the desired course along the measured ground velocity (the
+    path's curvature), which the paper leaves to the USDE.
     """
+    if int(params[P_HDG_FF]) == 0:
+        gamma, gx, gy, gnorm = path_function(path, x, y)
+        turn = 0.0
+    else:
+        gamma, gx, gy, gnorm, gxx, gyy, gxy = path_local(path, x, y)
+        turn = course_turn(gx, gy, gnorm, gxx, gyy, gxy, vgx, vgy)
+    return _sliding(params, path, gamma, gx, gy, gnorm, turn, heading, vgx, vgy, airspeed)
+
+
+@njit(cache=True)
+def _sliding(
+    params: np.ndarray,
+    path: np.ndarray,
+    gamma: float,
+    gx: float,
+    gy: float,
+    gnorm: float,
+    course_turn_radps: float,
+    heading: float,
+    vgx: float,
+    vgy: float,
+    airspeed: float,
+) -> tuple[float, float, float, float, float]:
+    """``sliding_variable`` from the path's local terms (theta_d' used with FORM_HDG_FF)."""
     k1 = params[P_K1]
-    gamma, gx, gy, gnorm = path_function(path, x, y)
     e_p = gamma - params[P_LANE]
     theta_d = desired_heading(path, gx, gy)
     if int(params[P_HDG_MODE]) == HEADING_MODE_PAPER:
@@ -124,7 +166,74 @@ def sliding_variable(
         speed = math.hypot(vgx, vgy)
     m = wrap_angle(e_th - path[PATH_LAM] * math.atan(k1 * e_p))
     h1 = k1 * gnorm * speed * math.sin(e_th) / (1.0 + (k1 * e_p) ** 2)
+    if int(params[P_HDG_FF]) != 0:
+        h1 -= course_turn_radps
     return m, h1, e_th, e_p, e_p / gnorm
+
+
+@njit(cache=True)
+def heading_alignment(
+    params: np.ndarray, path: np.ndarray, gamma: float, gx: float, gy: float, heading: float
+) -> float:
+    """The heading's angle from the course the heading law wants, wrap(theta - theta_d)
+    - lam arctan(k1 e_p): mode P's sliding variable, independent of the airspeed."""
+    approach = path[PATH_LAM] * math.atan(params[P_K1] * (gamma - params[P_LANE]))
+    return wrap_angle(heading - desired_heading(path, gx, gy) - approach)
+
+
+@njit(cache=True)
+def course_rate_gain(airspeed_mps: float, heading_rad: float, vgx: float, vgy: float) -> float:
+    """d(course)/d(heading) in a steady wind: u (V_g . heading) / |V_g|^2, kept in [0.2, 5].
+
+    The course turns faster than the heading into the wind and slower downwind; with the
+    gain known, the heading USDE no longer sees (gain - 1) omega, which is its own command
+    one step late (an algebraic loop that diverges once the gain exceeds 2, i.e. a wind
+    along the heading above half the airspeed).
+    """
+    vg2 = vgx * vgx + vgy * vgy
+    if vg2 < 1e-12:
+        return 1.0
+    along = vgx * math.cos(heading_rad) + vgy * math.sin(heading_rad)
+    return _clip(airspeed_mps * along / vg2, 0.2, 5.0)
+
+
+@njit(cache=True)
+def saturation_aware_speed(
+    params: np.ndarray,
+    kappa: float,
+    e_h_bar: float,
+    d_hat: float,
+    c_tilde: float,
+    heading_error: float,
+) -> float:
+    """Airspeed of speed law 1: the paper's small-signal gain, the authority the limits allow.
+
+    * desired arc rate v* = u0 - D tanh(k e / D), k = u0 sigma k3 (the paper's slope at
+      e = 0), D = sigma u0 to slow down and FORM_SIGMA_UP u0 to catch up;
+    * turn first: with the heading (not the course: it moves with the airspeed in a
+      crosswind, which would close a loop through this law) more than FORM_ALIGN off the
+      course the heading law wants, the airspeed is u_min; it rises linearly in the
+      cosine to the law's value at FORM_ALIGN / 2 and above, so a vehicle pointing away
+      turns on a tight circle instead of flying off at the speed its arc error asks for;
+    * the lane's curvature ``kappa`` caps the airspeed where the turn it needs exceeds
+      FORM_TURN_USE x omega_max.
+    """
+    u0 = params[P_U0]
+    gain = u0 * params[P_SIGMA] * params[P_K3]
+    authority = u0 * (params[P_SIGMA] if e_h_bar > 0.0 else params[P_SIGMA_UP])
+    if authority > 0.0:
+        v_star = u0 - authority * math.tanh(gain * e_h_bar / authority) - d_hat
+    else:
+        v_star = u0 - d_hat
+    u = v_star / c_tilde
+    u_min = params[P_UMIN]
+    align = params[P_ALIGN]
+    if align > 0.0:
+        cos_lo = math.cos(align)
+        weight = (math.cos(heading_error) - cos_lo) / (math.cos(0.5 * align) - cos_lo)
+        u = u_min + (u - u_min) * _clip(weight, 0.0, 1.0)
+    u_turn = params[P_TURN_USE] * params[P_WMAX] / max(abs(kappa), 1e-9)
+    return _clip(min(u, u_turn), u_min, params[P_UMAX])
 
 
 @njit(cache=True)
@@ -168,24 +277,53 @@ def follower_control(
     for j in range(nb_weight.shape[0]):
         degree += nb_weight[j]
         nb_rate_sum += nb_weight[j] * nb_arc_rate[j]
-    c_gain = ell_x * math.cos(heading) + ell_y * math.sin(heading)
+    cos_h = math.cos(heading)
+    sin_h = math.sin(heading)
+    c_gain = ell_x * cos_h + ell_y * sin_h
     c_bar = 1.0 / (1.0 + params[P_LANE] / path[PATH_R0])
     c_tilde = _clip(c_gain, params[P_CINV_LO] * c_bar, params[P_CINV_HI] * c_bar)
+    # wind-vector estimate: the ground velocity minus the airspeed vector of the last
+    # command, low-passed; its along-track part is known where the wind is, so the turn of
+    # the path under a steady wind is no longer a disturbance for the speed USDE
+    wind_ff = int(params[P_WIND_FF]) != 0
+    if wind_ff:
+        wx_meas = vgx - state[S_U_AIR] * cos_h
+        wy_meas = vgy - state[S_U_AIR] * sin_h
+        if state[S_INIT] == 0.0:
+            state[S_WX] = wx_meas
+            state[S_WY] = wy_meas
+        d_ff = ell_x * state[S_WX] + ell_y * state[S_WY]
+    else:
+        d_ff = 0.0
 
     if state[S_INIT] == 0.0:
         state[S_EHF] = e_h_bar
-        state[S_H2F] = degree * c_gain * u0 - nb_rate_sum - leader_weight * u0
+        state[S_H2F] = degree * c_gain * u0 + degree * d_ff - nb_rate_sum - leader_weight * u0
     elif int(params[P_JUMP]) != 0:
         state[S_EHF] += e_h_jump_m
     f_v_hat = (e_h_bar - state[S_EHF]) / vs_v - state[S_H2F]
     dmax = params[P_DMAX]
-    d_hat = _clip(f_v_hat / degree, -dmax, dmax) if degree > 0.0 else 0.0
-    v_star = u0 * (1.0 - params[P_SIGMA] * math.tanh(params[P_K3] * e_h_bar)) - d_hat
-    u = _clip(v_star / c_tilde, params[P_UMIN], params[P_UMAX])
-    h2 = degree * c_gain * u - nb_rate_sum - leader_weight * u0
+    d_hat = _clip(d_ff + f_v_hat / degree, -dmax, dmax) if degree > 0.0 else 0.0
+    law = int(params[P_SPD_LAW])
+    if law == SPEED_LAW_PAPER and int(params[P_HDG_FF]) == 0:
+        gamma, gx, gy, gnorm = path_function(path, x, y)
+        kappa = turn = 0.0
+    else:
+        gamma, gx, gy, gnorm, gxx, gyy, gxy = path_local(path, x, y)
+        kappa = curvature(gx, gy, gnorm, gxx, gyy, gxy)
+        turn = course_turn(gx, gy, gnorm, gxx, gyy, gxy, vgx, vgy)
+    if law == SPEED_LAW_PAPER:
+        v_star = u0 * (1.0 - params[P_SIGMA] * math.tanh(params[P_K3] * e_h_bar)) - d_hat
+        u = _clip(v_star / c_tilde, params[P_UMIN], params[P_UMAX])
+    else:
+        heading_error = heading_alignment(params, path, gamma, gx, gy, heading)
+        u = saturation_aware_speed(params, kappa, e_h_bar, d_hat, c_tilde, heading_error)
+    h2 = degree * c_gain * u + degree * d_ff - nb_rate_sum - leader_weight * u0
 
     # --- heading law (docs/control.md: path error, heading law) ---
-    m, h1, e_th, e_p, path_err = sliding_variable(params, path, x, y, heading, vgx, vgy, u)
+    m, h1, e_th, e_p, path_err = _sliding(
+        params, path, gamma, gx, gy, gnorm, turn, heading, vgx, vgy, u
+    )
 
     if state[S_INIT] == 0.0:
         state[S_MF] = m
@@ -194,17 +332,32 @@ def follower_control(
         state[S_INIT] = 1.0
     f_w_hat = wrap_angle(m - state[S_MF]) / vs_w - state[S_OMEGAF] - state[S_H1F]
     wmax = params[P_WMAX]
-    omega = _clip(-h1 - params[P_K2] * m - f_w_hat, -wmax, wmax)
+    turn_gain = 1.0
+    u_air = state[S_U_AIR]
+    lag = params[P_U_LAG]
+    u_air_next = u_air + (u - u_air) * (1.0 - math.exp(-dt_s / lag)) if lag > 0.0 else u
+    if int(params[P_HDG_FF]) == HEADING_FF_WIND and int(params[P_HDG_MODE]) != HEADING_MODE_PAPER:
+        turn_gain = course_rate_gain(
+            u_air_next,
+            heading,
+            vgx + (u_air_next - u_air) * cos_h,
+            vgy + (u_air_next - u_air) * sin_h,
+        )
+    omega = _clip((-h1 - params[P_K2] * m - f_w_hat) / turn_gain, -wmax, wmax)
 
     # --- filter updates with the applied commands (docs/control.md, USDE) ---
     a_w = dt_s / vs_w
     a_v = dt_s / vs_v
     state[S_MF] = wrap_angle(state[S_MF] + a_w * wrap_angle(m - state[S_MF]))
-    state[S_OMEGAF] += a_w * (omega - state[S_OMEGAF])
+    state[S_OMEGAF] += a_w * (turn_gain * omega - state[S_OMEGAF])
     state[S_H1F] += a_w * (h1 - state[S_H1F])
     state[S_EHF] += a_v * (e_h_bar - state[S_EHF])
     state[S_H2F] += a_v * (h2 - state[S_H2F])
+    if wind_ff:
+        state[S_WX] += a_v * (wx_meas - state[S_WX])
+        state[S_WY] += a_v * (wy_meas - state[S_WY])
     state[S_U] = u
+    state[S_U_AIR] = u_air_next
     state[S_OMEGA] = omega
 
     out[O_U] = u
@@ -219,12 +372,14 @@ def follower_control(
     out[O_H1] = h1
     out[O_ARC] = arc
     out[O_C] = c_gain
+    out[O_TURN_GAIN] = turn_gain
 
 
 def new_state(airspeed_mps: float) -> np.ndarray:
     """A fresh controller state (filters initialise on the first step)."""
     state = np.zeros(S_SIZE)
     state[S_U] = airspeed_mps
+    state[S_U_AIR] = airspeed_mps
     return state
 
 

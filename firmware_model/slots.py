@@ -40,6 +40,13 @@ P_ETM_THETA = _P["ETM_THETA"]
 P_ETM_TMIN = _P["ETM_TMIN"]
 P_ETM_TMAX = _P["ETM_TMAX"]
 P_ETM_HORIZON = _P["ETM_HORIZON"]
+P_HDG_FF = _P["FORM_HDG_FF"]
+P_WIND_FF = _P["FORM_WIND_FF"]
+P_SPD_LAW = _P["FORM_SPD_LAW"]
+P_SIGMA_UP = _P["FORM_SIGMA_UP"]
+P_TURN_USE = _P["FORM_TURN_USE"]
+P_ALIGN = _P["FORM_ALIGN"]
+P_U_LAG = _P["FORM_U_LAG"]
 P_SIZE = len(CONTROL_PARAMS)
 
 # controller state
@@ -54,6 +61,10 @@ _S = Layout(
     "OMEGA",  # last applied turn-rate command [rad/s]
     "ETA",  # dynamic ETM internal variable [m^2]
     "TRIGGERS",  # broadcasts sent, the initial one excluded
+    "WX",  # wind-vector estimate (FORM_WIND_FF) [m/s]
+    "WY",
+    "TICKS",  # guidance steps since the own last broadcast (ETM_TMIN, ETM_TMAX)
+    "U_AIR",  # modelled actual airspeed: the commands through FORM_U_LAG [m/s]
 )
 S_INIT = _S["INIT"]
 S_MF = _S["MF"]
@@ -65,6 +76,10 @@ S_U = _S["U"]
 S_OMEGA = _S["OMEGA"]
 S_ETA = _S["ETA"]
 S_TRIGGERS = _S["TRIGGERS"]
+S_WX = _S["WX"]
+S_WY = _S["WY"]
+S_TICKS = _S["TICKS"]
+S_U_AIR = _S["U_AIR"]
 S_SIZE = _S.size
 
 # diagnostic outputs of one control step
@@ -81,6 +96,7 @@ _O = Layout(
     "H1",  # known heading part h1 [rad/s]
     "ARC",  # own arc coordinate ell [m]
     "C",  # along-track gain c_i
+    "TURN_GAIN",  # course-rate gain d(course)/d(heading) the heading law inverted (1: none)
 )
 O_U = _O["U"]
 O_OMEGA = _O["OMEGA"]
@@ -94,6 +110,7 @@ O_M = _O["M"]
 O_H1 = _O["H1"]
 O_ARC = _O["ARC"]
 O_C = _O["C"]
+O_TURN_GAIN = _O["TURN_GAIN"]
 O_SIZE = _O.size
 
 # one neighbour broadcast (FORMATION_NEIGHBOUR_STATE)

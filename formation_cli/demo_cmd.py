@@ -35,7 +35,7 @@ from formation_cli.arg_types import DURATION_S, PORT, PORT_OR_OFF, SEED, SPEED
 from formation_cli.ports import resolve
 
 if TYPE_CHECKING:  # (imported where used: the CLI starts without them)
-    from gcs.operator import FormationMission
+    from gcs.operator import FormationMission, Operator
     from gcs.web.scene import SceneConfig
     from sitl.scenario import Scenario
 
@@ -121,6 +121,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--no-start",
         action="store_true",
         help="upload the mission but do not arm/start (use the view's buttons)",
+    )
+    p.add_argument(
+        "--assign-slots",
+        action="store_true",
+        help="give the followers the places of least arc travel from where they are, on upload",
     )
     p.add_argument(
         "--set",
@@ -343,6 +348,11 @@ def formation_mission(scenario: Scenario) -> FormationMission:
         slots_m={1: 0.0, **slots},
         direction=p.direction,
     )
+
+
+async def assigned_places(op: Operator, mission: FormationMission) -> FormationMission:
+    """``mission`` with the places of least arc travel from the vehicles' last positions."""
+    return mission.with_assigned_places(op.positions(op.select("all")))
 
 
 def scene_config(scenario: Scenario, lab_scale: bool) -> SceneConfig:
@@ -603,8 +613,8 @@ def run_live(args: argparse.Namespace) -> int:
             return EXIT_INTERRUPTED
         print(sitl.lines[-1], flush=True)
 
-        mission = replace(scenario.path.ellipse, center_z_m=1.5)
-        gcs_config = GcsConfig(port=ports.gcs, vicon_port=ports.vicon, mission=mission,
+        gcs_mission = replace(scenario.path.ellipse, center_z_m=1.5)
+        gcs_config = GcsConfig(port=ports.gcs, vicon_port=ports.vicon, mission=gcs_mission,
                                **({} if lab_scale else wall_clock_rates(args.speed)))  # fmt: skip
         gcs = GroundStation(gcs_config)
         stack.callback(gcs.close)
@@ -657,9 +667,15 @@ def run_live(args: argparse.Namespace) -> int:
         waiting = op.call(lambda o: wait_until_ready(o, 30.0), 60.0)
         if waiting:
             print(f"no healthy vision fix after 30 s: vehicles {waiting}", file=sys.stderr)
-        operator_ok &= _report(
-            "upload mission", op.call(lambda o: o.upload_mission(formation_mission(scenario)), 60)
-        )
+        mission = formation_mission(scenario)
+        if args.assign_slots:
+            mission = op.call(lambda o: assigned_places(o, mission), 10)
+            places = ", ".join(
+                f"{k}: lane {mission.lane_m(k):g} slot {mission.slot_m(k):g}"
+                for k in range(2, n + 1)
+            )
+            print(f"slots assigned (least arc travel): {places}", flush=True)
+        operator_ok &= _report("upload mission", op.call(lambda o: o.upload_mission(mission), 60))
         if not args.no_start and operator_ok:
             operator_ok &= _report("arm", op.call(lambda o: o.arm("all"), 30))
             operator_ok &= _report("start", op.call(lambda o: o.start_formation("all"), 30))

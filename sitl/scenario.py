@@ -12,6 +12,7 @@ a float or allocate absurd arrays. ``--set key=value`` overrides use the same do
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 from dataclasses import dataclass, field
@@ -27,6 +28,7 @@ else:  # pragma: no cover
 import numpy as np
 
 from firmware_model import topology as topo
+from firmware_model.assignment import assign_places
 from firmware_model.config import (
     ConfigError,
     bounded,
@@ -463,6 +465,9 @@ class Scenario:
     thresholds: ThresholdSpec = field(default_factory=ThresholdSpec)
     links: LinksSpec = field(default_factory=LinksSpec)
     vicon: ViconSpec = field(default_factory=ViconSpec)
+    assign_slots: bool = False
+    """Give the followers the places (lane, slot) that minimise the travel from their
+    initial poses (``firmware_model.assignment``), as the ground station does on join."""
 
     def __post_init__(self) -> None:
         """Its ranges, then the rules across keys (each table checked itself already)."""
@@ -487,6 +492,23 @@ class Scenario:
             except ValueError as exc:
                 raise ConfigError(f"control.{name}", str(exc)) from None
         self.topology.build(len(self.followers))
+
+    def with_assigned_places(self) -> Scenario:
+        """The followers' places permuted to the minimum-travel assignment from their
+        initial poses (the places themselves are the file's)."""
+        path = self.path.to_path()
+        places = [(f.lane_m, f.slot_m) for f in self.followers]
+        order = assign_places(
+            path,
+            (self.leader.x_m, self.leader.y_m),
+            [(f.x_m, f.y_m) for f in self.followers],
+            places,
+        )
+        followers = tuple(
+            dataclasses.replace(f, lane_m=places[r][0], slot_m=places[r][1])
+            for f, r in zip(self.followers, order, strict=True)
+        )
+        return dataclasses.replace(self, followers=followers)
 
     def control_values(self, follower: int) -> dict[str, float]:
         """Parameter-table values for one follower (its lane, slot and direction set)."""
@@ -603,6 +625,7 @@ def _scenario(data: dict[str, Any], source: str, overrides: list[str] | None) ->
         parts, value = parse_override(text)
         apply_override(data, parts, value)
     try:
-        return from_table(Scenario, data)
+        scenario = from_table(Scenario, data)
     except ConfigError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
+    return scenario.with_assigned_places() if scenario.assign_slots else scenario

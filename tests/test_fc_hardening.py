@@ -439,7 +439,10 @@ def test_row5_a_forged_seq_and_time_cannot_poison_the_neighbour_stream(
     assert track.received >= heard + 5  # the real neighbour is heard again
     assert track.broadcast[B_SEQ] < 2**32 - 1 and track.broadcast[B_T] > attack_s
     assert lab.now - track.broadcast[B_T] < 5.0
-    assert worst_arc < 0.3  # (5.9 m when the stream was poisoned)
+    # The lab is still forming 10-18 s after its start: unattacked, this follower's worst arc
+    # error there is 0.382 m with the lab's defaults (the run is deterministic); the forged
+    # message, stored as "now", adds 0.08 m (0.458 m); a poisoned stream gave 5.9 m.
+    assert worst_arc < 0.6
     assert fc3.endpoint.mode_state.mode is FORMATION
     future = D.MAVLink_formation_neighbour_state_message(
         round((lab.now + 2 * NEIGHBOUR_MAX_LEAD_S) * 1e6), 1, 0, 2, 0, 0, 0, 0, 0, 0, 1, -0.5, 0

@@ -16,7 +16,7 @@ from firmware_model.fc import flash
 from firmware_model.fc.fc_params import FC_PARAMS, all_params
 from firmware_model.fc.flash import MemoryFlash, ParamFlash
 from firmware_model.mavlink import dialect
-from firmware_model.params import CONTROL_PARAMS
+from firmware_model.params import CONTROL_PARAM_BY_NAME, CONTROL_PARAMS
 from sitl.runtime import flash_files
 from sitl.runtime.flash_files import FileFlash, atomic_write_json, param_file
 
@@ -57,9 +57,9 @@ def test_full_list_is_paced_complete_and_stable(fc: FcStack) -> None:
         got = of_type(gcs.tick(t), "PARAM_VALUE")
         per_tick.append(len(got))
         values += got
-    # 1 at once, then 8 per 10 ms tick: ~50 ms for the ~40 parameters of the table
+    # 1 at once, then 8 per 10 ms tick: ~70 ms for the ~50 parameters of the table
     assert t - start <= math.ceil((N_PARAMS - 1) / 8) * 0.01 + 1e-9
-    assert t - start <= 0.06
+    assert t - start <= 0.07
     assert max(per_tick) < N_PARAMS
     assert sorted(v.param_index for v in values) == list(range(N_PARAMS))
     assert {v.param_count for v in values} == {N_PARAMS}
@@ -77,7 +77,8 @@ def test_full_list_is_paced_complete_and_stable(fc: FcStack) -> None:
 def test_read_by_name_and_index(fc: FcStack) -> None:
     _, _, gcs = fc
     (by_name,) = read(gcs, "FORM_K2")
-    assert by_name.param_id == "FORM_K2" and by_name.param_value == pytest.approx(0.5)
+    default = CONTROL_PARAM_BY_NAME["FORM_K2"].default
+    assert by_name.param_id == "FORM_K2" and by_name.param_value == pytest.approx(default)
     (by_index,) = read(gcs, "IGNORED", by_name.param_index)
     assert by_index.param_id == "FORM_K2"
     (sixteen,) = read(gcs, "FS_ELL_TIMEOUT")
@@ -118,7 +119,9 @@ def test_float32_value_on_a_bound_is_accepted(fc: FcStack) -> None:
         ("FORM_UMIN", 55.0, dialect.MAV_PARAM_TYPE_REAL32),  # above FORM_UMAX (cross rule)
     ],
 )
-def test_rejected_set_echoes_the_old_value(fc: FcStack, tmp_path: Path, name, value, ptype, caplog) -> None:
+def test_rejected_set_echoes_the_old_value(
+    fc: FcStack, tmp_path: Path, name, value, ptype, caplog
+) -> None:
     endpoint, vehicle, gcs = fc
     old = endpoint.params.get(name)
     vehicle.params.clear()
@@ -159,7 +162,7 @@ def test_persistence_across_a_new_endpoint(fc: FcStack, tmp_path: Path) -> None:
     assert got.param_value == pytest.approx(0.2)
     # other vehicles in the same flash directory are independent
     fc3, _, _ = make_fc(tmp_path, sysid=3)
-    assert fc3.params.get("FORM_K3") == pytest.approx(0.06)
+    assert fc3.params.get("FORM_K3") == pytest.approx(CONTROL_PARAM_BY_NAME["FORM_K3"].default)
 
 
 def test_crash_during_write_keeps_the_old_file(fc: FcStack, tmp_path: Path, monkeypatch) -> None:
@@ -225,7 +228,7 @@ def test_corrupt_file_is_moved_aside_and_defaults_used(tmp_path: Path, content, 
     with caplog.at_level(logging.WARNING):
         fc, _, _ = make_fc(tmp_path)
     assert fc.params.load_report.corrupt
-    assert fc.params.get("FORM_K1") == 0.03
+    assert fc.params.get("FORM_K1") == CONTROL_PARAM_BY_NAME["FORM_K1"].default
     assert not path.exists()
     assert path.with_name(path.name + ".corrupt").read_text() == content
     assert "corrupt" in caplog.text

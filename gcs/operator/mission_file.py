@@ -11,20 +11,23 @@ formation mission of docs/protocol.md section 5.3::
 Lanes and slots are per system id; vehicles without an entry get the SITL lab scenario's
 (by role in a group of five: leader lane 0 / slot 0, F1-F4 lanes 0, 0.5, 0, 0.5 m and slots
 -0.5, -0.5, -1.0, -1.0 m), so a mission with only the ellipse, altitude and speed is
-complete for the whole fleet. The TOML file (``.toml``) holds the same fields at the top
-level plus ``[lanes_m]`` / ``[slots_m]`` tables keyed by system id; errors name the file and
-the line of the offending key. :func:`load_mission_file` reads either this or a QGC WPL 110
-file (``.waypoints``, ``.txt``, ``.mission``).
+complete for the whole fleet. With ``assign_slots`` the operator API permutes each group's
+follower places on upload to the minimum arc travel from where the vehicles are
+(:meth:`FormationMission.with_assigned_places`). The TOML file (``.toml``) holds the same
+fields at the top level plus ``[lanes_m]`` / ``[slots_m]`` tables keyed by system id; errors
+name the file and the line of the offending key. :func:`load_mission_file` reads either
+this or a QGC WPL 110 file (``.waypoints``, ``.txt``, ``.mission``).
 """
 
 from __future__ import annotations
 
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from firmware_model.assignment import assign_places
 from firmware_model.config import (
     ConfigError,
     construct,
@@ -39,6 +42,7 @@ from firmware_model.config import table as config_table
 from firmware_model.ellipse import Ellipse
 from firmware_model.mission import (
     FRAME_LOCAL_NED,
+    MAX_ALTITUDE_M,
     MissionItem,
     land_item,
     orbit_item,
@@ -94,13 +98,18 @@ class FormationMission:
     """continue / hold / land (0 / 1 / 2), the FC's action on ellipse or GCS loss."""
     land: bool = True
     """End the mission with a NAV_LAND item."""
+    assign_slots: bool = False
+    """On upload, give each group's followers the places (lane, slot) that minimise their
+    total arc travel from where they are (``firmware_model.assignment``)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.ellipse, Ellipse):
             raise ConfigError("ellipse", f"must be an Ellipse, got {self.ellipse!r}")
         alt = number(self.altitude_m, "altitude_m")
-        if not 0 < alt <= 500:
-            raise ConfigError("altitude_m", f"must be in (0, 500] m (positive up), got {alt:g}")
+        if not 0 < alt <= MAX_ALTITUDE_M:
+            raise ConfigError(
+                "altitude_m", f"must be in (0, {MAX_ALTITUDE_M:g}] m (positive up), got {alt:g}"
+            )
         object.__setattr__(self, "altitude_m", alt)
         e = self.ellipse
         checked = Ellipse.checked(*e.values(), alt)  # (the plane's height: the altitude)
@@ -119,8 +128,9 @@ class FormationMission:
         except ValueError as exc:
             raise ConfigError("failsafe_action", str(exc)) from None
         object.__setattr__(self, "failsafe_action", action)
-        if not isinstance(self.land, bool):
-            raise ConfigError("land", f"must be true or false, got {self.land!r}")
+        for name in ("land", "assign_slots"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(name, f"must be true or false, got {getattr(self, name)!r}")
         for table, param in (("lanes_m", "FORM_LANE"), ("slots_m", "FORM_SLOT")):
             checked_values = {}
             for sysid, value in dict(getattr(self, table)).items():
@@ -144,6 +154,30 @@ class FormationMission:
     def slot_m(self, sysid: int) -> float:
         """Arc slot of ``sysid`` (the lab default by role when not given)."""
         return self.slots_m.get(sysid, LAB_SLOTS_M[(sysid - 1) % GROUP])
+
+    def with_assigned_places(
+        self, positions: Mapping[int, tuple[float, float]]
+    ) -> FormationMission:
+        """The mission with each group's followers given the places that minimise their arc
+        travel from ``positions`` (sysid -> world x, y; the vehicles to upload to, leaders
+        included). The places are the mission's own (given or lab default by role); the
+        leader of each group of five keeps its place. ValueError if a group's leader has no
+        position."""
+        path = self.ellipse.to_path(self.direction)
+        lanes, slots = dict(self.lanes_m), dict(self.slots_m)
+        groups: dict[int, list[int]] = {}
+        for sysid in sorted(positions):
+            if (sysid - 1) % GROUP:
+                groups.setdefault(sysid - (sysid - 1) % GROUP, []).append(sysid)
+        for leader, followers in groups.items():
+            if leader not in positions:
+                raise ValueError(f"assign_slots: no position of vehicle {leader}, the leader")
+            places = [(self.lane_m(k), self.slot_m(k)) for k in followers]
+            starts = [positions[k] for k in followers]
+            order = assign_places(path, positions[leader], starts, places)
+            for k, r in zip(followers, order, strict=True):
+                lanes[k], slots[k] = places[r]
+        return replace(self, lanes_m=lanes, slots_m=slots, assign_slots=False)
 
     def to_items(self, sysid: int, frame: int = FRAME_LOCAL_NED) -> list[MissionItem]:
         """Vehicle ``sysid``'s mission items."""
@@ -186,7 +220,7 @@ class FormationMission:
                 kwargs[name] = _by_sysid(value, where)
             elif name == "direction":
                 kwargs[name] = integer(value, where)
-            elif name == "land":
+            elif name in ("land", "assign_slots"):
                 kwargs[name] = convert(value, bool, where)
             elif name == "failsafe_action":
                 kwargs[name] = value  # (a name or a number: __post_init__'s rule)

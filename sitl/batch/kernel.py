@@ -17,15 +17,23 @@ import numpy as np
 from numba import njit, prange
 
 from firmware_model.controller import estimate_jump, follower_control, sliding_variable
-from firmware_model.geometry import PATH_PERIMETER, arc_coordinate, wrap_angle
+from firmware_model.geometry import (
+    PATH_PERIMETER,
+    arc_coordinate,
+    gap_error,
+    wrap_angle,
+    wrap_arc,
+)
 from firmware_model.layout import Layout
 from firmware_model.slots import (
+    B_SEQ,
     B_T,
     O_DHAT,
     O_EH_BAR,
     O_FW_HAT,
     O_OMEGA,
     O_SIZE,
+    O_TURN_GAIN,
     O_U,
     P_ETM_HORIZON,
     P_ETM_PRED,
@@ -60,15 +68,20 @@ _A = Layout(
     "USDE_V_SS",  # sum of squared along-track estimate errors after t_usde [(m/s)^2]
     "USDE_N",
     "NB_ERR_MAX",  # max |x_hat - x| of this follower's broadcast prediction [m]
-    "ACC_MAX",  # max |ground acceleration| for the Zeno bound [m/s^2]
-    "M_PREV",  # scratch: previous true m, applied omega, true h1 (USDE reference)
+    "ERR_ACC_MAX",  # max |e''| of the own trigger error, for the Zeno bound [m/s^2]
+    "M_PREV",  # scratch: previous true m, known turn input, true h1 (USDE reference)
     "W_PREV",
     "H1_PREV",
-    "VGX_PREV",  # scratch: previous true ground velocity
-    "VGY_PREV",
+    "ERR_X",  # scratch: the own trigger error e at the last step (measured position)
+    "ERR_Y",
     "FINAL_PATH",  # |path error| at the end [m]
     "FW_HAT",  # scratch: this step's USDE estimates
     "DHAT",
+    "ERR_X2",  # scratch: e one step earlier
+    "ERR_Y2",
+    "ERR_SEQ",  # scratch: the broadcast e was measured against
+    "LAST_ARC_OUT",  # last time |e_h| > the arc tolerance [s], -1 if never
+    "FINAL_ARC",  # |e_h| at the end [m]
 )
 A_MAX_PATH = _A["MAX_PATH"]
 A_LAST_OUT = _A["LAST_OUT"]
@@ -82,15 +95,20 @@ A_USDE_W_SS = _A["USDE_W_SS"]
 A_USDE_V_SS = _A["USDE_V_SS"]
 A_USDE_N = _A["USDE_N"]
 A_NB_ERR_MAX = _A["NB_ERR_MAX"]
-A_ACC_MAX = _A["ACC_MAX"]
+A_ERR_ACC_MAX = _A["ERR_ACC_MAX"]
 A_M_PREV = _A["M_PREV"]
 A_W_PREV = _A["W_PREV"]
 A_H1_PREV = _A["H1_PREV"]
-A_VGX_PREV = _A["VGX_PREV"]
-A_VGY_PREV = _A["VGY_PREV"]
+A_ERR_X = _A["ERR_X"]
+A_ERR_Y = _A["ERR_Y"]
 A_FINAL_PATH = _A["FINAL_PATH"]
 A_FW_HAT = _A["FW_HAT"]
 A_DHAT = _A["DHAT"]
+A_ERR_X2 = _A["ERR_X2"]
+A_ERR_Y2 = _A["ERR_Y2"]
+A_ERR_SEQ = _A["ERR_SEQ"]
+A_LAST_ARC_OUT = _A["LAST_ARC_OUT"]
+A_FINAL_ARC = _A["FINAL_ARC"]
 A_SIZE = _A.size
 
 # recorded fields (run 0)
@@ -163,14 +181,45 @@ def _true_arc_error(
     leader_w: np.ndarray,
     slots: np.ndarray,
 ) -> float:
-    e_h = leader_w[i] * ((arcs[i] - leader_arc + 0.5 * perimeter) % perimeter - 0.5 * perimeter)
-    e_h -= leader_w[i] * slots[i]
+    lead = wrap_arc(arcs[i] - leader_arc, perimeter)
+    if abs(lead - slots[i]) <= 0.5 * perimeter:
+        e_h = leader_w[i] * lead - leader_w[i] * slots[i]
+    else:  # a slot beyond half the perimeter (gap_error)
+        e_h = leader_w[i] * wrap_arc(lead - slots[i], perimeter)
     for j in range(arcs.shape[0]):
         w = adjacency[i, j]
         if w != 0.0:
-            gap = (arcs[i] - arcs[j] + 0.5 * perimeter) % perimeter - 0.5 * perimeter
-            e_h += w * (gap - (slots[i] - slots[j]))
+            e_h += w * gap_error(arcs[i] - arcs[j], slots[i] - slots[j], perimeter)
     return e_h
+
+
+@njit(cache=True)
+def _trigger_error_acceleration(
+    acc: np.ndarray, broadcast: np.ndarray, xh: float, yh: float, meas: np.ndarray, dt_s: float
+) -> None:
+    """Sampled |e''| of a follower's own trigger error e = x_hat - x (the FC's position).
+
+    A broadcast at step b makes e_b = 0; the first step after it counts 2 |e_b+1| / dt^2,
+    later ones the second difference |e_k - 2 e_k-1 + e_k-2| / dt^2. With a_bar the largest,
+    |e_b+n| <= a_bar (n dt)^2 / 2 holds exactly, so sqrt(2 sqrt(mu) / a_bar) bounds every
+    event-triggered interval (docs/control.md, "Event trigger and Zeno").
+    """
+    ex = xh - meas[0]
+    ey = yh - meas[1]
+    if broadcast[B_SEQ] != acc[A_ERR_SEQ]:  # a new broadcast: e was 0 one step ago
+        a = 2.0 * math.hypot(ex, ey)
+        acc[A_ERR_SEQ] = broadcast[B_SEQ]
+        acc[A_ERR_X2] = 0.0
+        acc[A_ERR_Y2] = 0.0
+    else:
+        ddx = ex - 2.0 * acc[A_ERR_X] + acc[A_ERR_X2]
+        ddy = ey - 2.0 * acc[A_ERR_Y] + acc[A_ERR_Y2]
+        a = math.hypot(ddx, ddy)
+        acc[A_ERR_X2] = acc[A_ERR_X]
+        acc[A_ERR_Y2] = acc[A_ERR_Y]
+    acc[A_ERR_X] = ex
+    acc[A_ERR_Y] = ey
+    acc[A_ERR_ACC_MAX] = max(acc[A_ERR_ACC_MAX], a / (dt_s * dt_s))
 
 
 @njit(cache=True)
@@ -199,6 +248,7 @@ def run_steps(
     t_metrics_s: float,
     t_usde_s: float,
     tolerance_m: float,
+    arc_tolerance_m: float,
     path: np.ndarray,
     params: np.ndarray,
     adjacency: np.ndarray,
@@ -245,7 +295,7 @@ def run_steps(
         true_vg = np.empty((n_followers, 2))
         wind_now = np.empty((n_followers, 2))
         meas = np.empty((n_followers, 5))
-        commands = np.empty((n_followers, 2))
+        commands = np.empty((n_followers, 3))  # airspeed, turn rate, course-rate gain
         e_h_bar = np.empty(n_followers)
         for k in range(n_steps):
             step = k_start + k
@@ -262,12 +312,6 @@ def run_steps(
                 vgx, vgy = ground_velocity(v, wind_now[i, 0], wind_now[i, 1])
                 true_vg[i, 0] = vgx
                 true_vg[i, 1] = vgy
-                if step > 0:
-                    ax = (vgx - acc[r, i, A_VGX_PREV]) / dt_s
-                    ay = (vgy - acc[r, i, A_VGY_PREV]) / dt_s
-                    acc[r, i, A_ACC_MAX] = max(acc[r, i, A_ACC_MAX], math.hypot(ax, ay))
-                acc[r, i, A_VGX_PREV] = vgx
-                acc[r, i, A_VGY_PREV] = vgy
                 meas[i, 0] = v[V_X]
                 meas[i, 1] = v[V_Y]
                 meas[i, 2] = v[V_THETA]
@@ -294,6 +338,8 @@ def run_steps(
                 xh, yh, _, _ = predict(broadcasts[r, j], t, pred_j)
                 err = math.hypot(xh - vehicles[r, j, V_X], yh - vehicles[r, j, V_Y])
                 acc[r, j, A_NB_ERR_MAX] = max(acc[r, j, A_NB_ERR_MAX], err)
+                if step > 0:  # (step 0 predicts from the initial poses, not a broadcast)
+                    _trigger_error_acceleration(acc[r, j], broadcasts[r, j], xh, yh, meas[j], dt_s)
                 if recording:
                     record[rec_row, j, R_NB_ERR] = err
             # guidance of every FC
@@ -327,6 +373,7 @@ def run_steps(
                 omega = out[O_OMEGA]
                 commands[i, 0] = u
                 commands[i, 1] = omega
+                commands[i, 2] = out[O_TURN_GAIN]
                 e_h_bar[i] = out[O_EH_BAR]
                 acc[r, i, A_FW_HAT] = out[O_FW_HAT]
                 acc[r, i, A_DHAT] = out[O_DHAT]
@@ -388,7 +435,7 @@ def run_steps(
                     acc[r, i, A_USDE_V_SS] += (acc[r, i, A_DHAT] - along_true) ** 2
                     acc[r, i, A_USDE_N] += 1.0
                 acc[r, i, A_M_PREV] = m_true
-                acc[r, i, A_W_PREV] = commands[i, 1]
+                acc[r, i, A_W_PREV] = commands[i, 1] * commands[i, 2]  # the known turn input
                 acc[r, i, A_H1_PREV] = h1_true
                 e_h = _true_arc_error(
                     perimeter, i, true_arc, leader_arc, adjacency, leader_w, slots
@@ -396,19 +443,18 @@ def run_steps(
                 if abs(d_true) > tolerance_m:
                     acc[r, i, A_LAST_OUT] = t
                 acc[r, i, A_FINAL_PATH] = abs(d_true)
+                if abs(e_h) > arc_tolerance_m:
+                    acc[r, i, A_LAST_ARC_OUT] = t
+                acc[r, i, A_FINAL_ARC] = abs(e_h)
                 if late:
                     acc[r, i, A_MAX_PATH] = max(acc[r, i, A_MAX_PATH], abs(d_true))
                     acc[r, i, A_MAX_EH] = max(acc[r, i, A_MAX_EH], abs(e_h))
-                    gap_err = abs(
-                        (true_arc[i] - leader_arc + 0.5 * perimeter) % perimeter
-                        - 0.5 * perimeter
-                        - slots[i]
-                    )
+                    gap_err = abs(gap_error(true_arc[i] - leader_arc, slots[i], perimeter))
                     for j in range(n_followers):
                         if j != i:
-                            gap = (true_arc[i] - true_arc[j] + 0.5 * perimeter) % perimeter
-                            err = abs(gap - 0.5 * perimeter - (slots[i] - slots[j]))
-                            gap_err = max(gap_err, err)
+                            desired = slots[i] - slots[j]
+                            err = gap_error(true_arc[i] - true_arc[j], desired, perimeter)
+                            gap_err = max(gap_err, abs(err))
                     acc[r, i, A_MAX_GAP] = max(acc[r, i, A_MAX_GAP], gap_err)
                 if recording:
                     record[rec_row, i, R_X] = v[V_X]
