@@ -33,13 +33,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import websockets.asyncio.server as ws_server
-from fc_harness import FakeVehicle, Gcs, booted
+from fc_harness import FcStack, booted
 from fc_harness import make_fc as _make_fc
 from gcs_harness import FakeFleet, running_gcs
 from gcs_harness import gcs_ports as _gcs_ports
 from sitl_harness import SitlHandle, running_sitl
 
-from firmware_model.fc.endpoint import FlightControllerEndpoint
 from gcs.app import GcsConfig, GroundStation
 
 
@@ -48,7 +47,7 @@ def _global_state() -> dict[str, object]:
 
     root = logging.getLogger()
     return {
-        "environment": dict(os.environ),
+        "environment": {k: v for k, v in os.environ.items() if k != "PYTEST_CURRENT_TEST"},
         "working directory": os.getcwd(),
         "SIGINT handler": signal.getsignal(signal.SIGINT),
         "SIGTERM handler": signal.getsignal(signal.SIGTERM),
@@ -68,8 +67,11 @@ def guard_global_state() -> Iterator[None]:
     after = _global_state()
     changed = [key for key in before if after[key] != before[key]]
     if changed:
+        current = os.environ.get("PYTEST_CURRENT_TEST")
         os.environ.clear()
         os.environ.update(before["environment"])  # type: ignore[arg-type]
+        if current is not None:  # (pytest's own, set per phase)
+            os.environ["PYTEST_CURRENT_TEST"] = current
         os.chdir(before["working directory"])  # type: ignore[arg-type]
         signal.signal(signal.SIGINT, before["SIGINT handler"])  # type: ignore[arg-type]
         signal.signal(signal.SIGTERM, before["SIGTERM handler"])  # type: ignore[arg-type]
@@ -80,7 +82,7 @@ def guard_global_state() -> Iterator[None]:
 
 
 @pytest.fixture
-def fc(tmp_path: Path) -> tuple[FlightControllerEndpoint, FakeVehicle, Gcs]:
+def fc(tmp_path: Path) -> FcStack:
     """An FC endpoint past BOOT on the fake vehicle (flash files in ``tmp_path``)."""
     return booted(tmp_path)
 
@@ -88,12 +90,10 @@ def fc(tmp_path: Path) -> tuple[FlightControllerEndpoint, FakeVehicle, Gcs]:
 @pytest.fixture
 def make_fc(
     tmp_path: Path,
-) -> Callable[..., tuple[FlightControllerEndpoint, FakeVehicle, Gcs]]:
+) -> Callable[..., FcStack]:
     """``make_fc(flash=tmp_path, sysid=1, **endpoint_kwargs)``: a new, not booted FC."""
 
-    def make(
-        flash: object = None, sysid: int = 1, **kwargs: object
-    ) -> tuple[FlightControllerEndpoint, FakeVehicle, Gcs]:
+    def make(flash: object = None, sysid: int = 1, **kwargs: object) -> FcStack:
         return _make_fc(tmp_path if flash is None else flash, sysid, **kwargs)  # type: ignore[arg-type]
 
     return make

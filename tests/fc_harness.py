@@ -243,13 +243,15 @@ class Gcs:
         return self.send(msg)
 
 
+FcStack = tuple[FlightControllerEndpoint, FakeVehicle, Gcs]
+"""What ``make_fc`` / ``booted`` (and the ``fc`` fixture) give: endpoint, vehicle, GCS."""
+
+
 def of_type(messages: Sequence[Msg], kind: str) -> list[Msg]:
     return [m for m in messages if m.get_type() == kind]
 
 
-def make_fc(
-    flash: Path | Flash, sysid: int = 1, **kwargs: object
-) -> tuple[FlightControllerEndpoint, FakeVehicle, Gcs]:
+def make_fc(flash: Path | Flash, sysid: int = 1, **kwargs: object) -> FcStack:
     """An endpoint on a fake vehicle; ``flash``: a Flash, or a directory for the SITL's files."""
     if isinstance(flash, Path):
         flash = FileFlash(flash)
@@ -258,9 +260,7 @@ def make_fc(
     return fc, vehicle, Gcs(fc)
 
 
-def booted(
-    flash: Path | Flash, sysid: int = 1, **kwargs: object
-) -> tuple[FlightControllerEndpoint, FakeVehicle, Gcs]:
+def booted(flash: Path | Flash, sysid: int = 1, **kwargs: object) -> FcStack:
     """An endpoint past BOOT (in STANDBY) with a GCS heartbeat seen."""
     fc, vehicle, gcs = make_fc(flash, sysid, **kwargs)
     gcs.run(1.2)

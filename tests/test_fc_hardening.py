@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fc_harness import Gcs, booted, of_type
+from fc_harness import FcStack, Gcs, booted, of_type
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from sitl_harness import free_port_block

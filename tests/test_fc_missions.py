@@ -6,7 +6,7 @@ import math
 from pathlib import Path
 
 import pytest
-from fc_harness import Gcs, booted, make_fc, of_type
+from fc_harness import FcStack, Gcs, booted, make_fc, of_type
 from hypothesis import given, settings
 from hypothesis import strategies as st
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fc_harness import Gcs, booted, make_fc, of_type
+from fc_harness import FcStack, Gcs, booted, make_fc, of_type
 
 from firmware_model.fc import flash
 from firmware_model.fc.fc_params import FC_PARAMS, all_params
@@ -259,6 +259,6 @@ def test_memory_flash_keeps_documents_and_moves_corrupt_ones_aside(caplog) -> No
     memory.documents["fc4_params.json"] = b"{not json"
     with caplog.at_level(logging.WARNING):
         report = ParamFlash(memory, 4, all_params()).load()
-    assert report.corrupt and report.values["FORM_K3"] == 0.06
+    assert report.corrupt and report.values["FORM_K3"] == CONTROL_PARAM_BY_NAME["FORM_K3"].default
     assert memory.documents == {"fc4_params.json.corrupt": b"{not json"}
     assert "corrupt" in caplog.text
