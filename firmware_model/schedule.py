@@ -30,6 +30,9 @@ import math
 from dataclasses import dataclass
 
 TOLERANCE_S = 1e-9
+CLEAR_S = 1e-6
+"""GRID: a call this far inside its grid slot is not due without the slot's arithmetic
+(the float rounding of ``(now - start) / period`` is far smaller)."""
 
 
 class Anchor(enum.Enum):
@@ -80,6 +83,8 @@ class Periodic:
         self._fixed_start = start_s is not None
         self._last_k: int | None = None
         self._next_s = -math.inf if start_s is None else start_s
+        self._quiet_from_s = -math.inf
+        """Calls in [quiet_from, next - tolerance - CLEAR_S) are not due (the fast path)."""
 
     # ------------------------------------------------------------------ queries
 
@@ -108,6 +113,8 @@ class Periodic:
 
     def due(self, now_s: float) -> bool:
         """True (once) if the task is due at ``now_s``; the next due time moves on."""
+        if self._quiet_from_s <= now_s < self._next_s - self.tolerance_s - CLEAR_S:
+            return False  # (most calls: inside the current period)
         if self.anchor is Anchor.FIRING:
             if now_s + self.tolerance_s < self._next_s:
                 return False
@@ -129,6 +136,7 @@ class Periodic:
                 self.stats.skipped += k - last - 1
         self._last_k = k
         self._next_s = self._start + (k + 1) * self.period_s
+        self._quiet_from_s = self._start + k * self.period_s + CLEAR_S
         self.stats.fired += 1
         return True
 
@@ -136,6 +144,7 @@ class Periodic:
         """Due at ``now_s`` (FIRING), or the grid starts again at ``now_s`` (GRID)."""
         self._next_s = now_s
         self._last_k = None
+        self._quiet_from_s = -math.inf
         if self.anchor is Anchor.GRID:
             self._start = now_s
 
@@ -143,6 +152,7 @@ class Periodic:
         """Forget the grid position: the next call fires (e.g. the clock changed source;
         a GRID with a given start keeps it)."""
         self._last_k = None
+        self._quiet_from_s = -math.inf
         if self.anchor is Anchor.GRID and not self._fixed_start:
             self._start = None
         grid_start = self.anchor is Anchor.GRID and self._start is not None

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
 import pytest
 
-from firmware_model.schedule import Anchor, Periodic, ticks_per_period
+from firmware_model.schedule import CLEAR_S, TOLERANCE_S, Anchor, Periodic, ticks_per_period
 from sitl.runtime.loop import TICK_S, check_loop_rates
 
 
@@ -64,3 +67,44 @@ def test_rates_must_divide_the_tick() -> None:
     with pytest.raises(ValueError, match="fast: 400 Hz is not an integer divisor of the 200 Hz"):
         ticks_per_period(1 / 400, TICK_S, "fast")
     check_loop_rates()  # the SITL's own jobs all divide its ticks
+
+
+def _grid_due_by_arithmetic(start_s: float, period_s: float, times: list[float]) -> list[bool]:
+    """The GRID rule spelled out: due when the call's grid slot (with the 1 ns tolerance)
+    differs from the last firing's, or the clock went backwards."""
+    eps = TOLERANCE_S / period_s
+    last, out = None, []
+    for now in times:
+        k = math.floor((now - start_s) / period_s + eps)
+        if now + TOLERANCE_S < start_s and last is None:
+            out.append(False)
+            continue
+        out.append(k != last)
+        if k != last:
+            last = k
+    return out
+
+
+def test_the_fast_path_agrees_with_the_grid_arithmetic() -> None:
+    """``due`` answers most calls without the slot arithmetic (``CLEAR_S`` inside the slot);
+    on random calls, calls a few ulps either side of grid points and clock jumps backwards
+    it gives exactly the arithmetic's answers."""
+    rng = np.random.default_rng(13)
+    start, period = 0.25, 0.05
+    times: list[float] = []
+    t = 0.0
+    for _ in range(20_000):
+        kind = rng.integers(4)
+        if kind == 0:  # at a grid point, a few ulps off
+            k = math.ceil((t - start) / period)
+            t = start + k * period + float(rng.integers(-4, 5)) * 1e-17 * max(1.0, t)
+        elif kind == 1:
+            t += float(rng.uniform(0.0, 0.3 * period))
+        elif kind == 2:
+            t += float(rng.uniform(0.0, 3.0 * period))
+        elif rng.random() < 0.02:
+            t -= float(rng.uniform(0.0, 10.0 * period))  # a restarted clock
+        times.append(t)
+    task = Periodic(period_s=period, start_s=start)
+    assert [task.due(now) for now in times] == _grid_due_by_arithmetic(start, period, times)
+    assert 0 < CLEAR_S < 1e-3 * period
