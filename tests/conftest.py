@@ -35,11 +35,9 @@ import pytest
 import websockets.asyncio.server as ws_server
 from fc_harness import FcStack, booted
 from fc_harness import make_fc as _make_fc
-from gcs_harness import FakeFleet, running_gcs
+from gcs_harness import FakeFleet, GcsRunner, running_gcs
 from gcs_harness import gcs_ports as _gcs_ports
 from sitl_harness import SitlHandle, running_sitl
-
-from gcs.app import GcsConfig, GroundStation
 
 
 def _global_state() -> dict[str, object]:
@@ -124,7 +122,7 @@ def fake_fleet() -> Iterator[Callable[..., FakeFleet]]:
 
 
 @pytest.fixture
-def gcs_runner() -> Iterator[Callable[[GcsConfig], GroundStation]]:
+def gcs_runner() -> Iterator[GcsRunner]:
     """``gcs_runner(config)``: a GroundStation serving in a thread until the test ends."""
     with contextlib.ExitStack() as stack:
         yield lambda config: stack.enter_context(running_gcs(config))

@@ -211,6 +211,10 @@ class FakeFleet:
         self.selector.close()
 
 
+GcsRunner = Callable[[GcsConfig], GroundStation]
+"""The ``gcs_runner`` fixture: a GroundStation serving in a thread until the test ends."""
+
+
 def quiet_vicon() -> ViconConfig:
     """2.5 mm noise, no dropouts (deterministic frame counts)."""
     return ViconConfig(dropout_start_prob=0.0)

@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import struct
-from pathlib import Path
 
 import pytest
-from fc_harness import Gcs, booted, of_type
+from fc_harness import Gcs, of_type
 
 from firmware_model import mission as fm
 from firmware_model.fc.command_service import CommandOutcome, CommandService
@@ -30,11 +29,6 @@ def fly(gcs: Gcs, altitude: float = 1.0) -> None:
     gcs.command(D.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude)
     gcs.run(gcs.now + altitude / gcs.fc.vehicle.climb_mps + 0.5)
     assert gcs.fc.mode_state.mode is FormationMode.HOLD
-
-
-@pytest.fixture
-def fc(tmp_path: Path):
-    return booted(tmp_path)
 
 
 def test_unknown_command_is_unsupported(fc) -> None:
@@ -86,10 +80,8 @@ def test_arm_denied_when_estimator_unhealthy(fc) -> None:
     assert not endpoint.mode_state.armed and vehicle.behaviour is Behaviour.IDLE
 
 
-def test_arm_while_booting_is_temporarily_rejected(tmp_path: Path) -> None:
-    from fc_harness import make_fc
-
-    _, _, gcs = make_fc(tmp_path)
+def test_arm_while_booting_is_temporarily_rejected(make_fc) -> None:
+    _, _, gcs = make_fc()
     ack = ack_of(gcs.command(400, 1), 400)
     assert ack.result == D.MAV_RESULT_TEMPORARILY_REJECTED
 

@@ -7,7 +7,8 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from fc_harness import Gcs, booted, make_fc, of_type
+from fc_harness import FcStack, Gcs, booted, of_type
+from fc_harness import make_fc as build_fc  # (for hypothesis: no function-scoped fixtures)
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -22,11 +23,6 @@ D = dialect
 def rates(messages_with_time: list, start: float, end: float) -> dict[str, float]:
     counts = Counter(m.get_type() for t, m in messages_with_time if start < t <= end)
     return {k: v / (end - start) for k, v in counts.items()}
-
-
-@pytest.fixture
-def fc(tmp_path: Path):
-    return booted(tmp_path)
 
 
 def test_heartbeat_identity(fc) -> None:
@@ -158,8 +154,8 @@ def test_timesync_requests_are_answered(fc) -> None:
     assert endpoint.timesync.offset_ns is None
 
 
-def test_fc_estimates_the_gcs_clock_offset(tmp_path: Path) -> None:
-    endpoint, _, gcs = booted(tmp_path)
+def test_fc_estimates_the_gcs_clock_offset(fc: FcStack, make_fc, tmp_path: Path) -> None:
+    endpoint, _, gcs = fc
     requests = [(t, m) for t, m in gcs.log if m.get_type() == "TIMESYNC"]
     assert len(requests) >= 1 and all(m.tc1 == 0 for _, m in requests)
     t_req, request = requests[-1]
@@ -183,10 +179,10 @@ def test_home_position_geodetic_and_sent_at_arming(tmp_path: Path) -> None:
     assert home.longitude > 11.0e7 and home.altitude == 500_000
 
 
-def test_distinct_uid_per_vehicle(tmp_path: Path) -> None:
+def test_distinct_uid_per_vehicle(make_fc) -> None:
     uids = set()
     for sysid in range(1, 6):
-        fc, _, gcs = make_fc(tmp_path, sysid=sysid)
+        fc, _, gcs = make_fc(sysid=sysid)
         out = gcs.send(
             D.MAVLink_command_long_message(sysid, 1, D.MAV_CMD_REQUEST_MESSAGE, 0, 148, *[0] * 6)
         )
@@ -253,7 +249,7 @@ def test_several_messages_in_one_datagram(fc) -> None:
 @settings(max_examples=200, deadline=None)
 @given(st.binary(max_size=300))
 def test_random_bytes_never_raise(tmp_path_factory, data: bytes) -> None:
-    fc: FlightControllerEndpoint = make_fc(tmp_path_factory.mktemp("fuzz"))[0]
+    fc: FlightControllerEndpoint = build_fc(tmp_path_factory.mktemp("fuzz"))[0]
     fc.handle_datagram(data, 5.0)
     fc.handle_datagram(b"\xfd" + data, 5.0)
     fc.handle_datagram(b"\xfe" + data, 5.0)
@@ -330,7 +326,7 @@ def test_ellipse_loss_failsafe_hold_then_resume(fc) -> None:
     assert vehicle.behaviour is Behaviour.FORMATION
 
 
-def test_empty_datagram(tmp_path: Path) -> None:
-    fc, _, _ = make_fc(tmp_path)
+def test_empty_datagram(make_fc) -> None:
+    fc, _, _ = make_fc()
     assert fc.handle_datagram(b"", 0.0) == []
     assert fc.stats.errors == 0

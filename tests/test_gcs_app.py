@@ -15,6 +15,7 @@ import socket
 import struct
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +24,7 @@ import pytest
 from gcs_harness import (
     RATE_HZ,
     FakeFleet,
+    GcsRunner,
     feed_vicon,
     fleet_truth,
     gcs_ports,
@@ -325,66 +327,66 @@ def test_clean_shutdown_leaves_the_ports_bindable(lap_run: LapRun) -> None:
 # --------------------------------------------------------------------------- separate runs
 
 
-def test_wall_clock_fallback_without_mocap_then_mocap_takes_over() -> None:
-    mav_port, vicon_port = gcs_ports()
-    fleet = FakeFleet(mav_port, sysids=(1,))
-    try:
-        with running_gcs(GcsConfig(port=mav_port, vicon_port=vicon_port)) as gcs:
-            fleet.heartbeat(1)
-            assert fleet.wait_for(lambda: len(fleet.messages(1, "FORMATION_ELLIPSE")) >= 6)
-            got = fleet.received(1, "FORMATION_ELLIPSE")
-            assert all(r.msg.flags == FROM_MISSION | MOCAP_STALE for r in got)
-            gaps = np.diff([r.wall_s for r in got[1:6]])
-            assert float(np.median(gaps)) == pytest.approx(0.05, abs=0.02)  # 20 Hz of wall time
-            assert gcs.status()["clock"]["source"] == "wall"
-            assert fleet.wait_for(lambda: len(fleet.messages(1, "HEARTBEAT")) >= 1, 3.0)
-            sent = feed_vicon(vicon_port, 0, int(RATE_HZ), speed=1.0)
-            assert fleet.wait_for(lambda: gcs.vicon.receiver.stats.datagrams >= sent)
-            clock = gcs.status()["clock"]
-            assert clock["source"] == "mocap" and clock["to_mocap"] == 1
-    finally:
-        fleet.close()
+OneVehicle = tuple[FakeFleet, GroundStation, int]
 
 
-def test_frame_numbering_restart_is_followed() -> None:
-    mav_port, vicon_port = gcs_ports()
-    fleet = FakeFleet(mav_port, sysids=(1,))
-    try:
-        with running_gcs(GcsConfig(port=mav_port, vicon_port=vicon_port)) as gcs:
-            fleet.heartbeat(1)
-            sent = feed_vicon(vicon_port, 0, 240, speed=SPEED, first_frame_number=10_000_000)
-            sent += feed_vicon(vicon_port, 0, 360, speed=SPEED)  # Tracker restarted at 0
-            assert fleet.wait_for(lambda: gcs.vicon.receiver.stats.datagrams >= sent)
-            status = gcs.status()
-            assert status["vicon"]["resyncs"] == 1
-            assert status["clock"]["gcs_time_s"] == pytest.approx(359 / 120)
-            assert status["clock"]["backward_jumps"] == 1
-            # the pose of the last frames is sent after they are received: wait for it
-            last_usec = 359 / 120 * 1e6
-
-            def latest_pose_usec() -> float:
-                poses = fleet.messages(1, "VISION_POSITION_ESTIMATE")
-                return poses[-1].usec if poses else -1.0
-
-            assert fleet.wait_for(lambda: abs(latest_pose_usec() - last_usec) <= 30_000)
-            assert latest_pose_usec() == pytest.approx(last_usec, abs=30_000)
-    finally:
-        fleet.close()
+@pytest.fixture
+def one_vehicle(
+    gcs_ports: tuple[int, int],
+    fake_fleet: Callable[..., FakeFleet],
+    gcs_runner: GcsRunner,
+) -> OneVehicle:
+    """A fake vehicle 1 and a GCS serving it: (fleet, gcs, the GCS's Vicon port)."""
+    mav_port, vicon_port = gcs_ports
+    fleet = fake_fleet(mav_port, sysids=(1,))
+    return fleet, gcs_runner(GcsConfig(port=mav_port, vicon_port=vicon_port)), vicon_port
 
 
-def test_leader_outside_formation_mode_does_not_feed_the_fit() -> None:
-    mav_port, vicon_port = gcs_ports()
-    fleet = FakeFleet(mav_port, sysids=(1,))
-    try:
-        with running_gcs(GcsConfig(port=mav_port, vicon_port=vicon_port)) as gcs:
-            fleet.heartbeat(1, custom_mode=dialect.FORMATION_MODE_TAKEOFF)
-            assert fleet.wait_for(lambda: gcs.registry.vehicle(1) is not None)
-            sent = feed_vicon(vicon_port, 0, int(3 * RATE_HZ), speed=SPEED)
-            assert fleet.wait_for(lambda: gcs.vicon.receiver.stats.datagrams >= sent)
-            assert gcs.fitter.n_points == 0
-            assert gcs.status()["ellipse"]["fit"]["reasons"]["window_empty"] > 0
-    finally:
-        fleet.close()
+def test_wall_clock_fallback_without_mocap_then_mocap_takes_over(one_vehicle: OneVehicle) -> None:
+    fleet, gcs, vicon_port = one_vehicle
+    fleet.heartbeat(1)
+    assert fleet.wait_for(lambda: len(fleet.messages(1, "FORMATION_ELLIPSE")) >= 6)
+    got = fleet.received(1, "FORMATION_ELLIPSE")
+    assert all(r.msg.flags == FROM_MISSION | MOCAP_STALE for r in got)
+    gaps = np.diff([r.wall_s for r in got[1:6]])
+    assert float(np.median(gaps)) == pytest.approx(0.05, abs=0.02)  # 20 Hz of wall time
+    assert gcs.status()["clock"]["source"] == "wall"
+    assert fleet.wait_for(lambda: len(fleet.messages(1, "HEARTBEAT")) >= 1, 3.0)
+    sent = feed_vicon(vicon_port, 0, int(RATE_HZ), speed=1.0)
+    assert fleet.wait_for(lambda: gcs.vicon.receiver.stats.datagrams >= sent)
+    clock = gcs.status()["clock"]
+    assert clock["source"] == "mocap" and clock["to_mocap"] == 1
+
+
+def test_frame_numbering_restart_is_followed(one_vehicle: OneVehicle) -> None:
+    fleet, gcs, vicon_port = one_vehicle
+    fleet.heartbeat(1)
+    sent = feed_vicon(vicon_port, 0, 240, speed=SPEED, first_frame_number=10_000_000)
+    sent += feed_vicon(vicon_port, 0, 360, speed=SPEED)  # Tracker restarted at 0
+    assert fleet.wait_for(lambda: gcs.vicon.receiver.stats.datagrams >= sent)
+    status = gcs.status()
+    assert status["vicon"]["resyncs"] == 1
+    assert status["clock"]["gcs_time_s"] == pytest.approx(359 / 120)
+    assert status["clock"]["backward_jumps"] == 1
+    # the pose of the last frames is sent after they are received: wait for it
+    last_usec = 359 / 120 * 1e6
+
+    def latest_pose_usec() -> float:
+        poses = fleet.messages(1, "VISION_POSITION_ESTIMATE")
+        return poses[-1].usec if poses else -1.0
+
+    assert fleet.wait_for(lambda: abs(latest_pose_usec() - last_usec) <= 30_000)
+    assert latest_pose_usec() == pytest.approx(last_usec, abs=30_000)
+
+
+def test_leader_outside_formation_mode_does_not_feed_the_fit(one_vehicle: OneVehicle) -> None:
+    fleet, gcs, vicon_port = one_vehicle
+    fleet.heartbeat(1, custom_mode=dialect.FORMATION_MODE_TAKEOFF)
+    assert fleet.wait_for(lambda: gcs.registry.vehicle(1) is not None)
+    sent = feed_vicon(vicon_port, 0, int(3 * RATE_HZ), speed=SPEED)
+    assert fleet.wait_for(lambda: gcs.vicon.receiver.stats.datagrams >= sent)
+    assert gcs.fitter.n_points == 0
+    assert gcs.status()["ellipse"]["fit"]["reasons"]["window_empty"] > 0
 
 
 def _formation_status(path_error_m: float) -> dialect.MAVLink_formation_status_message:
@@ -393,28 +395,21 @@ def _formation_status(path_error_m: float) -> dialect.MAVLink_formation_status_m
     )
 
 
-def test_leader_off_its_path_does_not_feed_the_fit() -> None:
+def test_leader_off_its_path_does_not_feed_the_fit(one_vehicle: OneVehicle) -> None:
     """A leader that reports FORMATION_STATUS feeds the fit only once it is on its path."""
-    mav_port, vicon_port = gcs_ports()
-    fleet = FakeFleet(mav_port, sysids=(1,))
-    try:
-        with running_gcs(GcsConfig(port=mav_port, vicon_port=vicon_port)) as gcs:
-            fleet.heartbeat(1)
-            assert fleet.wait_for(lambda: gcs.registry.vehicle(1) is not None)
-            fleet.send(1, _formation_status(0.2))  # still converging onto its ellipse
-            assert fleet.wait_for(lambda: "FORMATION_STATUS" in gcs.registry.vehicle(1).last)
-            sent = feed_vicon(vicon_port, 0, int(2 * RATE_HZ), speed=SPEED)
-            assert fleet.wait_for(lambda: gcs.vicon.receiver.stats.datagrams >= sent)
-            assert gcs.fitter.n_points == 0
-            fleet.send(1, _formation_status(-0.01))  # on it
-            assert fleet.wait_for(
-                lambda: gcs.registry.vehicle(1).last["FORMATION_STATUS"].path_error < 0
-            )
-            more = feed_vicon(vicon_port, int(2 * RATE_HZ), int(3 * RATE_HZ), speed=SPEED)
-            assert fleet.wait_for(lambda: gcs.vicon.receiver.stats.datagrams >= sent + more)
-            assert gcs.fitter.n_points > 0
-    finally:
-        fleet.close()
+    fleet, gcs, vicon_port = one_vehicle
+    fleet.heartbeat(1)
+    assert fleet.wait_for(lambda: gcs.registry.vehicle(1) is not None)
+    fleet.send(1, _formation_status(0.2))  # still converging onto its ellipse
+    assert fleet.wait_for(lambda: "FORMATION_STATUS" in gcs.registry.vehicle(1).last)
+    sent = feed_vicon(vicon_port, 0, int(2 * RATE_HZ), speed=SPEED)
+    assert fleet.wait_for(lambda: gcs.vicon.receiver.stats.datagrams >= sent)
+    assert gcs.fitter.n_points == 0
+    fleet.send(1, _formation_status(-0.01))  # on it
+    assert fleet.wait_for(lambda: gcs.registry.vehicle(1).last["FORMATION_STATUS"].path_error < 0)
+    more = feed_vicon(vicon_port, int(2 * RATE_HZ), int(3 * RATE_HZ), speed=SPEED)
+    assert fleet.wait_for(lambda: gcs.vicon.receiver.stats.datagrams >= sent + more)
+    assert gcs.fitter.n_points > 0
 
 
 def test_config_validation_names_the_field() -> None:

@@ -14,10 +14,11 @@ import os
 import select
 import socket
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from gcs_harness import FakeFleet, feed_vicon, gcs_ports, running_gcs
+from gcs_harness import FakeFleet, GcsRunner, feed_vicon
 from mav_client import MavClient
 from sitl_harness import free_port_block, running_sitl
 
@@ -143,31 +144,29 @@ def test_every_sitl_socket_including_the_vicon_sender_binds_loopback(sitl) -> No
 # --------------------------------------------------------------------------- GCS: rows 7, 11, 17
 
 
-def test_row7_heartbeats_as_vehicle_3_from_another_socket_do_not_move_its_address() -> None:
-    mav_port, vicon_port = gcs_ports()
-    fleet = FakeFleet(mav_port)
-    attacker = FakeFleet(mav_port, sysids=(3,))  # another socket speaking as system 3
-    try:
-        with running_gcs(GcsConfig(port=mav_port, vicon_port=vicon_port)) as gcs:
-            fleet.heartbeat_all()
-            assert fleet.wait_for(lambda: len(gcs.registry.vehicles) == 5, 10.0)
-            real = fleet.vehicles[3].address
-            for _ in range(20):  # more than the 3 heartbeats a move would need
-                attacker.heartbeat(3)
-            assert fleet.wait_for(lambda: gcs.registry.stats.wrong_source >= 20, 10.0)
-            seq = gcs.uplink.seq
-            fleet.heartbeat_all()  # the real vehicle 3 is alive
-            assert fleet.wait_for(
-                lambda: any(m.seq > seq + 10 for m in fleet.messages(3, "FORMATION_ELLIPSE")), 10
-            )
-            assert gcs.registry.address_of(3) == real
-            assert attacker.messages(3, "FORMATION_ELLIPSE") == []
-            assert attacker.messages(3, "HEARTBEAT") == []
-            v3 = next(v for v in gcs.status()["vehicles"] if v["sysid"] == 3)
-            assert v3["address_changes"] == 0 and v3["wrong_source"] >= 20
-    finally:
-        attacker.close()
-        fleet.close()
+def test_row7_heartbeats_as_vehicle_3_from_another_socket_do_not_move_its_address(
+    gcs_ports: tuple[int, int], fake_fleet: Callable[..., FakeFleet], gcs_runner: GcsRunner
+) -> None:
+    mav_port, vicon_port = gcs_ports
+    fleet = fake_fleet(mav_port)
+    attacker = fake_fleet(mav_port, sysids=(3,))  # another socket speaking as system 3
+    gcs = gcs_runner(GcsConfig(port=mav_port, vicon_port=vicon_port))
+    fleet.heartbeat_all()
+    assert fleet.wait_for(lambda: len(gcs.registry.vehicles) == 5, 10.0)
+    real = fleet.vehicles[3].address
+    for _ in range(20):  # more than the 3 heartbeats a move would need
+        attacker.heartbeat(3)
+    assert fleet.wait_for(lambda: gcs.registry.stats.wrong_source >= 20, 10.0)
+    seq = gcs.uplink.seq
+    fleet.heartbeat_all()  # the real vehicle 3 is alive
+    assert fleet.wait_for(
+        lambda: any(m.seq > seq + 10 for m in fleet.messages(3, "FORMATION_ELLIPSE")), 10
+    )
+    assert gcs.registry.address_of(3) == real
+    assert attacker.messages(3, "FORMATION_ELLIPSE") == []
+    assert attacker.messages(3, "HEARTBEAT") == []
+    v3 = next(v for v in gcs.status()["vehicles"] if v["sysid"] == 3)
+    assert v3["address_changes"] == 0 and v3["wrong_source"] >= 20
 
 
 def wait_until(predicate, timeout_s: float) -> bool:
@@ -190,73 +189,70 @@ def _send_and_wait(gcs, datagrams: list[tuple[socket.socket, bytes]], port: int)
         assert wait_until(lambda n=done: gcs.registry.stats.datagrams >= n, 20.0)
 
 
-def test_row11_30000_ports_and_5000_forged_heartbeats_leave_the_gcs_tables_bounded() -> None:
-    mav_port, vicon_port = gcs_ports()
-    fleet = FakeFleet(mav_port)
-    watchers = FakeFleet(mav_port, sysids=tuple(range(100, 110)))  # fakes that stay open:
+def test_row11_30000_ports_and_5000_forged_heartbeats_leave_the_gcs_tables_bounded(
+    gcs_ports: tuple[int, int], fake_fleet: Callable[..., FakeFleet], gcs_runner: GcsRunner
+) -> None:
+    mav_port, vicon_port = gcs_ports
+    fleet = fake_fleet(mav_port)
+    watchers = fake_fleet(mav_port, sysids=tuple(range(100, 110)))  # fakes that stay open:
     config = GcsConfig(port=mav_port, vicon_port=vicon_port)
-    try:
-        with running_gcs(config) as gcs:
-            fleet.heartbeat_all()
-            assert fleet.wait_for(lambda: len(gcs.registry.vehicles) == 5, 10.0)
-            watchers.heartbeat_all()  # (they are listed, as unconfigured vehicles)
-            assert fleet.wait_for(lambda: len(gcs.registry.vehicles) == 15, 10.0)
-            forged = [make_mav(6 + k % 249, k // 249) for k in range(5000)]
-            hb = dialect.MAVLink_heartbeat_message(2, 0, 0, 4, 4, 3)
-            for chunk in range(0, 30_000, 1000):  # 30,000 source ports, 1,000 open at a time
-                socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(1000)]
-                try:
-                    for s in socks:
-                        s.bind(("127.0.0.1", 0))
-                    batch = [
-                        (s, hb.pack(forged[(chunk + i) % 5000]) if i % 2 else b"\xfd\x09xx")
-                        for i, s in enumerate(socks)
-                    ]
-                    _send_and_wait(gcs, batch, mav_port)
-                finally:
-                    for s in socks:
-                        s.close()
-            reg = gcs.registry
-            assert len(reg.vehicles) <= 5 + config.max_other_vehicles
-            assert len(reg.parsers) <= 256 and len(reg.peer_bad) <= 64
-            # every forged heartbeat was refused (table full) or dropped (a registered
-            # identity from another port), but for the few that filled the free slots
-            dropped = reg.stats.vehicles_refused + reg.stats.wrong_source
-            assert dropped >= 15_000 - config.max_other_vehicles
-            assert all(reg.vehicle(s) is not None for s in range(1, 6))
-            # the GCS keeps heartbeating its fleet, and none of the fakes
-            hb_before = len(fleet.messages(1, "HEARTBEAT"))
-            assert fleet.wait_for(lambda: len(fleet.messages(1, "HEARTBEAT")) >= hb_before + 2)
-            assert all(watchers.messages(s, "HEARTBEAT") == [] for s in watchers.vehicles)
-            assert all(watchers.messages(s, "FORMATION_ELLIPSE") == [] for s in watchers.vehicles)
-            status = gcs.status()["mavlink"]
-            assert status["parsers"] <= 256 and status["vehicles_refused"] > 0
-    finally:
-        watchers.close()
-        fleet.close()
+    gcs = gcs_runner(config)
+    fleet.heartbeat_all()
+    assert fleet.wait_for(lambda: len(gcs.registry.vehicles) == 5, 10.0)
+    watchers.heartbeat_all()  # (they are listed, as unconfigured vehicles)
+    assert fleet.wait_for(lambda: len(gcs.registry.vehicles) == 15, 10.0)
+    forged = [make_mav(6 + k % 249, k // 249) for k in range(5000)]
+    hb = dialect.MAVLink_heartbeat_message(2, 0, 0, 4, 4, 3)
+    for chunk in range(0, 30_000, 1000):  # 30,000 source ports, 1,000 open at a time
+        socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(1000)]
+        try:
+            for s in socks:
+                s.bind(("127.0.0.1", 0))
+            batch = [
+                (s, hb.pack(forged[(chunk + i) % 5000]) if i % 2 else b"\xfd\x09xx")
+                for i, s in enumerate(socks)
+            ]
+            _send_and_wait(gcs, batch, mav_port)
+        finally:
+            for s in socks:
+                s.close()
+    reg = gcs.registry
+    assert len(reg.vehicles) <= 5 + config.max_other_vehicles
+    assert len(reg.parsers) <= 256 and len(reg.peer_bad) <= 64
+    # every forged heartbeat was refused (table full) or dropped (a registered
+    # identity from another port), but for the few that filled the free slots
+    dropped = reg.stats.vehicles_refused + reg.stats.wrong_source
+    assert dropped >= 15_000 - config.max_other_vehicles
+    assert all(reg.vehicle(s) is not None for s in range(1, 6))
+    # the GCS keeps heartbeating its fleet, and none of the fakes
+    hb_before = len(fleet.messages(1, "HEARTBEAT"))
+    assert fleet.wait_for(lambda: len(fleet.messages(1, "HEARTBEAT")) >= hb_before + 2)
+    assert all(watchers.messages(s, "HEARTBEAT") == [] for s in watchers.vehicles)
+    assert all(watchers.messages(s, "FORMATION_ELLIPSE") == [] for s in watchers.vehicles)
+    status = gcs.status()["mavlink"]
+    assert status["parsers"] <= 256 and status["vehicles_refused"] > 0
 
 
-def test_row17_a_vicon_frame_numbered_2_31_minus_2_discards_no_genuine_frame() -> None:
-    mav_port, vicon_port = gcs_ports()
-    fleet = FakeFleet(mav_port, sysids=(1,))
+def test_row17_a_vicon_frame_numbered_2_31_minus_2_discards_no_genuine_frame(
+    gcs_ports: tuple[int, int], fake_fleet: Callable[..., FakeFleet], gcs_runner: GcsRunner
+) -> None:
+    mav_port, vicon_port = gcs_ports
+    fleet = fake_fleet(mav_port, sysids=(1,))
+    gcs = gcs_runner(GcsConfig(port=mav_port, vicon_port=vicon_port))
+    fleet.heartbeat(1)
+    sent = feed_vicon(vicon_port, 0, 240, speed=4.0)
+    forger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
-        with running_gcs(GcsConfig(port=mav_port, vicon_port=vicon_port)) as gcs:
-            fleet.heartbeat(1)
-            sent = feed_vicon(vicon_port, 0, 240, speed=4.0)
-            forger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            try:
-                forger.sendto(encode_object_stream(2**31 - 2, []), ("127.0.0.1", vicon_port))
-            finally:
-                forger.close()
-            sent += 1 + feed_vicon(vicon_port, 240, 480, speed=4.0)
-            rx = gcs.vicon.receiver
-            assert fleet.wait_for(lambda: rx.stats.datagrams >= sent, 20.0)
-            vicon = gcs.status()["vicon"]
-            assert vicon["frames"] == 480 and vicon["jumped_datagrams"] == 1
-            assert vicon["stale_datagrams"] == 0 and vicon["resyncs"] == 0
-            assert gcs.status()["clock"]["gcs_time_s"] == pytest.approx(479 / 120)
+        forger.sendto(encode_object_stream(2**31 - 2, []), ("127.0.0.1", vicon_port))
     finally:
-        fleet.close()
+        forger.close()
+    sent += 1 + feed_vicon(vicon_port, 240, 480, speed=4.0)
+    rx = gcs.vicon.receiver
+    assert fleet.wait_for(lambda: rx.stats.datagrams >= sent, 20.0)
+    vicon = gcs.status()["vicon"]
+    assert vicon["frames"] == 480 and vicon["jumped_datagrams"] == 1
+    assert vicon["stale_datagrams"] == 0 and vicon["resyncs"] == 0
+    assert gcs.status()["clock"]["gcs_time_s"] == pytest.approx(479 / 120)
 
 
 def test_the_operator_takes_a_vehicles_answers_only_from_its_address() -> None:
