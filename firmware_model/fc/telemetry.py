@@ -498,6 +498,7 @@ class TelemetryScheduler:
         if self._intervals is None:
             self._intervals = [(msg_id, self.interval_s(msg_id)) for msg_id in self._order]
         streams = self._streams
+        earliest = math.inf  # (every stream is one of the intervals' ids)
         for msg_id, interval in self._intervals:
             if math.isinf(interval):
                 streams.pop(msg_id, None)
@@ -511,5 +512,7 @@ class TelemetryScheduler:
                 stream = streams[msg_id] = Periodic(period_s=interval, start_s=start)
             if stream.due(now_s) and msg_id not in out:
                 out.append(msg_id)
-        self._earliest = min((p.next_s for p in streams.values()), default=math.inf)
+            if stream.next_s < earliest:
+                earliest = stream.next_s
+        self._earliest = earliest
         return out
