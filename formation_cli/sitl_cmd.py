@@ -6,6 +6,7 @@ import argparse
 import logging
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from formation_cli.arg_types import (
     DURATION_S,
@@ -18,6 +19,9 @@ from formation_cli.arg_types import (
     integer,
 )
 from formation_cli.ports import port_help, resolve
+
+if TYPE_CHECKING:
+    from sitl.runtime.loop import SitlConfig
 
 MAX_VEHICLES = MAX_SYSID // 5 * 5
 """250: whole groups of five, every system id below the ground station's 255."""
@@ -182,51 +186,14 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
         flush=True,
     )
-    from sitl.runtime.loop import (
-        PortConfig,
-        Sitl,
-        SitlConfig,
-        freeze_setup_objects,
-        install_signal_handlers,
-    )
+    from sitl.runtime.loop import Sitl, freeze_setup_objects, install_signal_handlers
     from sitl.runtime.workers import SitlWorkers
-    from sitl.scenario import load_scenario
 
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
-    args.api_base = resolve(args.api_base, "FORMATION_API_BASE")
-    args.local_base = resolve(args.local_base, "FORMATION_LOCAL_BASE")
-    args.gcs_port = resolve(args.gcs_port, "FORMATION_GCS_PORT")
-    args.vicon_port = resolve(args.vicon_port, "FORMATION_VICON_PORT")
-    ports = PortConfig(args.host, args.gcs_host, args.gcs_port, args.api_base, args.local_base)
-    overrides = list(args.overrides)
-    bypass = args.links is not None and args.links.lower() == "none"
-    if args.links is not None and not bypass:
-        overrides.append(f"links.profile={_toml_string(args.links)}")
-    config = SitlConfig(
-        scenario=load_scenario(args.scenario, overrides),
-        flash_dir=args.flash_dir,
-        vehicles=args.vehicles,
-        speed=args.speed,
-        seed=args.seed,
-        ports=ports,
-        vision=args.vision,
-        duration_s=args.duration,
-        metrics_path=args.metrics_json,
-        truth_metrics=(  # (nobody reads them without a report)
-            args.metrics_json is not None if args.truth_metrics is None else args.truth_metrics
-        ),
-        start_at_s=args.start_at,
-        links_bypass=bypass,
-        api_bypass=args.api_bypass,
-        metrics_from_s=args.metrics_from,
-        vicon_host=args.vicon_host,
-        vicon_port=args.vicon_port or None,
-        control_port=args.control_port,
-        vicon_source_port=args.vicon_source_port,
-    )
+    config = sitl_config(args)
     sitl: Sitl | SitlWorkers
     if args.workers == 1:
         sitl = Sitl(config)
@@ -258,6 +225,46 @@ def run(args: argparse.Namespace) -> int:
         flush=True,
     )
     return 0
+
+
+def sitl_config(args: argparse.Namespace) -> SitlConfig:
+    """The SITL's configuration from ``formation sitl``'s parsed arguments (the ports
+    resolved in ``args``: given, from the environment, or the defaults)."""
+    from sitl.runtime.loop import PortConfig, SitlConfig
+    from sitl.scenario import load_scenario
+
+    args.api_base = resolve(args.api_base, "FORMATION_API_BASE")
+    args.local_base = resolve(args.local_base, "FORMATION_LOCAL_BASE")
+    args.gcs_port = resolve(args.gcs_port, "FORMATION_GCS_PORT")
+    args.vicon_port = resolve(args.vicon_port, "FORMATION_VICON_PORT")
+    ports = PortConfig(args.host, args.gcs_host, args.gcs_port, args.api_base, args.local_base)
+    overrides = list(args.overrides)
+    bypass = args.links is not None and args.links.lower() == "none"
+    if args.links is not None and not bypass:
+        overrides.append(f"links.profile={_toml_string(args.links)}")
+    config = SitlConfig(
+        scenario=load_scenario(args.scenario, overrides),
+        flash_dir=args.flash_dir,
+        vehicles=args.vehicles,
+        speed=args.speed,
+        seed=args.seed,
+        ports=ports,
+        vision=args.vision,
+        duration_s=args.duration,
+        metrics_path=args.metrics_json,
+        truth_metrics=(  # (nobody reads them without a report)
+            args.metrics_json is not None if args.truth_metrics is None else args.truth_metrics
+        ),
+        start_at_s=args.start_at,
+        links_bypass=bypass,
+        api_bypass=args.api_bypass,
+        metrics_from_s=args.metrics_from,
+        vicon_host=args.vicon_host,
+        vicon_port=args.vicon_port or None,
+        control_port=args.control_port,
+        vicon_source_port=args.vicon_source_port,
+    )
+    return config
 
 
 def _toml_string(text: str) -> str:

@@ -13,10 +13,15 @@ once it is more than ``max_lag_s`` of wall time behind, the clock *slips*, i.e. 
 its wall origin forward so the simulation runs slower than ``speed`` (like a physics
 simulator's real-time factor below 1). ``slipped_s`` counts the wall time given up and
 ``achieved_speed`` says how fast simulated time really ran.
+
+The clock can be *held* (the SITL control channel's ``freeze``): while held no tick is due
+and simulated time stands still; :meth:`SimClock.release` moves the wall origin forward by
+the held wall time, so the ticks after it are neither late nor counted as slipped.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -58,6 +63,23 @@ class SimClock:
         self._wall_start = wall()
         self.ticks = 0
         self.deadlines = DeadlineStats()
+        self._held_at: float | None = None
+
+    @property
+    def held(self) -> bool:
+        """True while simulated time stands still (:meth:`hold`)."""
+        return self._held_at is not None
+
+    def hold(self) -> None:
+        """Stop simulated time: no tick is due until :meth:`release` (no-op if held)."""
+        if self._held_at is None:
+            self._held_at = self._wall()
+
+    def release(self) -> None:
+        """Let simulated time run again from where it stood (no-op if not held)."""
+        if self._held_at is not None:
+            self._wall_start += self._wall() - self._held_at
+            self._held_at = None
 
     @property
     def now_s(self) -> float:
@@ -71,6 +93,8 @@ class SimClock:
     def due_ticks(self) -> int:
         """How many ticks are due now (0 when the loop is ahead of the wall clock); slips
         the clock first if the loop is more than ``max_lag_s`` behind."""
+        if self._held_at is not None:
+            return 0
         now = self._wall()
         lag = now - self.wall_deadline(self.ticks + 1)
         if lag > self.max_lag_s:
@@ -101,5 +125,8 @@ class SimClock:
         return self.now_s
 
     def seconds_until_next(self) -> float:
-        """Wall seconds until the next tick is due (<= 0 when it is already due)."""
+        """Wall seconds until the next tick is due (<= 0 when it is already due; inf while
+        held)."""
+        if self._held_at is not None:
+            return math.inf
         return self.wall_deadline(self.ticks + 1) - self._wall()

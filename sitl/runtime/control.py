@@ -11,14 +11,29 @@ Request: ``{"id": <any>, "cmd": NAME, ...arguments}``; reply: ``{"id": <same>, "
 =================  =========================================  ===============================
 cmd                arguments                                  effect
 =================  =========================================  ===============================
-``status``                                                    wind, links, cameras, time
+``status``                                                    wind, links, power, cameras,
+                                                              time, frozen
 ``wind``           ``scale`` (>= 0)                           the paper wind x scale (gusts
                                                               unchanged)
 ``link_profile``   ``vehicle`` (sysid), ``profile`` (name or  the vehicle's three bridge links
-                   .toml path)                                restart on that profile
+                   .toml path; optional with ``loss``),       restart on that profile (the
+                   ``loss`` (optional, 0-1)                   current one if left out); with
+                                                              ``loss``: independent loss of
+                                                              that probability per datagram
+                                                              instead of its burst model
 ``link_down``      ``vehicle``                                the vehicle's links drop
                                                               everything (off the air)
 ``link_up``        ``vehicle``                                back on the air
+``partition``      ``vehicle``, ``duration_s`` (> 0)          off the air from now for that
+                                                              long (simulated time)
+``kill``           ``vehicle``                                its power cut: FC and bridge
+                                                              stop, it drops to the floor
+``restart``        ``vehicle``                                a killed vehicle boots again
+                                                              from its flash
+``freeze``         ``frozen`` (bool, default true)            simulated time stops / runs on
+``metrics``                                                   the SITL's report so far (what
+                                                              ``--metrics-json`` writes; a
+                                                              non-finite number as null)
 ``camera``         ``name``, ``blocked`` (bool)               occlude / restore a Vicon camera
 =================  =========================================  ===============================
 
@@ -36,6 +51,7 @@ serves at most ``MAX_REQUESTS_PER_CALL`` requests, so a flood cannot hold the lo
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import logging
 import math
@@ -46,7 +62,8 @@ from typing import Any
 import numpy as np
 
 from firmware_model.warn_once import WarnOnce
-from sitl.links.profile import load_profile
+from sitl.links.profile import LinkProfile, load_profile
+from sitl.runtime.report import sitl_report
 
 log = logging.getLogger(__name__)
 
@@ -54,9 +71,35 @@ MAX_REQUEST_BYTES = 4096
 MAX_REQUESTS_PER_CALL = 64
 """Requests one :meth:`SitlControl.handle` serves; the rest wait for the next wake-up."""
 MAX_ID_CHARS = 128
+MAX_PARTITION_S = 86_400.0
+"""The longest partition one request makes (a simulated day; ``link_down`` is for ever)."""
 MAX_WIND_SCALE = 10.0
 """The paper wind peaks near 3 m/s: x 10 is already beyond any hall's fans."""
 SWITCH_SEED_TAG = 0x53574348  # "SWCH": the random streams of links restarted on a profile
+
+
+def with_loss(profile: LinkProfile, loss: float) -> LinkProfile:
+    """``profile`` with its burst-loss model replaced by independent loss ``loss`` per
+    datagram (the Gilbert-Elliott chain held in its good state, losing ``loss`` there)."""
+    return dataclasses.replace(
+        profile,
+        name=f"{profile.name}+loss{loss:g}",
+        ge_p_good_to_bad=0.0,
+        ge_loss_good=loss,
+    )
+
+
+def finite_json(value: Any) -> Any:
+    """``value`` with every non-finite float (NaN of an empty window) replaced by None."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: finite_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite_json(v) for v in value]
+    if isinstance(value, np.generic):
+        return finite_json(value.item())
+    return value
 
 
 class ControlError(ValueError):
@@ -120,6 +163,11 @@ class SitlControl:
             "link_profile": self._link_profile,
             "link_down": lambda req: self._link_down(req, True),
             "link_up": lambda req: self._link_down(req, False),
+            "partition": self._partition,
+            "kill": self._kill,
+            "restart": self._restart,
+            "freeze": self._freeze,
+            "metrics": lambda req: finite_json(sitl_report(self.sitl)),
             "camera": self._camera,
         }
 
@@ -210,6 +258,8 @@ class SitlControl:
                 for i, p in enumerate(medium.profiles)
             },
             "cameras": {} if vicon is None else vicon.emulator.camera_blocked(),
+            "powered_off": sorted(i + 1 for i in self.sitl.fleet.powered_off),
+            "frozen": self.sitl.clock.held,
         }
 
     def _wind(self, req: dict) -> dict:
@@ -225,13 +275,20 @@ class SitlControl:
     def _link_profile(self, req: dict) -> dict:
         index = self._vehicle_index(req)
         name = req.get("profile")
-        if not isinstance(name, str) or not name:
+        loss = req.get("loss")
+        if loss is not None and (
+            isinstance(loss, bool) or not isinstance(loss, (int, float)) or not 0 <= loss <= 1
+        ):
+            raise ControlError(f"loss must be a probability in [0, 1], got {loss!r}")
+        if not (isinstance(name, str) and name) and not (name is None and loss is not None):
             raise ControlError(f"profile must be a profile name or .toml path, got {name!r}")
         medium = self.sitl.medium
         if medium.bypass:
             raise ControlError("the links are bypassed (--links none): no profile to change")
         try:
-            profile = load_profile(name)
+            profile = load_profile(name) if name is not None else medium.profiles[index]
+            if loss is not None:
+                profile = with_loss(profile, float(loss))
         except (ValueError, OSError) as exc:
             raise ControlError(str(exc)) from None
         self._switches += 1
@@ -244,6 +301,44 @@ class SitlControl:
         index = self._vehicle_index(req)
         self.sitl.medium.set_down(index, down)
         return {"vehicle": index + 1, "down": down}
+
+    def _partition(self, req: dict) -> dict:
+        index = self._vehicle_index(req)
+        duration = req.get("duration_s")
+        if (
+            isinstance(duration, bool)
+            or not isinstance(duration, (int, float))
+            or not 0 < duration <= MAX_PARTITION_S
+        ):
+            raise ControlError(
+                f"duration_s must be a number in (0, {MAX_PARTITION_S:g}], got {duration!r}"
+            )
+        start = self.sitl.clock.now_s
+        self.sitl.medium.partition(index, start, start + duration)
+        return {"vehicle": index + 1, "start_s": start, "end_s": start + duration}
+
+    def _kill(self, req: dict) -> dict:
+        index = self._vehicle_index(req)
+        try:
+            self.sitl.kill_vehicle(index)
+        except ValueError as exc:
+            raise ControlError(str(exc)) from None
+        return {"vehicle": index + 1, "powered": False}
+
+    def _restart(self, req: dict) -> dict:
+        index = self._vehicle_index(req)
+        try:
+            self.sitl.restart_vehicle(index)
+        except ValueError as exc:
+            raise ControlError(str(exc)) from None
+        return {"vehicle": index + 1, "powered": True}
+
+    def _freeze(self, req: dict) -> dict:
+        frozen = req.get("frozen", True)
+        if not isinstance(frozen, bool):
+            raise ControlError(f"frozen must be true or false, got {frozen!r}")
+        self.sitl.freeze(frozen)
+        return {"frozen": frozen, "t_s": self.sitl.clock.now_s}
 
     def _camera(self, req: dict) -> dict:
         name = req.get("name")

@@ -69,14 +69,18 @@ class Fleet:
     """The truth metrics of the formation (its window: formation start + metrics_after_s)."""
     measure_truth: bool = True
     """Sample the truth metrics (100 Hz); off when nobody will read them."""
+    powered_off: set[int] = field(default_factory=set)
+    """Indices of the vehicles whose power is cut (``Sitl.kill_vehicle``): no flight software."""
     _sampling: Periodic = field(
         default_factory=lambda: Periodic(period_s=METRICS_PERIOD_S, anchor=Anchor.FIRING)
     )
 
     def advance(self, now_s: float, dt_s: float) -> None:
         self.physics.step(now_s, dt_s)
-        for unit in self.units:
-            unit.flight.step(now_s)
+        off = self.powered_off
+        for index, unit in enumerate(self.units):
+            if not off or index not in off:
+                unit.flight.step(now_s)
         if self.measure_truth and self._sampling.due(now_s):
             self.metrics.sample_truth(now_s)
             self.metrics.sample_estimates(now_s)

@@ -44,6 +44,7 @@ from firmware_model.fc.endpoint import (
     TIMESYNC_PERIOD_S,
 )
 from firmware_model.fc.flight import GUIDANCE_PERIOD_S
+from firmware_model.fc.hardware import VerticalMode
 from firmware_model.fc.telemetry import DEFAULT_RATES_HZ
 from firmware_model.mavlink import dialect
 from firmware_model.schedule import ticks_per_period
@@ -70,6 +71,7 @@ SPIN_BELOW_S = 0.0003  # a shorter wait polls the sockets instead of sleeping
 MAX_RESOLVE_ROUNDS = 64  # deliveries -> replies -> deliveries within one tick
 LINKS_SEED_TAG = 0x4C494E4B  # "LINK": the medium's random stream, apart from the fleet's
 VICON_SEED_TAG = 0x5649434F  # "VICO": the mocap noise and dropouts
+KILLED_FALL_MPS = 5.0  # a vehicle whose power is cut drops to the floor this fast
 
 
 @dataclass(frozen=True)
@@ -266,6 +268,8 @@ class Sitl:
 
     def _emit(self, index: int, packets: list[bytes]) -> None:
         """Packets FC ``index`` writes now: into its uplink (and to its API port if bypassed)."""
+        if index in self.fleet.powered_off:  # (a dead bridge sends nothing)
+            return
         now = self.clock.now_s
         api = self.links[index][0]
         bypass_api = self.config.api_bypass
@@ -292,6 +296,8 @@ class Sitl:
                 api.send(delivery.data)
             gcs.send(delivery.data)
             return
+        if index in self.fleet.powered_off:  # nobody there to read it
+            return
         endpoint = self.fleet.units[index].endpoint
         self._emit(index, endpoint.handle_datagram(delivery.data, now_s))
 
@@ -303,6 +309,9 @@ class Sitl:
                 continue
             index, link, is_api = key.data
             if is_api and self.config.api_bypass:
+                if index in self.fleet.powered_off:
+                    link.receive()  # (read and dropped: the FC is off)
+                    continue
                 endpoint = self.fleet.units[index].endpoint
                 for data in link.receive():
                     self._emit(index, endpoint.handle_datagram(data, now))
@@ -327,16 +336,42 @@ class Sitl:
         self._resolve(now)  # what the medium delivers in this tick
         phase = (self.clock.ticks - self.config.first_vehicle) % ENDPOINT_EVERY
         units = self.fleet.units
+        off = self.fleet.powered_off
         for index in range(phase, len(units), ENDPOINT_EVERY):  # spread the FCs (fleet-wide)
+            if off and index in off:
+                continue
             packets = units[index].endpoint.tick(now)
             if packets:  # (a zero-latency link delivers them within this tick)
                 self._emit(index, packets)
                 self._resolve(now)
         for reporter in self._reporters:
-            if reporter.due(now):
+            if reporter.due(now) and reporter.index not in off:
                 stats = self.medium.stats(reporter.index)
                 self._emit(reporter.index, reporter.packets(now, *stats))
                 self._resolve(now)
+
+    # ------------------------------------------------------------------ faults
+
+    def kill_vehicle(self, index: int) -> None:
+        """Cut vehicle ``index``'s power: its FC and bridge stop (no ticks, nothing in or
+        out), it disarms and drops to the floor at ``KILLED_FALL_MPS``; its flash stays."""
+        if index in self.fleet.powered_off:
+            raise ValueError(f"vehicle {self.config.first_sysid + index} is already off")
+        unit = self.fleet.units[index]
+        unit.flight.request_arm(False, self.clock.now_s)  # (the airframe's phase: idle)
+        unit.body.set_motion(False, VerticalMode.LAND, 0.0, KILLED_FALL_MPS)
+        self.fleet.powered_off.add(index)
+
+    def restart_vehicle(self, index: int) -> None:
+        """Power vehicle ``index`` on again: its FC boots from the flash it left."""
+        if index not in self.fleet.powered_off:
+            raise ValueError(f"vehicle {self.config.first_sysid + index} is not off")
+        self.fleet.powered_off.discard(index)
+        self.fleet.units[index].endpoint.reboot(self.clock.now_s)
+
+    def freeze(self, frozen: bool) -> None:
+        """Stop (``frozen``) or restart simulated time; the sockets are still served."""
+        (self.clock.hold if frozen else self.clock.release)()
 
     def _autostart(self, now_s: float) -> None:
         """Arm and start every FC, exactly as ARM_DISARM and MISSION_START would."""
