@@ -390,6 +390,11 @@ class SitlFleet:
         errors, broadcast counts; docs/sitl.md); empty rows before the formation starts."""
         return list(self.report()["followers"])
 
+    @property
+    def pids(self) -> list[int]:
+        """Process ids of the fleet's subprocesses (SITL, GCS; none in-process)."""
+        return [c.process.pid for c in (self._sitl, self._gcs) if isinstance(c, _Child)]
+
     def sitl_alive(self) -> bool:
         return self._sitl is not None and self._sitl.alive()
 
