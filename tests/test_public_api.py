@@ -30,8 +30,9 @@ LAZY_PACKAGES = [
     "sitl.runtime",
     "gcs",
     "gcs.web",
+    "formation_sitl.testing",
 ]
-TYPED_PACKAGES = ["firmware_model", "sitl", "gcs", "formation_cli"]
+TYPED_PACKAGES = ["firmware_model", "sitl", "gcs", "formation_cli", "formation_sitl"]
 
 
 def _declared(package: str) -> tuple[dict[str, str], dict[str, str]]:

@@ -340,14 +340,15 @@ class SitlFleet:
         t0 = time.monotonic()
         heard: set[int] = set()
         probe = ApiProbe(HOST, [self.vehicle(s).api_port for s in sysids], sysids)
+
+        def done(source: int, msg: Any) -> bool:
+            if msg.get_type() == "HEARTBEAT":
+                heard.add(source)
+            return heard >= set(sysids)
+
         try:
             with _named_timeout(lambda: f"silent: {sorted(set(sysids) - heard)}"):
-                probe.until(
-                    lambda s, m: m.get_type() == "HEARTBEAT" and (heard.add(s) or True)
-                    and heard >= set(sysids),
-                    timeout_s,
-                    "HEARTBEAT from every vehicle",
-                )  # fmt: skip
+                probe.until(done, timeout_s, "HEARTBEAT from every vehicle")
         finally:
             probe.close()
         return time.monotonic() - t0

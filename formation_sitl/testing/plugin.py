@@ -23,12 +23,12 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
 
-from formation_sitl.testing import fleet as _fleet
-from formation_sitl.testing.fleet import FleetOptions, FleetVehicle, SitlFleet
+if TYPE_CHECKING:  # (imported when a fixture is used: a pytest run without one pays nothing)
+    from formation_sitl.testing.fleet import FleetOptions, FleetVehicle, SitlFleet
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -75,10 +75,18 @@ def fleet_options(request: pytest.FixtureRequest, tmp_path: Path, **extra: Any) 
             raise pytest.UsageError("@pytest.mark.sitl takes keyword arguments only")
         values.update(marker.kwargs)
     values.update(extra)
+    from formation_sitl.testing.fleet import FleetOptions
+
     try:
         return FleetOptions(**values)
     except TypeError as exc:
         raise pytest.UsageError(f"@pytest.mark.sitl: {exc}") from None
+
+
+def _start(options: FleetOptions):  # -> a context manager of a SitlFleet
+    from formation_sitl.testing.fleet import sitl_fleet
+
+    return sitl_fleet(options)
 
 
 @pytest.fixture
@@ -94,7 +102,7 @@ def sitl_fleet_factory(
             count += 1
             folder = tmp_path / f"sitl-flash-{count}"
             opts = fleet_options(request, tmp_path, **{"flash_dir": folder, **options})
-            return stack.enter_context(_fleet.sitl_fleet(opts))
+            return stack.enter_context(_start(opts))
 
         yield make
 
@@ -102,7 +110,7 @@ def sitl_fleet_factory(
 @pytest.fixture
 def sitl_fleet(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[SitlFleet]:
     """A running fleet for this test (options: ``--sitl-*``, then ``@pytest.mark.sitl``)."""
-    with _fleet.sitl_fleet(fleet_options(request, tmp_path)) as fleet:
+    with _start(fleet_options(request, tmp_path)) as fleet:
         yield fleet
 
 
