@@ -17,6 +17,7 @@ else
     trap 'rm -rf "$work"' EXIT
 fi
 unset PYTHONPATH VIRTUAL_ENV  # nothing of the source tree or another venv may leak in
+export NUMBA_CACHE_DIR="$work/numba-cache"  # compiled afresh, as on a user's first run
 step() { echo "check_wheel: $*" >&2; }
 fail() { echo "check_wheel: FAILED: $*" >&2; exit 1; }
 

@@ -42,8 +42,9 @@ from formation_sitl.testing.probe import ApiProbe
 HOST = "127.0.0.1"
 GROUP = 5
 MAX_FLEET = 100
-READY_TIMEOUT_S = 120.0
-"""Start-up limit: a first run on a machine compiles the numba kernels (about 15-25 s)."""
+READY_TIMEOUT_S = 300.0
+"""Start-up limit: a first run on a machine compiles the numba kernels (15-50 s, several
+times that on a loaded machine or with every xdist worker compiling at once)."""
 STOP_TIMEOUT_S = 20.0
 PORTS_FREE_TIMEOUT_S = 5.0
 FORMATION_MODE = 4  # HEARTBEAT.custom_mode of the FORMATION mode (docs/protocol.md)
@@ -87,6 +88,11 @@ class FleetOptions:
     """API-port traffic skips the emulated links (``--api-bypass``)."""
     overrides: tuple[str, ...] = ()
     """Scenario overrides ``KEY=VALUE`` (``--set``)."""
+    control: bool = True
+    """The SITL control channel on ``control_port`` (``fleet.control``); ``formation sitl
+    --workers`` > 1 runs without one."""
+    extra_args: tuple[str, ...] = ()
+    """Any other ``formation sitl`` options, appended last (a later option wins)."""
     ready_timeout_s: float = READY_TIMEOUT_S
 
     def check(self) -> None:
@@ -284,6 +290,8 @@ class SitlFleet:
     control: FleetControl
     """Fault injection and status over the SITL control channel."""
     timings: Timings = field(default_factory=Timings)
+    exit_codes: dict[str, int] = field(default_factory=dict)
+    """Each process's exit code once the fleet is closed (``SITL``, ``GCS``)."""
     _block: PortBlock | None = field(default=None, repr=False)
     _sitl: _Child | _Thread | None = field(default=None, repr=False)
     _gcs: _Child | None = field(default=None, repr=False)
@@ -430,7 +438,7 @@ class SitlFleet:
             "--api-base", str(p.api_base),
             "--local-base", str(p.local_base),
             "--gcs-port", str(p.gcs_port),
-            "--control-port", str(p.control_port),
+            *(("--control-port", str(p.control_port)) if o.control else ()),
             "--vicon-port", str(self.vicon_port or 0),
             "--flash-dir", str(self.flash_dir),
             "--truth-metrics",
@@ -443,7 +451,7 @@ class SitlFleet:
             argv.append("--api-bypass")
         for item in o.overrides:
             argv += ["--set", item]
-        return argv
+        return argv + list(o.extra_args)
 
     def _gcs_argv(self) -> list[str]:
         p = self.ports
@@ -464,6 +472,7 @@ class SitlFleet:
             if child is None:
                 continue
             code = child.stop(STOP_TIMEOUT_S)
+            self.exit_codes[child.what.split()[0]] = code
             if code != 0:
                 tail = "\n".join(child.lines[-30:])
                 problems.append(f"{child.what} exited with {code}:\n{tail}")
