@@ -83,10 +83,10 @@ cp "$("$venv_python" -c 'import formation_cli, pathlib; print(pathlib.Path(forma
 "${pytest[@]}" -n 2 test_example_*.py || fail "the examples"
 step "formation sim paper --check"
 "$work/venv/bin/formation" sim paper --check > sim.txt || { cat sim.txt; fail "formation sim paper"; }
-step "formation demo --headless (60 s simulated at 4x, on its own ports)"
-FORMATION_API_BASE=26540 FORMATION_LOCAL_BASE=26570 FORMATION_GCS_PORT=26550 \
-FORMATION_VICON_PORT=26601 \
-    "$work/venv/bin/formation" demo --headless --duration 60 --speed 4 --control-port 26602 \
-    > demo.txt 2>&1 || { tail -40 demo.txt; fail "formation demo --headless"; }
+step "formation demo --headless (60 s simulated at 4x, on free ports)"
+base="$("$venv_python" -c 'from formation_sitl.testing import reserve_ports; print(reserve_ports(13).base)')"
+"$work/venv/bin/formation" demo --headless --duration 60 --speed 4 --api-base "$base" \
+    --local-base $((base + 5)) --gcs-port $((base + 10)) --vicon-port $((base + 11)) \
+    --control-port $((base + 12)) > demo.txt 2>&1 || { tail -40 demo.txt; fail "formation demo --headless"; }
 grep -q "all thresholds met" demo.txt || { tail -40 demo.txt; fail "demo thresholds"; }
 step "all passed"
