@@ -252,3 +252,41 @@ def test_the_guides_examples_pass_under_pytest_xdist() -> None:
     )
     assert run.returncode == 0, run.stdout + run.stderr
     assert "3 passed" in run.stdout, run.stdout
+
+
+OPTIONS_TEST = """
+import pytest
+
+def test_command_line(sitl_fleet, sitl_vehicle):
+    assert sitl_fleet.options.speed == 2.0 and sitl_fleet.options.in_process
+    assert sitl_fleet.options.links == "ideal" and sitl_fleet.options.seed == 7
+    assert sitl_vehicle == sitl_fleet.vehicle(1)
+    assert sitl_fleet.flash_dir.parent.name.startswith("test_command_line")
+
+@pytest.mark.sitl(vehicles=10, links="esp32")
+def test_marker_wins(sitl_fleet, sitl_fleet_factory):
+    assert sitl_fleet.options.vehicles == 10 and sitl_fleet.options.links == "esp32"
+    other = sitl_fleet_factory(seed=3)
+    assert other.options.seed == 3 and other.flash_dir != sitl_fleet.flash_dir
+    assert other.ports.base != sitl_fleet.ports.base
+    other.wait_heartbeats()
+
+@pytest.mark.sitl(vehicles=7)
+def test_bad_marker(sitl_fleet):
+    pass
+"""
+
+
+def test_the_plugins_options_and_marker(tmp_path: Path) -> None:
+    user = tmp_path / "test_options.py"
+    user.write_text(OPTIONS_TEST)
+    args = ["--sitl-speed", "2", "--sitl-in-process", "--sitl-links", "ideal", "--sitl-seed", "7"]
+    run = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *PLUGIN, *args, str(user)],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert "2 passed, 1 error" in run.stdout, run.stdout
+    assert "vehicles must be a multiple of 5 in 5-100" in run.stdout, run.stdout
