@@ -90,7 +90,8 @@ def test_the_equations_section_covers_what_the_docs_link_to() -> None:
 def test_every_test_module_the_docs_name_exists() -> None:
     named = {name for doc in DOCS for name in re.findall(r"\b(test_\w+\.py)\b", doc.read_text())}
     assert named, "the docs name their tests"
-    missing = sorted(n for n in named if not (ROOT / "tests" / n).is_file())
+    folders = (ROOT / "tests", ROOT / "formation_cli" / "examples")  # (the guide's examples)
+    missing = sorted(n for n in named if not any((f / n).is_file() for f in folders))
     assert missing == []
 
 
