@@ -8,6 +8,7 @@ import asyncio
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -27,6 +28,7 @@ from formation_sitl.testing import (
     sitl_fleet,
 )
 from formation_sitl.testing.ports import udp_port_free
+from gcs.vicon_client import decode_object_stream
 
 ROOT = Path(__file__).resolve().parents[1]
 PLUGIN = ("-p", "formation_sitl.testing.plugin")
@@ -67,6 +69,22 @@ def test_a_fleet_has_its_connection_strings_and_frees_every_port(tmp_path: Path)
             fleet.vehicle(6)
     assert all(udp_port_free(p) for p in ports)
     assert fleet.timings.stop_s > 0
+
+
+def test_the_vicon_stream_goes_to_the_fleets_vicon_port(tmp_path: Path) -> None:
+    with sitl_fleet(in_process=True, flash_dir=tmp_path, vicon=True) as fleet:
+        assert fleet.vicon_port == fleet.ports.vicon_port
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.bind(("127.0.0.1", fleet.vicon_port))
+            sock.settimeout(5.0)
+            frame = decode_object_stream(sock.recv(65535))
+        finally:
+            sock.close()
+        names = {body.name for body in frame.objects}
+        assert names and names <= {"fc1", "fc2", "fc3", "fc4", "fc5"}, names
+    with sitl_fleet(in_process=True, flash_dir=tmp_path) as fleet:
+        assert fleet.vicon_port is None
 
 
 @pytest.mark.parametrize(
