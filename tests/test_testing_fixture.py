@@ -176,6 +176,13 @@ def test_partition_and_loss_silence_a_vehicle_until_healed(tmp_path: Path) -> No
         fleet._wait_heartbeats([4], 5.0)
         with pytest.raises(SitlControlError, match="loss must be a probability"):
             fleet.control.set_link_loss(4, 2.0)
+        with pytest.raises(SitlControlError, match=r"duration_s must be a number in \(0, 86400\]"):
+            fleet.control.partition(4, duration_s=0.0)
+        with pytest.raises(SitlControlError, match="frozen must be true or false"):
+            fleet.control.request("freeze", frozen=1)
+        with pytest.raises(SitlControlError, match="vehicle must be a system id 1-5"):
+            fleet.control.kill(6)
+        assert fleet.control.status()["powered_off"] == [] and not fleet.control.status()["frozen"]
         fleet.control.partition(5)
         with pytest.raises(TimeoutError):
             fleet._wait_heartbeats([5], 1.0)
