@@ -29,7 +29,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator
 from contextlib import asynccontextmanager, contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -176,9 +176,24 @@ class Timings:
 # ---------------------------------------------------------------- the two ways to run it
 
 
-def _die_with_parent() -> None:  # (runs in the child between fork and exec)
-    with contextlib.suppress(Exception):
-        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+def _parent_death_signal() -> Callable[[], None] | None:
+    """A function the child runs between fork and exec so that the kernel sends it SIGTERM
+    when the thread that started it ends (Linux; None elsewhere). libc is looked up here,
+    in the parent: a forked child of a threaded process must not dlopen."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+    def set_signal() -> None:
+        prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM))
+
+    return set_signal
+
+
+_DIE_WITH_PARENT = _parent_death_signal()
 
 
 class _Child:
@@ -194,7 +209,7 @@ class _Child:
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
             text=True,
-            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
+            preexec_fn=_DIE_WITH_PARENT,
         )
         self._reader = threading.Thread(
             target=self._read, args=(ready_prefix,), name=f"{what} output", daemon=True
