@@ -310,6 +310,7 @@ class SitlFleet:
     _block: PortBlock | None = field(default=None, repr=False)
     _sitl: _Child | _Thread | None = field(default=None, repr=False)
     _gcs: _Child | None = field(default=None, repr=False)
+    _closed: bool = field(default=False, repr=False)
 
     # ------------------------------------------------------------ addresses
 
@@ -479,7 +480,11 @@ class SitlFleet:
 
     def close(self) -> None:
         """Stop the SITL and GCS, then prove every process gone and every port free
-        (SitlExitError / PortsStillBoundError otherwise). Idempotent."""
+        (SitlExitError / PortsStillBoundError otherwise). Idempotent; ``output`` and
+        ``exit_codes`` stay readable."""
+        if self._closed:
+            return
+        self._closed = True
         t0 = time.monotonic()
         problems: list[str] = []
         self.control.close()
@@ -493,7 +498,6 @@ class SitlFleet:
                 problems.append(f"{child.what} exited with {code}:\n{tail}")
             if child.alive():
                 problems.append(f"{child.what} is still running")
-        self._gcs = self._sitl = None
         if self._block is not None:
             still = _wait_ports_free(self._block, PORTS_FREE_TIMEOUT_S)
             self._block.release()
