@@ -23,6 +23,7 @@ from formation_sitl.testing import (
     FleetPorts,
     NoFreePortsError,
     SitlControlError,
+    SitlStartError,
     async_sitl_fleet,
     reserve_ports,
     sitl_fleet,
@@ -97,6 +98,19 @@ def test_the_vicon_stream_goes_to_the_fleets_vicon_port(tmp_path: Path) -> None:
 )
 def test_bad_options_are_refused_before_anything_starts(options: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message), sitl_fleet(**options):
+        pass
+
+
+def test_options_formation_sitl_refuses_are_an_error_naming_them(tmp_path: Path) -> None:
+    with (
+        pytest.raises(SitlStartError, match="refused the options"),
+        sitl_fleet(in_process=True, flash_dir=tmp_path, extra_args=("--speed", "fast")),
+    ):
+        pass
+    with (
+        pytest.raises(SitlStartError, match="argument --speed"),
+        sitl_fleet(flash_dir=tmp_path, extra_args=("--speed", "fast")),
+    ):
         pass
 
 

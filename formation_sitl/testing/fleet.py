@@ -203,6 +203,7 @@ class _Child:
         self.what = what
         self.lines: list[str] = []
         self.ready = threading.Event()
+        self.started = False  # (the ready line seen: not only the output's end)
         self.process = subprocess.Popen(
             [sys.executable, "-m", "formation_cli.main", *argv],
             stdout=subprocess.PIPE,
@@ -221,15 +222,19 @@ class _Child:
         for line in self.process.stdout:
             self.lines.append(line.rstrip())
             if line.startswith(ready_prefix):
+                self.started = True
                 self.ready.set()
         self.ready.set()  # (ended: the waiter sees the exit)
 
     def wait_ready(self, timeout_s: float) -> None:
-        if not self.ready.wait(timeout_s) or self.process.poll() is not None:
-            self.kill()
-            raise SitlStartError(
-                f"{self.what} did not start within {timeout_s:g} s:\n" + "\n".join(self.lines)
-            )
+        """Until the ready line; SitlStartError with the output if the process ends first or
+        ``timeout_s`` passes (it is killed then)."""
+        ready = self.ready.wait(timeout_s)
+        if ready and self.started and self.process.poll() is None:
+            return
+        code = self.kill()
+        why = f"exited with {code}" if ready else f"did not start within {timeout_s:g} s"
+        raise SitlStartError(f"{self.what} {why}:\n" + "\n".join(self.lines))
 
     def alive(self) -> bool:
         return self.process.poll() is None
@@ -264,7 +269,10 @@ class _Thread:
         from formation_cli.sitl_cmd import sitl_config
         from sitl.runtime.loop import Sitl
 
-        args = build_parser().parse_args(argv)
+        try:
+            args = build_parser().parse_args(argv)
+        except SystemExit:  # (argparse printed what was wrong)
+            raise SitlStartError(f"formation sitl refused the options {argv[1:]}") from None
         self.sitl = Sitl(sitl_config(args))  # (binds every socket: ready when it returns)
         self.lines: list[str] = []
         self.error: BaseException | None = None
