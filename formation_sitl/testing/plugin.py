@@ -21,7 +21,7 @@ each test's ``tmp_path``, so ``pytest -n auto`` never collides.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from contextlib import ExitStack
+from contextlib import AbstractContextManager, ExitStack
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -83,7 +83,7 @@ def fleet_options(request: pytest.FixtureRequest, tmp_path: Path, **extra: Any) 
         raise pytest.UsageError(f"@pytest.mark.sitl: {exc}") from None
 
 
-def _start(options: FleetOptions):  # -> a context manager of a SitlFleet
+def _start(options: FleetOptions) -> AbstractContextManager[SitlFleet]:
     from formation_sitl.testing.fleet import sitl_fleet
 
     return sitl_fleet(options)
