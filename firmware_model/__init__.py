@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from firmware_model.layout import Layout as Layout
     from firmware_model.mission import MissionItem as MissionItem
     from firmware_model.modes import Behaviour as Behaviour
-    from firmware_model.modes import FormationMode as FormationMode
+    from firmware_model.modes import FlightMode as FlightMode
     from firmware_model.params import CONTROL_PARAMS as CONTROL_PARAMS
     from firmware_model.params import ParamDef as ParamDef
     from firmware_model.ranges import Range as Range
@@ -40,7 +40,7 @@ else:  # (the type checker sees the imports above, not the lazy hook)
             "Layout": "firmware_model.layout",
             "MissionItem": "firmware_model.mission",
             "Behaviour": "firmware_model.modes",
-            "FormationMode": "firmware_model.modes",
+            "FlightMode": "firmware_model.modes",
             "CONTROL_PARAMS": "firmware_model.params",
             "ParamDef": "firmware_model.params",
             "Range": "firmware_model.ranges",

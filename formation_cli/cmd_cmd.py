@@ -1,4 +1,5 @@
-"""``formation cmd arm|disarm|takeoff|start|land|mode|reboot``: commands to the fleet."""
+"""``formation cmd arm|disarm|takeoff|start|hold|rtl|land|mode|reboot``: commands to the
+fleet."""
 
 from __future__ import annotations
 
@@ -25,8 +26,10 @@ ACTIONS = {
     "disarm": "disarm (on the ground; --force in the air)",
     "takeoff": "take off to --altitude (default: the vehicle's TKO_ALT) and hold",
     "start": "start the formation mission (MISSION_START; takes off first if armed)",
+    "hold": "hover in place (mode HOLD; hold every vehicle, or move a single one away)",
+    "rtl": "return to launch: back over home at the current altitude, land, disarm",
     "land": "land where the vehicle is, then disarm",
-    "mode": "switch to a FORMATION_MODE (FORMATION, HOLD, LAND, TAKEOFF, STANDBY)",
+    "mode": "switch to a mode (HOLD, TAKEOFF, MISSION, RTL, LAND, FORMATION)",
     "reboot": "reboot the flight controller (disarmed only)",
 }
 
@@ -34,7 +37,7 @@ ACTIONS = {
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "cmd",
-        help="send commands: arm, disarm, takeoff, start, land, mode, reboot",
+        help="send commands: arm, disarm, takeoff, start, hold, rtl, land, mode, reboot",
         description="MAVLink commands to one vehicle or the fleet, with per-vehicle results.",
         epilog=EPILOG,
     )
@@ -63,6 +66,10 @@ def _command(args: argparse.Namespace):
         return cc.takeoff(args.altitude)
     if args.action == "start":
         return cc.start_formation()
+    if args.action == "hold":
+        return cc.hold()
+    if args.action == "rtl":
+        return cc.return_to_launch()
     if args.action == "land":
         return cc.land()
     if args.action == "mode":

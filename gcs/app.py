@@ -34,14 +34,19 @@ from gcs.mavlink_link import Address, MavlinkLink
 from gcs.operator.tlog import TlogWriter
 from gcs.scheduler import ClockSource, TimeBase
 from gcs.uplink import EllipseUplink, PoseForwarder
-from gcs.vehicles import VehicleRegistry
+from gcs.vehicles import MODE_NAMES, VehicleRegistry
 from gcs.vicon_client import ViconReceiverConfig, body_map_from_config
 from gcs.vicon_socket import DEFAULT_BODIES, ViconArrival, ViconInput
 
 log = logging.getLogger(__name__)
 
 Msg = Message
-FORMATION_MODE = dialect.FORMATION_MODE_FORMATION
+FORMATION_FLIGHT_MODES = (
+    dialect.FORMATION_CUSTOM_MODE_MISSION,
+    dialect.FORMATION_CUSTOM_MODE_FORMATION,
+)
+"""The custom modes in which a vehicle flies the formation (MISSION on its orbit item, or
+FORMATION)."""
 MAX_SELECT_S = 0.05
 """Longest the loop sleeps before it looks at the stop event again."""
 VICON_BATCH = 64
@@ -83,10 +88,20 @@ def _mission(value: Any, key: str) -> Ellipse | None:
 
 
 def _modes(value: Any, key: str) -> tuple[int, ...] | None:
-    """``fit_leader_modes``: custom mode numbers, or "any"."""
+    """``fit_leader_modes``: custom modes by name (MISSION, FORMATION, ...) or number, or
+    "any"."""
     if value == "any":
         return None
+    if isinstance(value, (list, tuple)):
+        value = [_mode_number(v, key) if isinstance(v, str) else v for v in value]
     return convert(value, tuple[int, ...], key)
+
+
+def _mode_number(name: str, key: str) -> int:
+    number = getattr(dialect, f"FORMATION_CUSTOM_MODE_{name.upper()}", None)
+    if not isinstance(number, int):
+        raise ConfigError(key, f"{name!r} is not a mode ({', '.join(MODE_NAMES.values())})")
+    return number
 
 
 def _path(value: Any, key: str) -> Path:
@@ -144,7 +159,7 @@ class GcsConfig:
     max_other_vehicles: int = 16
     """Vehicles outside the configured ones (body map and targets) the registry lists; they
     get nothing from the GCS (docs/gcs.md, "Vehicle registry")."""
-    fit_leader_modes: tuple[int, ...] | None = converted(_modes, default=(FORMATION_MODE,))
+    fit_leader_modes: tuple[int, ...] | None = converted(_modes, default=FORMATION_FLIGHT_MODES)
     """Leader custom modes in which its poses feed the fit; None = always (no MAVLink)."""
     fit_max_leader_path_error_m: float | None = 0.05
     """A leader that reports FORMATION_STATUS feeds the fit only while its path error is

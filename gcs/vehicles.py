@@ -3,7 +3,7 @@
 Inbound MAVLink is parsed with one pymavlink parser per peer address (the parser is
 stateful; :class:`ParserTable`) and dispatched by a message-type -> handler table. A vehicle
 is a (system id, component id) that has sent a HEARTBEAT that is not a ground station's; its
-state holds the mode (``custom_mode``, a ``FORMATION_MODE``), armed (``base_mode``), the
+state holds the mode (``custom_mode``, a ``FORMATION_CUSTOM_MODE``), armed (``base_mode``), the
 link (address, last heartbeat, packet counts, sequence gaps) and the last telemetry of each
 type. FORMATION_LINK_STATS from the vehicle's ESP32 bridge (component 240) are filed under
 the vehicle. Malformed packets (bad CRC, truncated, unparseable) and unknown message ids are
@@ -59,10 +59,11 @@ Key = tuple[int, int]
 AUTOPILOT_COMPID = dialect.MAV_COMP_ID_AUTOPILOT1
 BRIDGE_COMPID = dialect.MAV_COMP_ID_UDP_BRIDGE
 MODE_NAMES = {
-    value: entry.name.removeprefix("FORMATION_MODE_")
-    for value, entry in dialect.enums["FORMATION_MODE"].items()
+    value: entry.name.removeprefix("FORMATION_CUSTOM_MODE_")
+    for value, entry in dialect.enums["FORMATION_CUSTOM_MODE"].items()
     if not entry.name.endswith("ENUM_END")
 }
+"""The vehicles' flight modes by HEARTBEAT.custom_mode (docs/protocol.md, the modes table)."""
 STORED_TELEMETRY = (
     "LOCAL_POSITION_NED",
     "FORMATION_STATUS",
@@ -177,7 +178,7 @@ class VehicleState:
 
     @property
     def mode_name(self) -> str:
-        """The FORMATION_MODE name of ``custom_mode`` (or ``CUSTOM_<n>``)."""
+        """The FORMATION_CUSTOM_MODE name of ``custom_mode`` (or ``CUSTOM_<n>``)."""
         return MODE_NAMES.get(self.custom_mode, f"CUSTOM_{self.custom_mode}")
 
     def link_ok(self, now_s: float, timeout_s: float) -> bool:

@@ -111,6 +111,14 @@ class FakeVehicle:
             self.behaviour = Behaviour.HOLD
         return reply
 
+    def request_return(self, home_m: tuple[float, float, float], now_s: float) -> VehicleReply:
+        """RTL: the fake is over home at once and descends."""
+        reply = self._reply("return", home_m)
+        if reply.accepted:
+            self._advance(now_s)
+            self.behaviour = Behaviour.LAND
+        return reply
+
     def request_formation(
         self, mission: Sequence[MissionItem], start_seq: int, now_s: float
     ) -> VehicleReply:

@@ -12,7 +12,7 @@ from firmware_model import mission as fm
 from firmware_model.fc.command_service import CommandOutcome, CommandService
 from firmware_model.fc.telemetry import CAPABILITIES, PROTOCOL_VERSION, ProtocolVersionMessage
 from firmware_model.mavlink import dialect
-from firmware_model.modes import Behaviour, FormationMode
+from firmware_model.modes import Behaviour, Phase
 
 D = dialect
 ACCEPTED = D.MAV_RESULT_ACCEPTED
@@ -29,7 +29,7 @@ def fly(gcs: Gcs, altitude: float = 1.0) -> None:
     assert ack_of(gcs.command(D.MAV_CMD_COMPONENT_ARM_DISARM, 1), 400).result == ACCEPTED
     gcs.command(D.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, altitude)
     gcs.run(gcs.now + altitude / gcs.fc.vehicle.climb_mps + 0.5)
-    assert gcs.fc.mode_state.mode is FormationMode.HOLD
+    assert gcs.fc.mode_state.mode is Phase.HOLD
 
 
 @pytest.fixture
@@ -100,7 +100,7 @@ def test_vehicle_refusal_denies_and_keeps_the_mode(fc) -> None:
     out = gcs.command(400, 1)
     assert ack_of(out, 400).result == D.MAV_RESULT_DENIED
     assert "refused" in of_type(out, "STATUSTEXT")[0].text
-    assert endpoint.mode_state.mode is FormationMode.STANDBY
+    assert endpoint.mode_state.mode is Phase.STANDBY
 
 
 def test_takeoff_in_progress_then_accepted(fc) -> None:
@@ -116,7 +116,7 @@ def test_takeoff_in_progress_then_accepted(fc) -> None:
     progress = [a.progress for a in acks[:-1]]
     assert progress == sorted(progress) and 0 < progress[-1] < 100
     assert acks[-1].result == ACCEPTED and acks[-1].progress == 100
-    assert endpoint.mode_state.mode is FormationMode.HOLD
+    assert endpoint.mode_state.mode is Phase.HOLD
     ext = of_type(out, "EXTENDED_SYS_STATE")
     assert ext[0].landed_state == D.MAV_LANDED_STATE_TAKEOFF
     assert ext[-1].landed_state == D.MAV_LANDED_STATE_IN_AIR
@@ -149,7 +149,7 @@ def test_land_in_progress_until_disarmed(fc) -> None:
     acks = [m for m in of_type(out, "COMMAND_ACK") if m.command == 21]
     assert acks[-1].result == ACCEPTED
     assert all(a.result == D.MAV_RESULT_IN_PROGRESS for a in acks[:-1])
-    assert endpoint.mode_state.mode is FormationMode.STANDBY
+    assert endpoint.mode_state.mode is Phase.STANDBY
     assert vehicle.calls[-1][0] == "disarm"
 
 
@@ -205,7 +205,7 @@ def test_mission_start_flies_the_mission(fc) -> None:
     assert vehicle.calls[-1] == ("takeoff", pytest.approx(1.2))
     assert endpoint.mode_state.flight_failsafe_action == 2
     gcs.run(gcs.now + 2.0, ellipse=True)
-    assert endpoint.mode_state.mode is FormationMode.FORMATION
+    assert endpoint.mode_state.mode is Phase.FORMATION
     assert vehicle.calls[-1] == ("formation", 3, 0)
     current = of_type(gcs.run(gcs.now + 1.0, ellipse=True), "MISSION_CURRENT")[-1]
     assert current.mission_state == D.MISSION_STATE_ACTIVE and current.mission_mode == 1
@@ -214,26 +214,26 @@ def test_mission_start_flies_the_mission(fc) -> None:
 
 def test_set_mode(fc) -> None:
     endpoint, vehicle, gcs = fc
-    ack = ack_of(gcs.command(D.MAV_CMD_DO_SET_MODE, 0, FormationMode.HOLD), 176)
+    ack = ack_of(gcs.command(D.MAV_CMD_DO_SET_MODE, 0, Phase.HOLD), 176)
     assert ack.result == D.MAV_RESULT_DENIED, "base mode without CUSTOM_MODE_ENABLED"
     ack = ack_of(gcs.command(176, CUSTOM, 42), 176)
     assert ack.result == D.MAV_RESULT_DENIED
     fly(gcs)
-    ack = ack_of(gcs.command(176, CUSTOM, FormationMode.FORMATION), 176)
-    assert ack.result == ACCEPTED and endpoint.mode_state.mode is FormationMode.FORMATION
+    ack = ack_of(gcs.command(176, CUSTOM, Phase.FORMATION), 176)
+    assert ack.result == ACCEPTED and endpoint.mode_state.mode is Phase.FORMATION
     assert vehicle.behaviour is Behaviour.FORMATION
     hb = of_type(gcs.run(gcs.now + 1.1), "HEARTBEAT")[-1]
     assert hb.custom_mode == D.FORMATION_MODE_FORMATION
     assert hb.base_mode & D.MAV_MODE_FLAG_AUTO_ENABLED
-    ack = ack_of(gcs.command(176, CUSTOM, FormationMode.LAND), 176)
+    ack = ack_of(gcs.command(176, CUSTOM, Phase.LAND), 176)
     assert ack.result == ACCEPTED and vehicle.behaviour is Behaviour.LAND
 
 
 def test_legacy_set_mode_message(fc) -> None:
     endpoint, _, gcs = fc
     fly(gcs)
-    gcs.send(D.MAVLink_set_mode_message(1, CUSTOM, FormationMode.LAND))
-    assert endpoint.mode_state.mode is FormationMode.LAND
+    gcs.send(D.MAVLink_set_mode_message(1, CUSTOM, Phase.LAND))
+    assert endpoint.mode_state.mode is Phase.LAND
 
 
 def test_request_message_and_capabilities(fc) -> None:
@@ -316,7 +316,7 @@ def test_reboot(fc) -> None:
     out = gcs.command(246, 1)
     assert ack_of(out, 246).result == ACCEPTED
     assert endpoint.boot_count == 2 and vehicle.reboots == 1
-    assert endpoint.mode_state.mode is FormationMode.BOOT
+    assert endpoint.mode_state.mode is Phase.BOOT
     assert len(vehicle.params) > 30, "parameters pushed to the vehicle again"
     beats = []
     for k in range(1, 21):  # the first heartbeat follows within 0.1 s of the boot

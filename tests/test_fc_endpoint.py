@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from firmware_model.fc.endpoint import FlightControllerEndpoint
 from firmware_model.fc.telemetry import DEFAULT_RATES_HZ, FormationStatusData, GeodeticOrigin
 from firmware_model.mavlink import dialect, make_mav
-from firmware_model.modes import Behaviour, FormationMode
+from firmware_model.modes import Behaviour, Phase
 
 D = dialect
 
@@ -296,11 +296,11 @@ def test_gcs_loss_failsafe_through_the_endpoint(fc) -> None:
     gcs.command(400, 1)
     gcs.command(D.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.0)
     gcs.run(gcs.now + 2.0)
-    assert endpoint.mode_state.mode is FormationMode.HOLD
+    assert endpoint.mode_state.mode is Phase.HOLD
     gcs.send(D.MAVLink_param_set_message(1, 1, b"FS_GCS_TIMEOUT", 2.0, 9))
     gcs.send(D.MAVLink_param_set_message(1, 1, b"FS_ACTION", 2.0, 6))
     out = gcs.run(gcs.now + 3.0, heartbeat=False)
-    assert endpoint.mode_state.mode is FormationMode.FAILSAFE
+    assert endpoint.mode_state.mode is Phase.FAILSAFE
     (text,) = of_type(out, "STATUSTEXT")
     assert "GCS" in text.text and text.severity == D.MAV_SEVERITY_CRITICAL
     assert vehicle.behaviour is Behaviour.LAND
@@ -308,7 +308,7 @@ def test_gcs_loss_failsafe_through_the_endpoint(fc) -> None:
     assert hb.system_status == D.MAV_STATE_CRITICAL
     assert hb.custom_mode == D.FORMATION_MODE_FAILSAFE
     gcs.run(gcs.now + 3.0, heartbeat=False)
-    assert endpoint.mode_state.mode is FormationMode.STANDBY and vehicle.behaviour is Behaviour.IDLE
+    assert endpoint.mode_state.mode is Phase.STANDBY and vehicle.behaviour is Behaviour.IDLE
 
 
 def test_ellipse_loss_failsafe_hold_then_resume(fc) -> None:
@@ -318,15 +318,15 @@ def test_ellipse_loss_failsafe_hold_then_resume(fc) -> None:
     gcs.run(gcs.now + 2.0, ellipse=True)
     gcs.command(D.MAV_CMD_DO_SET_MODE, D.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4)
     gcs.run(gcs.now + 1.0, ellipse=True)
-    assert endpoint.mode_state.mode is FormationMode.FORMATION
+    assert endpoint.mode_state.mode is Phase.FORMATION
     gcs.run(gcs.now + 1.5)
     assert (
-        endpoint.mode_state.mode is FormationMode.FAILSAFE and vehicle.behaviour is Behaviour.HOLD
+        endpoint.mode_state.mode is Phase.FAILSAFE and vehicle.behaviour is Behaviour.HOLD
     )
     gcs.run(gcs.now + 0.5, ellipse=True)
-    assert endpoint.mode_state.mode is FormationMode.FAILSAFE, "HOLD waits for the operator"
+    assert endpoint.mode_state.mode is Phase.FAILSAFE, "HOLD waits for the operator"
     gcs.command(D.MAV_CMD_MISSION_START)
-    assert endpoint.mode_state.mode is FormationMode.FORMATION
+    assert endpoint.mode_state.mode is Phase.FORMATION
     assert vehicle.behaviour is Behaviour.FORMATION
 
 

@@ -28,7 +28,7 @@ from firmware_model.fc.endpoint import NAVIGATION_CHECK_PERIOD_S
 from firmware_model.formation import NEIGHBOUR_MAX_LEAD_S
 from firmware_model.geometry import make_path
 from firmware_model.mavlink import dialect, encode, heading_world_to_yaw_ned, make_mav
-from firmware_model.modes import Behaviour, FailsafeAction, FormationMode
+from firmware_model.modes import Behaviour, FailsafeAction, Phase
 from firmware_model.slots import B_SEQ, B_T
 from sitl.runtime.flash_files import store_params
 from sitl.runtime.loop import PortConfig, Sitl, SitlConfig
@@ -37,7 +37,7 @@ from sitl.world.dynamics import V_THETA, V_X, V_Y
 
 D = dialect
 ELLIPSE_PERIOD_S = 0.05
-FORMATION = FormationMode.FORMATION
+FORMATION = Phase.FORMATION
 
 
 def decodable(fc, packets: list[bytes]) -> list:
@@ -182,7 +182,7 @@ def test_row8_invalid_ellipses_never_refresh_the_loss_timer(tmp_path: Path) -> N
         gcs.send(msg, t)
         gcs.heartbeat(t)
         gcs.run(t + ELLIPSE_PERIOD_S - 0.01, heartbeat=False)
-    assert fc.mode_state.mode is FormationMode.FAILSAFE
+    assert fc.mode_state.mode is Phase.FAILSAFE
     assert fc.mode_state.failsafe_reason == "ellipse lost"
     timeout = fc.mode_config.ellipse_timeout_s
     assert timeout < fc.mode_state.entered_s - last_valid <= timeout + 0.1
@@ -212,7 +212,7 @@ def test_navigation_fault_fails_safe_and_is_announced(tmp_path: Path) -> None:
     vehicle.status = tm.FormationStatusData(formation_state=D.FORMATION_STATE_IN_FORMATION)
     vehicle.fault = "no vision fix (dead reckoning)"
     out = gcs.run(gcs.now + NAVIGATION_CHECK_PERIOD_S + 0.02, ellipse=True)
-    assert fc.mode_state.mode is FormationMode.FAILSAFE
+    assert fc.mode_state.mode is Phase.FAILSAFE
     assert fc.mode_state.failsafe_action is FailsafeAction.LAND
     assert vehicle.behaviour is Behaviour.LAND
     texts = [m.text for m in of_type(out, "STATUSTEXT")]
@@ -403,7 +403,7 @@ def test_row4_a_non_finite_guidance_command_is_never_flown(lab: Lab) -> None:
     fc3 = lab.unit(3)
     fc3.flight.guidance._nb_slot[:] = math.nan
     lab.run_until(lab.now + NAVIGATION_CHECK_PERIOD_S + 0.02, finite_flight(lab, 3))
-    assert fc3.endpoint.mode_state.mode is FormationMode.FAILSAFE
+    assert fc3.endpoint.mode_state.mode is Phase.FAILSAFE
     assert "guidance command not finite" in fc3.endpoint.mode_state.failsafe_reason
     assert fc3.flight.phase is Behaviour.HOLD
     assert status(lab, 3).formation_state == D.FORMATION_STATE_FAILSAFE
@@ -478,7 +478,7 @@ def test_row18_gcs_gone_with_continue_lands_after_the_dead_reckoning_limit(tmp_p
                     errors[sysid] = math.hypot(est.x_m - body[V_X], est.y_m - body[V_Y])
 
         fleet.run_until(killed_s + 1.5, watch)
-        assert all(u.endpoint.mode_state.mode is FormationMode.FAILSAFE for u in units)
+        assert all(u.endpoint.mode_state.mode is Phase.FAILSAFE for u in units)
         assert all(u.flight.phase is Behaviour.FORMATION for u in units)  # CONTINUE flies on
         fleet.run_until(killed_s + 12.0, watch)
         limit = units[0].flight.navigation.estimator.config.max_dead_reckoning_s
@@ -488,7 +488,7 @@ def test_row18_gcs_gone_with_continue_lands_after_the_dead_reckoning_limit(tmp_p
             late = NAVIGATION_CHECK_PERIOD_S + 0.03
             assert last_fix_s + limit < landing_s[sysid] <= last_fix_s + limit + late, sysid
             assert errors[sysid] < 0.05  # (0.99 m after 22 s when nothing stopped it)
-            assert unit.endpoint.mode_state.mode is FormationMode.STANDBY  # landed, disarmed
+            assert unit.endpoint.mode_state.mode is Phase.STANDBY  # landed, disarmed
             assert "no vision fix" in unit.endpoint.mode_state.failsafe_reason
     finally:
         fleet.close()

@@ -28,10 +28,11 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 from firmware_model import modes
+from firmware_model.fc import vehicle_modes
 from firmware_model.mavlink import Message, dialect
 from firmware_model.mavlink.envelope import check_command
 from firmware_model.mission import MissionItem, slot_failsafe_action, takeoff_altitude
-from firmware_model.modes import FormationMode
+from firmware_model.modes import FlightMode, Phase
 from firmware_model.warn_once import WarnOnce
 
 log = logging.getLogger(__name__)
@@ -300,8 +301,12 @@ class FcCommands:
             dialect.MAV_CMD_COMPONENT_ARM_DISARM: self.arm_disarm,
             dialect.MAV_CMD_NAV_TAKEOFF: self.takeoff,
             dialect.MAV_CMD_NAV_LAND: self.land,
+            dialect.MAV_CMD_NAV_RETURN_TO_LAUNCH: self.return_to_launch,
+            dialect.MAV_CMD_NAV_LOITER_UNLIM: self.loiter_unlimited,
+            dialect.MAV_CMD_DO_PAUSE_CONTINUE: self.pause_continue,
             dialect.MAV_CMD_MISSION_START: self.mission_start,
             dialect.MAV_CMD_DO_SET_MODE: self.set_mode,
+            dialect.MAV_CMD_DO_SET_STANDARD_MODE: self.set_standard_mode,
             dialect.MAV_CMD_DO_SET_MISSION_CURRENT: self.set_mission_current,
             dialect.MAV_CMD_DO_FORMATION_SLOT: self.formation_slot,
             dialect.MAV_CMD_REQUEST_MESSAGE: self.request_message,
@@ -346,15 +351,14 @@ class FcCommands:
 
         def monitor(t: float) -> Progress:
             state = fc.mode_state
-            climbing = state.mode is FormationMode.TAKEOFF or (
-                state.mode is FormationMode.FAILSAFE
-                and modes.behaviour(state) is modes.Behaviour.CLIMB
+            climbing = state.mode is Phase.TAKEOFF or (
+                state.mode is Phase.FAILSAFE and modes.behaviour(state) is modes.Behaviour.CLIMB
             )
             if climbing:
                 span = max(target - start, 1e-6)
                 percent = (fc.altitude_m(t) - start) / span * 100
                 return Progress(False, percent=int(min(99, max(0, percent))))
-            if state.mode in (FormationMode.HOLD, FormationMode.FORMATION):
+            if state.mode in (Phase.HOLD, Phase.FORMATION, Phase.MISSION):
                 return Progress(True, R.MAV_RESULT_ACCEPTED)
             return Progress(True, R.MAV_RESULT_FAILED)
 
@@ -369,7 +373,7 @@ class FcCommands:
 
         def monitor(t: float) -> Progress:
             state = fc.mode_state
-            if state.mode is FormationMode.STANDBY:
+            if state.mode is Phase.STANDBY:
                 return Progress(True, R.MAV_RESULT_ACCEPTED)
             if modes.behaviour(state) is modes.Behaviour.LAND:
                 percent = (1.0 - fc.altitude_m(t) / start) * 100
@@ -390,15 +394,58 @@ class FcCommands:
         return _from_mode(self._fc.apply_mode_event(event, now_s), "mission start denied")
 
     def set_mode(self, req: CommandRequest, now_s: float) -> CommandOutcome:
-        base = int(req.param(1))  # (the envelope: integers, base mode and custom mode)
-        if not base & dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return _rejected(R.MAV_RESULT_DENIED, "set mode: base mode needs CUSTOM_MODE_ENABLED")
-        try:
-            target = FormationMode(int(req.param(2)))
-        except ValueError:
-            return _rejected(R.MAV_RESULT_DENIED, f"set mode: no custom mode {req.param(2)}")
-        event = modes.SetMode(target, self._mission_alt(), self._mission_action())
-        return _from_mode(self._fc.apply_mode_event(event, now_s), f"mode {target.name} denied")
+        """DO_SET_MODE (and legacy SET_MODE): the custom mode in its full or PX4 split
+        encoding (``vehicle_modes.decode_custom_mode``); anything else DENIED."""
+        sub = req.param(3)  # (the envelope: integers; NaN sub mode = none)
+        mode = vehicle_modes.decode_custom_mode(
+            int(req.param(1)), int(req.param(2)), 0 if math.isnan(sub) else int(sub)
+        )
+        if isinstance(mode, str):
+            return _rejected(R.MAV_RESULT_DENIED, f"Mode denied: {mode}")
+        return self._set_flight_mode(mode, now_s)
+
+    def set_standard_mode(self, req: CommandRequest, now_s: float) -> CommandOutcome:
+        """DO_SET_STANDARD_MODE: a standard mode the vehicle has; else FAILED (the spec)."""
+        mode = vehicle_modes.decode_standard_mode(int(req.param(1)))
+        if isinstance(mode, str):
+            return _rejected(R.MAV_RESULT_FAILED, f"Mode denied: {mode}")
+        return self._set_flight_mode(mode, now_s)
+
+    def _set_flight_mode(self, mode: FlightMode, now_s: float) -> CommandOutcome:
+        if mode is FlightMode.TAKEOFF:
+            altitude = self._fc.default_takeoff_alt_m()
+        else:
+            altitude = self._mission_alt()
+        event = modes.SetMode(mode, altitude, self._mission_action())
+        return _from_mode(self._fc.apply_mode_event(event, now_s), f"Mode {mode.name} denied")
+
+    def return_to_launch(self, req: CommandRequest, now_s: float) -> CommandOutcome:
+        """NAV_RETURN_TO_LAUNCH: RTL mode (no parameters)."""
+        event = modes.SetMode(FlightMode.RTL, 0.0)
+        return _from_mode(self._fc.apply_mode_event(event, now_s), "RTL denied")
+
+    def loiter_unlimited(self, req: CommandRequest, now_s: float) -> CommandOutcome:
+        """NAV_LOITER_UNLIM at the current position (params 5-7 zero or NaN): HOLD. A loiter
+        elsewhere needs a flight to the point, which HOLD does not do: DENIED."""
+        if any(v == v and v != 0 for v in req.params[4:7]):
+            return _rejected(R.MAV_RESULT_DENIED, "loiter denied: only here (x, y, z 0 or NaN)")
+        if not self._fc.mode_state.airborne:
+            return _rejected(R.MAV_RESULT_DENIED, "loiter denied: not airborne")
+        event = modes.SetMode(FlightMode.HOLD, 0.0)
+        return _from_mode(self._fc.apply_mode_event(event, now_s), "loiter denied")
+
+    def pause_continue(self, req: CommandRequest, now_s: float) -> CommandOutcome:
+        """DO_PAUSE_CONTINUE: 0 pauses a flying mission or formation (HOLD), 1 continues
+        it (MISSION from HOLD, as PX4)."""
+        shown = modes.flight_mode(self._fc.mode_state)
+        if req.param(1) == 0:  # (the envelope: 0 or 1)
+            if shown not in (FlightMode.MISSION, FlightMode.FORMATION):
+                return _rejected(R.MAV_RESULT_DENIED, f"pause denied: {shown.name}, no mission")
+            return self._set_flight_mode(FlightMode.HOLD, now_s)
+        state = self._fc.mode_state
+        if shown is not FlightMode.MISSION and not (shown is FlightMode.HOLD and state.airborne):
+            return _rejected(R.MAV_RESULT_DENIED, f"continue denied: {shown.name}, not paused")
+        return self._set_flight_mode(FlightMode.MISSION, now_s)
 
     def set_mission_current(self, req: CommandRequest, now_s: float) -> CommandOutcome:
         seq = int(req.param(1))  # (the envelope: -1 or an item number)
@@ -432,10 +479,24 @@ class FcCommands:
 
     def request_message(self, req: CommandRequest, now_s: float) -> CommandOutcome:
         msg_id = int(req.param(1))  # (the envelope: a message id)
+        if msg_id == dialect.MAVLINK_MSG_ID_AVAILABLE_MODES:
+            return self._available_modes(req.param(2))
         msg = self._fc.build_message(msg_id, now_s)
         if msg is None:
             return CommandOutcome(R.MAV_RESULT_DENIED, f"message {msg_id} not available")
         return CommandOutcome(R.MAV_RESULT_ACCEPTED, follow_up=(msg,))
+
+    def _available_modes(self, index: float) -> CommandOutcome:
+        """REQUEST_MESSAGE(AVAILABLE_MODES): param2 0 = all, k = the k-th (1-based)."""
+        count = len(vehicle_modes.MODE_TABLE)
+        if index == 0:
+            every = tuple(vehicle_modes.available_modes(k) for k in range(1, count + 1))
+            return CommandOutcome(R.MAV_RESULT_ACCEPTED, follow_up=every)
+        if not (1 <= index <= count and index == int(index)):  # (False for NaN, inf)
+            reason = f"AVAILABLE_MODES: no mode index {index:g} (1-{count})"
+            return _rejected(R.MAV_RESULT_DENIED, reason)
+        message = vehicle_modes.available_modes(int(index))
+        return CommandOutcome(R.MAV_RESULT_ACCEPTED, follow_up=(message,))
 
     def set_message_interval(self, req: CommandRequest, now_s: float) -> CommandOutcome:
         msg_id = int(req.param(1))  # (the envelope: a message id, an int32 interval)

@@ -171,10 +171,12 @@ class FlightControllerEndpoint:
             self.vehicle,
             self.missions,
             self._on_armed,
+            lambda: self.home_m,
             boot_time_s=self._boot_time_s,
             now_s=now_s,
         )
         self._now_s = now_s
+        self._shown_modes = self._mode_pair()
         self.home_m = self.vehicle.state(now_s).position_m
         for name, value in self.params.values.items():
             self._on_param_change(name, value)
@@ -204,6 +206,10 @@ class FlightControllerEndpoint:
         """Advance to ``now_s``: mode machine, retries, streams, vehicle outbound."""
         self._now_s = now_s
         out: list[Msg] = self.modes.update(now_s)  # (a new list)
+        shown = self._mode_pair()
+        if shown != self._shown_modes:  # a mode change: CURRENT_MODE at once
+            self._shown_modes = shown
+            self.telemetry.request_once(tm.CURRENT_MODE)
         out += self.timesync.tick(now_s, self._own_ns)
         for seq in self.vehicle.take_reached_items():
             out += self.missions.item_reached(int(seq))
@@ -228,6 +234,11 @@ class FlightControllerEndpoint:
     def apply_mode_event(self, event: modes.ModeEvent, now_s: float) -> modes.Outcome:
         """Commanded change: commit only if the mode machine and the vehicle accept it."""
         return self.modes.apply(event, now_s)
+
+    def _mode_pair(self) -> tuple[modes.FlightMode, modes.FlightMode]:
+        """The mode shown and the mode intended (CURRENT_MODE's custom modes)."""
+        state = self.modes.state
+        return modes.flight_mode(state), modes.intended_mode(state)
 
     def _on_armed(self, now_s: float) -> None:
         self.home_m = self.vehicle.state(now_s).position_m

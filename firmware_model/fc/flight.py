@@ -2,14 +2,15 @@
 
 ``FormationFlight`` is what the endpoint drives (``firmware_model.fc.endpoint.
 VehicleInterface``). It keeps the airframe's phase (a ``modes.Behaviour``: idle, ground,
-climb, formation, hold, land) and sets the airframe's motion for it
+climb, formation, hold, return, land) and sets the airframe's motion for it
 (``firmware_model.fc.hardware.Airframe``); in FORMATION the guidance
 (``FormationGuidance``, the control core) steers at 100 Hz on the FC's own estimate
-(``firmware_model.fc.navigation``), in every other phase the airframe holds its horizontal
-position and moves only vertically. It turns the ellipse (FORMATION_ELLIPSE or the mission's
-orbit item), the mission's slot item and the parameters into the guidance's path and
-parameters, the guidance's broadcasts into FORMATION_NEIGHBOUR_STATE messages and the
-neighbours' into the guidance's table.
+(``firmware_model.fc.navigation``); in RETURN the go-home steering (:func:`steer_home`)
+flies it back over home at its altitude, then it lands there; in every other phase the
+airframe holds its horizontal position and moves only vertically. It turns the ellipse
+(FORMATION_ELLIPSE or the mission's orbit item), the mission's slot item and the
+parameters into the guidance's path and parameters, the guidance's broadcasts into
+FORMATION_NEIGHBOUR_STATE messages and the neighbours' into the guidance's table.
 
 The guidance is never flown on a non-finite state: a non-finite estimate skips the step and
 a non-finite command stops the vehicle (zero speed and turn rate) and latches a guidance
@@ -47,13 +48,51 @@ from firmware_model.mission import MissionItem
 from firmware_model.modes import Behaviour
 from firmware_model.params import CONTROL_PARAM_BY_NAME
 from firmware_model.schedule import TOLERANCE_S, Anchor, Periodic
-from firmware_model.slots import O_DHAT, O_EH_BAR, O_ETH, O_FW_HAT, O_PATH_M, P_DIR
+from firmware_model.slots import (
+    O_DHAT,
+    O_EH_BAR,
+    O_ETH,
+    O_FW_HAT,
+    O_PATH_M,
+    P_DIR,
+    P_U0,
+    P_UMIN,
+    P_WMAX,
+)
 
 GUIDANCE_PERIOD_S = 0.01
 ELLIPSE_RESTART_S = 1.0
 AIRBORNE_ABOVE_M = 0.02
 """Above this height the airframe is airborne (not landed)."""
+HOME_RADIUS_MIN_M = 0.2
+"""RETURN is over home within max(this, two minimum-speed turn radii) of it."""
+HOME_TURN_GAIN = 2.0
+"""Go-home turn rate per radian of bearing error, 1/s (saturated at FORM_WMAX)."""
 Msg = Message
+
+
+def home_radius_m(speed_min_mps: float, turn_rate_max_radps: float) -> float:
+    """How close RETURN must come to home: a unicycle at its minimum speed cannot reach
+    points inside its turning circles, so two minimum turn radii (at least 0.2 m)."""
+    return max(HOME_RADIUS_MIN_M, 2.0 * speed_min_mps / turn_rate_max_radps)
+
+
+def steer_home(
+    dx_m: float,
+    dy_m: float,
+    heading_rad: float,
+    speed_mps: float,
+    radius_m: float,
+    turn_rate_max_radps: float,
+) -> tuple[float, float]:
+    """Airspeed and turn rate towards home, ``(dx, dy)`` away (world frame): turn rate
+    ``HOME_TURN_GAIN`` x the bearing error (saturated), airspeed ``speed`` x the cosine of
+    the error (not flying away while turning round) x the distance over 3 home radii (slowing
+    down on the way in), both limited further by the airframe."""
+    error = math.remainder(math.atan2(dy_m, dx_m) - heading_rad, math.tau)
+    turn = max(-turn_rate_max_radps, min(turn_rate_max_radps, HOME_TURN_GAIN * error))
+    approach = min(1.0, math.hypot(dx_m, dy_m) / (3.0 * radius_m))
+    return speed_mps * max(0.0, math.cos(error)) * approach, turn
 
 
 class FormationFlight:
@@ -86,6 +125,7 @@ class FormationFlight:
         self._ellipse_values: tuple[float, ...] = ()
         self._ellipse_direction = 0
         self._guidance_fault = ""  # latched in formation when a command was not finite
+        self._home_xy = (0.0, 0.0)  # RETURN's target (world x, y)
         self._set_phase(Behaviour.IDLE)
         self.navigation.reset(0.0)
 
@@ -100,13 +140,13 @@ class FormationFlight:
         self.phase = phase
         self.target_alt_m = target_alt_m
         self._guidance_fault = ""
-        formation = phase is Behaviour.FORMATION
+        formation = phase in (Behaviour.FORMATION, Behaviour.RETURN)  # the planar command
         if phase is Behaviour.CLIMB:
             vertical = (VerticalMode.CLIMB, target_alt_m, self.params.get("TKO_SPEED", 0.5))
         elif phase is Behaviour.LAND:
             vertical = (VerticalMode.LAND, 0.0, self.params.get("LND_SPEED", 0.3))
         elif formation or phase is Behaviour.HOLD:
-            vertical = (VerticalMode.HOVER, target_alt_m, 0.0)
+            vertical = (VerticalMode.HOVER, target_alt_m, 0.0)  # (RETURN too: its altitude)
         else:
             vertical = (VerticalMode.STILL, 0.0, 0.0)
         self.airframe.set_motion(formation, *vertical)
@@ -122,6 +162,25 @@ class FormationFlight:
             navigation.poll_vision(t_s)
         if self.phase is Behaviour.FORMATION and self._guidance.due(t_s):
             self._guide(t_s)
+        elif self.phase is Behaviour.RETURN and self._guidance.due(t_s):
+            self._return(t_s)
+
+    def _return(self, t_s: float) -> None:
+        """RETURN: steer towards home; over it, descend (LAND, the mode machine's RTL
+        disarms after touchdown). A non-finite estimate stops the vehicle (the FC fails
+        safe on the navigation fault)."""
+        est = self.navigation.estimate(t_s)
+        if not math.isfinite(est.x_m + est.y_m + est.heading_rad):
+            self.airframe.command(0.0, 0.0)
+            return
+        params = self.guidance.params
+        wmax = params.item(P_WMAX)
+        radius = home_radius_m(params.item(P_UMIN), wmax)
+        dx, dy = self._home_xy[0] - est.x_m, self._home_xy[1] - est.y_m
+        if math.hypot(dx, dy) <= radius:
+            self._set_phase(Behaviour.LAND)
+            return
+        self.airframe.command(*steer_home(dx, dy, est.heading_rad, params.item(P_U0), radius, wmax))
 
     def _guide(self, t_s: float) -> None:
         airframe = self.airframe
@@ -222,6 +281,12 @@ class FormationFlight:
 
     def request_land(self, now_s: float) -> VehicleReply:
         self._set_phase(Behaviour.LAND)
+        return VehicleReply()
+
+    def request_return(self, home_m: tuple[float, float, float], now_s: float) -> VehicleReply:
+        self._home_xy = (home_m[0], home_m[1])
+        self._set_phase(Behaviour.RETURN, max(self.airframe.altitude_m(), 0.0))
+        self._guidance.restart(now_s)
         return VehicleReply()
 
     def request_hold(self, now_s: float) -> VehicleReply:

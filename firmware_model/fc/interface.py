@@ -55,6 +55,10 @@ class VehicleInterface(Protocol):
 
     def request_hold(self, now_s: float) -> VehicleReply: ...
 
+    def request_return(self, home_m: tuple[float, float, float], now_s: float) -> VehicleReply:
+        """RTL: fly back over ``home_m`` (world frame) at the current altitude and land."""
+        ...
+
     def request_formation(
         self, mission: Sequence[MissionItem], start_seq: int, now_s: float
     ) -> VehicleReply: ...

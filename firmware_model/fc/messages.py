@@ -12,8 +12,9 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from firmware_model.fc import telemetry as tm
+from firmware_model.fc import vehicle_modes
 from firmware_model.mavlink import Message, dialect
-from firmware_model.modes import FormationMode
+from firmware_model.modes import Phase
 
 if TYPE_CHECKING:
     from firmware_model.fc.endpoint import FlightControllerEndpoint
@@ -42,6 +43,8 @@ class FcMessages:
             tm.MISSION_CURRENT: lambda t: fc.missions.mission_current(),
             tm.AUTOPILOT_VERSION: lambda t: tm.autopilot_version(fc.sysid),
             tm.PROTOCOL_VERSION: lambda t: tm.ProtocolVersionMessage(),
+            tm.CURRENT_MODE: lambda t: vehicle_modes.current_mode(fc.modes.state),
+            tm.AVAILABLE_MODES_MONITOR: lambda t: vehicle_modes.available_modes_monitor(),
         }
 
     def build(self, msg_id: int, now_s: float) -> Msg | None:
@@ -74,6 +77,7 @@ class FcMessages:
             fc.vehicle.sensor_health(now_s),
             fc.vehicle.battery(now_s),
             fc.modes.state.armed,
+            fc.modes.arm_would_be_accepted(now_s),
             drop,
             s.errors,
         )
@@ -82,6 +86,6 @@ class FcMessages:
         data = self.fc.vehicle.formation_status(now_s)
         if data is None:
             return None
-        if self.fc.modes.state.mode is FormationMode.FAILSAFE:  # whatever the vehicle flies
+        if self.fc.modes.state.mode is Phase.FAILSAFE:  # whatever the vehicle flies
             data = data._replace(formation_state=dialect.FORMATION_STATE_FAILSAFE)
         return tm.formation_status(data, self.boot_ms(now_s))

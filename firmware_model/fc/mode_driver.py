@@ -23,7 +23,7 @@ from firmware_model.fc.command_service import statustext
 from firmware_model.fc.interface import VehicleInterface, VehicleReply
 from firmware_model.fc.mission_service import MissionService
 from firmware_model.mavlink import Message, dialect
-from firmware_model.modes import Behaviour, FailsafeAction, FormationMode
+from firmware_model.modes import Behaviour, FailsafeAction, Phase
 from firmware_model.schedule import Anchor, Periodic
 
 log = logging.getLogger(__name__)
@@ -48,6 +48,7 @@ class ModeDriver:
         vehicle: VehicleInterface,
         missions: MissionService,
         on_armed: Callable[[float], None],
+        home_m: Callable[[], tuple[float, float, float]],
         *,
         boot_time_s: float,
         now_s: float,
@@ -56,6 +57,7 @@ class ModeDriver:
         self.vehicle = vehicle
         self.missions = missions
         self._on_armed = on_armed
+        self._home_m = home_m
         self.state = modes.initial_state(now_s)
         self.config = modes.ModeConfig(boot_time_s=boot_time_s)
         self._quiet_for: tuple[modes.ModeState | None, modes.ModeConfig | None] = (None, None)
@@ -97,6 +99,14 @@ class ModeDriver:
         self._commit(outcome.state, now_s)
         return outcome
 
+    def arm_would_be_accepted(self, now_s: float) -> bool:
+        """SYS_STATUS's pre-arm check: armed, or an Arm now would be accepted (booted and
+        the estimator healthy: the same judgement as MAV_CMD_COMPONENT_ARM_DISARM)."""
+        if self.state.armed:
+            return True
+        healthy = self.vehicle.sensor_health(now_s).estimator_ok
+        return modes.transition(self.state, modes.Arm(healthy), self.config, now_s).accepted
+
     def mission_changed(self, now_s: float) -> None:
         """The stored mission or its current item changed: a flying vehicle takes it."""
         flying = modes.behaviour(self.state) is Behaviour.FORMATION
@@ -128,10 +138,14 @@ class ModeDriver:
         if not reply.accepted:
             log.warning("FC %d: vehicle refused %s: %s", self.sysid, new.mode.name, reply.reason)
         self._commit(new, now_s)
-        if new.mode is FormationMode.FAILSAFE and (
-            old.mode is not FormationMode.FAILSAFE or new.failsafe_action is not old.failsafe_action
+        if new.mode is Phase.FAILSAFE and (
+            old.mode is not Phase.FAILSAFE or new.failsafe_action is not old.failsafe_action
         ):
-            text = f"Failsafe: {new.failsafe_reason} -> {new.failsafe_action.name}"
+            shown = modes.flight_mode(new).name
+            if new.failsafe_action is FailsafeAction.CONTINUE:
+                text = f"Failsafe: {new.failsafe_reason} -> continue {shown}"
+            else:
+                text = f"Failsafe: {new.failsafe_reason} -> {shown}"
             log.warning("FC %d: %s", self.sysid, text)
             out.append(statustext(text, dialect.MAV_SEVERITY_CRITICAL))
         return out
@@ -171,6 +185,8 @@ class ModeDriver:
             return v.request_formation(self.missions.items, self.missions.current_seq, now_s)
         if after is Behaviour.HOLD:
             return v.request_hold(now_s)
+        if after is Behaviour.RETURN:
+            return v.request_return(self._home_m(), now_s)
         return v.request_land(now_s)
 
     def _commit(self, new: modes.ModeState, now_s: float) -> None:
@@ -182,4 +198,10 @@ class ModeDriver:
             modes.behaviour(new) is Behaviour.FORMATION
         )
         if new.mode is not old.mode:
-            log.info("FC %d: %s -> %s", self.sysid, old.mode.name, new.mode.name)
+            log.info(
+                "FC %d: %s -> %s (mode %s)",
+                self.sysid,
+                old.mode.name,
+                new.mode.name,
+                modes.flight_mode(new).name,
+            )

@@ -42,6 +42,8 @@ FORMATION_STATUS = dialect.MAVLINK_MSG_ID_FORMATION_STATUS
 MISSION_CURRENT = dialect.MAVLINK_MSG_ID_MISSION_CURRENT
 AUTOPILOT_VERSION = dialect.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 PROTOCOL_VERSION = 300  # not in pymavlink 2.4.50's common.xml; encoded by ProtocolVersionMessage
+CURRENT_MODE = dialect.MAVLINK_MSG_ID_CURRENT_MODE
+AVAILABLE_MODES_MONITOR = dialect.MAVLINK_MSG_ID_AVAILABLE_MODES_MONITOR
 
 DEFAULT_RATES_HZ: dict[int, float] = {
     HEARTBEAT: 1.0,
@@ -52,11 +54,17 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     HOME_POSITION: 0.5,
     FORMATION_STATUS: 10.0,
     MISSION_CURRENT: 1.0,
+    CURRENT_MODE: 0.5,  # the spec's nominal rate; also sent at once on every change
 }
 
 DATA_STREAMS: dict[int, tuple[int, ...]] = {
     dialect.MAV_DATA_STREAM_RAW_SENSORS: (),
-    dialect.MAV_DATA_STREAM_EXTENDED_STATUS: (SYS_STATUS, EXTENDED_SYS_STATE, MISSION_CURRENT),
+    dialect.MAV_DATA_STREAM_EXTENDED_STATUS: (
+        SYS_STATUS,
+        EXTENDED_SYS_STATE,
+        MISSION_CURRENT,
+        CURRENT_MODE,
+    ),
     dialect.MAV_DATA_STREAM_RC_CHANNELS: (),
     dialect.MAV_DATA_STREAM_RAW_CONTROLLER: (),
     dialect.MAV_DATA_STREAM_POSITION: (LOCAL_POSITION_NED,),
@@ -175,6 +183,7 @@ _FLOW = _S.MAV_SYS_STATUS_SENSOR_OPTICAL_FLOW
 _VISION = _S.MAV_SYS_STATUS_SENSOR_VISION_POSITION
 _AHRS = _S.MAV_SYS_STATUS_AHRS
 _BATTERY = _S.MAV_SYS_STATUS_SENSOR_BATTERY
+_PREARM = _S.MAV_SYS_STATUS_PREARM_CHECK
 
 CAPABILITIES = (
     _S.MAV_PROTOCOL_CAPABILITY_MAVLINK2
@@ -200,9 +209,16 @@ def heartbeat(state: modes.ModeState) -> Msg:
 
 
 def sys_status(
-    health: SensorHealth, battery: BatteryState, armed: bool, drop_rate_cpct: int, errors: int
+    health: SensorHealth,
+    battery: BatteryState,
+    armed: bool,
+    prearm_ok: bool,
+    drop_rate_cpct: int,
+    errors: int,
 ) -> Msg:
-    present = _IMU | _CONTROL | _AHRS | _BATTERY
+    """SYS_STATUS. The pre-arm check bit (MAV_SYS_STATUS_PREARM_CHECK) is present and
+    enabled always, healthy when ``prearm_ok``: armed, or an ARM would be accepted now."""
+    present = _IMU | _CONTROL | _AHRS | _BATTERY | _PREARM
     present |= _FLOW if health.flow_present else 0
     present |= _VISION if health.vision_present else 0
     enabled = present & ~(0 if armed else _CONTROL)
@@ -211,6 +227,7 @@ def sys_status(
     healthy |= _FLOW if health.flow else 0
     healthy |= _VISION if health.vision else 0
     healthy |= _AHRS if health.estimator_ok else 0
+    healthy |= _PREARM if prearm_ok else 0
     voltage = battery.voltage_v
     current = battery.current_a
     return _S.MAVLink_sys_status_message(

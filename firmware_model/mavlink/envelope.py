@@ -91,10 +91,13 @@ COMMAND_ENVELOPES: Mapping[int, Mapping[int, Range]] = {
     dialect.MAV_CMD_COMPONENT_ARM_DISARM: {1: _choices(0, 1)},
     dialect.MAV_CMD_NAV_TAKEOFF: {7: _span(MAX_ALTITUDE_M, nan_ok=True)},  # <= 0, NaN: TKO_ALT
     dialect.MAV_CMD_MISSION_START: {1: Range(0, 65535, integer=True, nan_ok=True)},
-    dialect.MAV_CMD_DO_SET_MODE: {
+    dialect.MAV_CMD_DO_SET_MODE: {  # base mode, custom mode (full or PX4 main), PX4 sub mode
         1: Range(0, 255, integer=True),
         2: Range(0, 2**32 - 1, integer=True),
+        3: Range(0, 255, integer=True, nan_ok=True),
     },
+    dialect.MAV_CMD_DO_SET_STANDARD_MODE: {1: Range(0, 255, integer=True)},
+    dialect.MAV_CMD_DO_PAUSE_CONTINUE: {1: _choices(0, 1)},
     dialect.MAV_CMD_DO_SET_MISSION_CURRENT: {1: Range(-1, 65535, integer=True)},
     dialect.MAV_CMD_REQUEST_MESSAGE: {1: Range(0, _MESSAGE_ID, integer=True)},
     dialect.MAV_CMD_SET_MESSAGE_INTERVAL: {

@@ -1,7 +1,9 @@
 <?xml version="1.0"?>
 <!--
   MAVLink dialect of the formation SITL: common.xml plus the messages and commands of the
-  event-triggered cooperative path-following controller.
+  event-triggered cooperative path-following controller. development.xml is included (it
+  includes common.xml) for the standard modes microservice: AVAILABLE_MODES, CURRENT_MODE,
+  AVAILABLE_MODES_MONITOR and MAV_MODE_PROPERTY (not in pymavlink 2.4.50's common.xml).
 
   Regenerate the Python module after every edit:   python scripts/gen_dialect.py
   (tests/test_dialect.py fails when formation_dialect.py does not match this file).
@@ -17,7 +19,7 @@
   pymavlink 2.4.50 (common.xml, ardupilotmega.xml and all.xml; csAirLink uses 52000-52001).
 -->
 <mavlink>
-  <include>common.xml</include>
+  <include>development.xml</include>
   <version>3</version>
   <enums>
     <enum name="FORMATION_ELLIPSE_FLAGS" bitmask="true">
@@ -84,42 +86,36 @@
       </entry>
     </enum>
     <enum name="FORMATION_FAILSAFE_ACTION">
-      <description>What an FC does when the formation failsafe triggers (param4 of MAV_CMD_DO_FORMATION_SLOT).</description>
+      <description>What an FC does when a failsafe triggers (FC parameter FS_ACTION, or param4 of MAV_CMD_DO_FORMATION_SLOT for one flight). A failsafe is not a mode: it switches the flight mode (HOLD or LAND), announces the cause in a STATUSTEXT (severity CRITICAL) and sets HEARTBEAT.system_status to MAV_STATE_CRITICAL while in effect.</description>
       <entry value="0" name="FORMATION_FAILSAFE_ACTION_CONTINUE">
-        <description>Keep following the last known ellipse with the last known neighbour predictions.</description>
+        <description>Keep the mode (e.g. follow the last known ellipse with the last known neighbour predictions) until the cause clears; a navigation fault lands instead.</description>
       </entry>
       <entry value="1" name="FORMATION_FAILSAFE_ACTION_HOLD">
-        <description>Stop and hold position (custom_mode FORMATION_MODE_HOLD).</description>
+        <description>Switch to FORMATION_CUSTOM_MODE_HOLD: stop and hover in place.</description>
       </entry>
       <entry value="2" name="FORMATION_FAILSAFE_ACTION_LAND">
-        <description>Land at the current position (custom_mode FORMATION_MODE_LAND).</description>
+        <description>Switch to FORMATION_CUSTOM_MODE_LAND: land at the current position.</description>
       </entry>
     </enum>
-    <enum name="FORMATION_MODE">
-      <description>HEARTBEAT.custom_mode of the formation FCs (autopilot MAV_AUTOPILOT_GENERIC, type MAV_TYPE_QUADROTOR). base_mode carries MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, plus SAFETY_ARMED when armed.</description>
-      <entry value="0" name="FORMATION_MODE_BOOT">
-        <description>Booting / initialising the estimator.</description>
+    <enum name="FORMATION_CUSTOM_MODE">
+      <description>HEARTBEAT.custom_mode (and DO_SET_MODE / SET_MODE custom mode, CURRENT_MODE.custom_mode) of the formation FCs (autopilot MAV_AUTOPILOT_GENERIC, type MAV_TYPE_QUADROTOR). The numbers use PX4's custom_mode layout, main mode in bits 16-23 and sub mode in bits 24-31, so clients that decode non-ArduPilot autopilots as PX4 (MAVSDK) name them and their PX4 commands (hold, return to launch, start mission) select the same behaviour. The layout is no claim to be PX4: the FC has none of PX4's other modes or parameters. base_mode always carries MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, plus SAFETY_ARMED when armed and AUTO|GUIDED|STABILIZE when airborne. On the ground (booting, disarmed, armed) the mode is HOLD; arming and booting are not modes (base_mode SAFETY_ARMED, system_status BOOT/STANDBY).</description>
+      <entry value="33816576" name="FORMATION_CUSTOM_MODE_TAKEOFF">
+        <description>0x02040000 (PX4 AUTO.TAKEOFF): climbing to the takeoff altitude, then HOLD (or the mode it was started for, CURRENT_MODE.intended_custom_mode). Standard mode MAV_STANDARD_MODE_TAKEOFF.</description>
       </entry>
-      <entry value="1" name="FORMATION_MODE_STANDBY">
-        <description>On the ground, disarmed, ready.</description>
+      <entry value="50593792" name="FORMATION_CUSTOM_MODE_HOLD">
+        <description>0x03040000 (PX4 AUTO.LOITER): airborne, hover at the position where the mode was entered; on the ground, idle (disarmed) or motors idle (armed). Standard mode MAV_STANDARD_MODE_POSITION_HOLD.</description>
       </entry>
-      <entry value="2" name="FORMATION_MODE_ARMED">
-        <description>On the ground, armed, motors idle.</description>
+      <entry value="67371008" name="FORMATION_CUSTOM_MODE_MISSION">
+        <description>0x04040000 (PX4 AUTO.MISSION): fly the stored mission (taking off first when started on the ground); its MAV_CMD_NAV_FORMATION_ORBIT item is the formation flight. Standard mode MAV_STANDARD_MODE_MISSION.</description>
       </entry>
-      <entry value="3" name="FORMATION_MODE_TAKEOFF">
-        <description>Climbing to the takeoff altitude.</description>
+      <entry value="84148224" name="FORMATION_CUSTOM_MODE_RTL">
+        <description>0x05040000 (PX4 AUTO.RTL): fly straight back over home (the position at arming) at the current altitude, land there and disarm. Standard mode MAV_STANDARD_MODE_SAFE_RECOVERY.</description>
       </entry>
-      <entry value="4" name="FORMATION_MODE_FORMATION">
-        <description>Running the cooperative path-following controller.</description>
+      <entry value="100925440" name="FORMATION_CUSTOM_MODE_LAND">
+        <description>0x06040000 (PX4 AUTO.LAND): descend vertically and disarm after touchdown. Standard mode MAV_STANDARD_MODE_LAND.</description>
       </entry>
-      <entry value="5" name="FORMATION_MODE_LAND">
-        <description>Landing.</description>
-      </entry>
-      <entry value="6" name="FORMATION_MODE_FAILSAFE">
-        <description>Failsafe action in progress.</description>
-      </entry>
-      <entry value="7" name="FORMATION_MODE_HOLD">
-        <description>Hovering in place.</description>
+      <entry value="8388608" name="FORMATION_CUSTOM_MODE_FORMATION">
+        <description>0x00800000 (main mode 128, no PX4 mode): the formation flight without the mission's other items: the cooperative path-following controller on the GCS's FORMATION_ELLIPSE (or the stored mission's orbit item), taking off first when started on the ground. No standard mode (MAV_STANDARD_MODE_NON_STANDARD); MAVSDK shows it as UNKNOWN.</description>
       </entry>
     </enum>
     <enum name="MAV_CMD">

@@ -424,35 +424,31 @@ enums["FORMATION_LINK_DIRECTION"][2] = EnumEntry("FORMATION_LINK_DIRECTION_ENUM_
 enums["FORMATION_FAILSAFE_ACTION"] = Enum()
 enums["FORMATION_FAILSAFE_ACTION"].bitmask = False
 FORMATION_FAILSAFE_ACTION_CONTINUE = 0
-enums["FORMATION_FAILSAFE_ACTION"][0] = EnumEntry("FORMATION_FAILSAFE_ACTION_CONTINUE", """Keep following the last known ellipse with the last known neighbour predictions.""")
+enums["FORMATION_FAILSAFE_ACTION"][0] = EnumEntry("FORMATION_FAILSAFE_ACTION_CONTINUE", """Keep the mode (e.g. follow the last known ellipse with the last known neighbour predictions) until the cause clears; a navigation fault lands instead.""")
 FORMATION_FAILSAFE_ACTION_HOLD = 1
-enums["FORMATION_FAILSAFE_ACTION"][1] = EnumEntry("FORMATION_FAILSAFE_ACTION_HOLD", """Stop and hold position (custom_mode FORMATION_MODE_HOLD).""")
+enums["FORMATION_FAILSAFE_ACTION"][1] = EnumEntry("FORMATION_FAILSAFE_ACTION_HOLD", """Switch to FORMATION_CUSTOM_MODE_HOLD: stop and hover in place.""")
 FORMATION_FAILSAFE_ACTION_LAND = 2
-enums["FORMATION_FAILSAFE_ACTION"][2] = EnumEntry("FORMATION_FAILSAFE_ACTION_LAND", """Land at the current position (custom_mode FORMATION_MODE_LAND).""")
+enums["FORMATION_FAILSAFE_ACTION"][2] = EnumEntry("FORMATION_FAILSAFE_ACTION_LAND", """Switch to FORMATION_CUSTOM_MODE_LAND: land at the current position.""")
 FORMATION_FAILSAFE_ACTION_ENUM_END = 3
 enums["FORMATION_FAILSAFE_ACTION"][3] = EnumEntry("FORMATION_FAILSAFE_ACTION_ENUM_END", """""")
 
-# FORMATION_MODE
-enums["FORMATION_MODE"] = Enum()
-enums["FORMATION_MODE"].bitmask = False
-FORMATION_MODE_BOOT = 0
-enums["FORMATION_MODE"][0] = EnumEntry("FORMATION_MODE_BOOT", """Booting / initialising the estimator.""")
-FORMATION_MODE_STANDBY = 1
-enums["FORMATION_MODE"][1] = EnumEntry("FORMATION_MODE_STANDBY", """On the ground, disarmed, ready.""")
-FORMATION_MODE_ARMED = 2
-enums["FORMATION_MODE"][2] = EnumEntry("FORMATION_MODE_ARMED", """On the ground, armed, motors idle.""")
-FORMATION_MODE_TAKEOFF = 3
-enums["FORMATION_MODE"][3] = EnumEntry("FORMATION_MODE_TAKEOFF", """Climbing to the takeoff altitude.""")
-FORMATION_MODE_FORMATION = 4
-enums["FORMATION_MODE"][4] = EnumEntry("FORMATION_MODE_FORMATION", """Running the cooperative path-following controller.""")
-FORMATION_MODE_LAND = 5
-enums["FORMATION_MODE"][5] = EnumEntry("FORMATION_MODE_LAND", """Landing.""")
-FORMATION_MODE_FAILSAFE = 6
-enums["FORMATION_MODE"][6] = EnumEntry("FORMATION_MODE_FAILSAFE", """Failsafe action in progress.""")
-FORMATION_MODE_HOLD = 7
-enums["FORMATION_MODE"][7] = EnumEntry("FORMATION_MODE_HOLD", """Hovering in place.""")
-FORMATION_MODE_ENUM_END = 8
-enums["FORMATION_MODE"][8] = EnumEntry("FORMATION_MODE_ENUM_END", """""")
+# FORMATION_CUSTOM_MODE
+enums["FORMATION_CUSTOM_MODE"] = Enum()
+enums["FORMATION_CUSTOM_MODE"].bitmask = False
+FORMATION_CUSTOM_MODE_FORMATION = 8388608
+enums["FORMATION_CUSTOM_MODE"][8388608] = EnumEntry("FORMATION_CUSTOM_MODE_FORMATION", """0x00800000 (main mode 128, no PX4 mode): the formation flight without the mission's other items: the cooperative path-following controller on the GCS's FORMATION_ELLIPSE (or the stored mission's orbit item), taking off first when started on the ground. No standard mode (MAV_STANDARD_MODE_NON_STANDARD); MAVSDK shows it as UNKNOWN.""")
+FORMATION_CUSTOM_MODE_TAKEOFF = 33816576
+enums["FORMATION_CUSTOM_MODE"][33816576] = EnumEntry("FORMATION_CUSTOM_MODE_TAKEOFF", """0x02040000 (PX4 AUTO.TAKEOFF): climbing to the takeoff altitude, then HOLD (or the mode it was started for, CURRENT_MODE.intended_custom_mode). Standard mode MAV_STANDARD_MODE_TAKEOFF.""")
+FORMATION_CUSTOM_MODE_HOLD = 50593792
+enums["FORMATION_CUSTOM_MODE"][50593792] = EnumEntry("FORMATION_CUSTOM_MODE_HOLD", """0x03040000 (PX4 AUTO.LOITER): airborne, hover at the position where the mode was entered; on the ground, idle (disarmed) or motors idle (armed). Standard mode MAV_STANDARD_MODE_POSITION_HOLD.""")
+FORMATION_CUSTOM_MODE_MISSION = 67371008
+enums["FORMATION_CUSTOM_MODE"][67371008] = EnumEntry("FORMATION_CUSTOM_MODE_MISSION", """0x04040000 (PX4 AUTO.MISSION): fly the stored mission (taking off first when started on the ground); its MAV_CMD_NAV_FORMATION_ORBIT item is the formation flight. Standard mode MAV_STANDARD_MODE_MISSION.""")
+FORMATION_CUSTOM_MODE_RTL = 84148224
+enums["FORMATION_CUSTOM_MODE"][84148224] = EnumEntry("FORMATION_CUSTOM_MODE_RTL", """0x05040000 (PX4 AUTO.RTL): fly straight back over home (the position at arming) at the current altitude, land there and disarm. Standard mode MAV_STANDARD_MODE_SAFE_RECOVERY.""")
+FORMATION_CUSTOM_MODE_LAND = 100925440
+enums["FORMATION_CUSTOM_MODE"][100925440] = EnumEntry("FORMATION_CUSTOM_MODE_LAND", """0x06040000 (PX4 AUTO.LAND): descend vertically and disarm after touchdown. Standard mode MAV_STANDARD_MODE_LAND.""")
+FORMATION_CUSTOM_MODE_ENUM_END = 100925441
+enums["FORMATION_CUSTOM_MODE"][100925441] = EnumEntry("FORMATION_CUSTOM_MODE_ENUM_END", """""")
 
 # MAV_CMD
 enums["MAV_CMD"] = Enum()
@@ -1972,6 +1968,46 @@ enums["MAV_CMD"][601].param[4] = """Reserved (default:0)"""
 enums["MAV_CMD"][601].param[5] = """Reserved (default:0)"""
 enums["MAV_CMD"][601].param[6] = """Reserved (default:0)"""
 enums["MAV_CMD"][601].param[7] = """Reserved (default:0)"""
+MAV_CMD_DO_SET_SYS_CMP_ID = 610
+enums["MAV_CMD"][610] = EnumEntry(
+    "MAV_CMD_DO_SET_SYS_CMP_ID",
+    """
+          Set system and component id.
+          This allows moving of a system and all its components to a new system id, or moving a particular component to a new system/component id.
+          Recipients must reject command addressed to broadcast system ID.
+        """,
+)
+enums["MAV_CMD"][610].param[1] = """New system ID for target component(s). 0: ignore and reject command (broadcast system ID not allowed)."""
+enums["MAV_CMD"][610].label[1] = """System ID"""
+enums["MAV_CMD"][610].param[2] = """New component ID for target component(s). 0: ignore (component IDs don't change)."""
+enums["MAV_CMD"][610].label[2] = """Component ID"""
+enums["MAV_CMD"][610].param[3] = """Reboot components after ID change. Any non-zero value triggers the reboot."""
+enums["MAV_CMD"][610].label[3] = """Reboot"""
+enums["MAV_CMD"][610].param[4] = """Reserved (default:NaN)"""
+enums["MAV_CMD"][610].param[5] = """Reserved (default:0)"""
+enums["MAV_CMD"][610].param[6] = """Reserved (default:0)"""
+enums["MAV_CMD"][610].param[7] = """Reserved (default:0)"""
+MAV_CMD_DO_SET_GLOBAL_ORIGIN = 611
+enums["MAV_CMD"][611] = EnumEntry(
+    "MAV_CMD_DO_SET_GLOBAL_ORIGIN",
+    """Sets the GNSS coordinates of the vehicle local origin (0,0,0) position.
+          Vehicle should emit GPS_GLOBAL_ORIGIN irrespective of whether the origin is changed.
+          This enables transform between the local coordinate frame and the global (GNSS) coordinate frame, which may be necessary when (for example) indoor and outdoor settings are connected and the MAV should move from in- to outdoor.
+          This command supersedes SET_GPS_GLOBAL_ORIGIN.
+          Should be sent in a COMMAND_INT (Expected frame is MAV_FRAME_GLOBAL, and this should be assumed when sent in COMMAND_LONG).
+        """,
+)
+enums["MAV_CMD"][611].has_location = True
+enums["MAV_CMD"][611].param[1] = """Empty"""
+enums["MAV_CMD"][611].param[2] = """Empty"""
+enums["MAV_CMD"][611].param[3] = """Empty"""
+enums["MAV_CMD"][611].param[4] = """Empty"""
+enums["MAV_CMD"][611].param[5] = """Latitude"""
+enums["MAV_CMD"][611].label[5] = """Latitude"""
+enums["MAV_CMD"][611].param[6] = """Longitude"""
+enums["MAV_CMD"][611].label[6] = """Longitude"""
+enums["MAV_CMD"][611].param[7] = """Altitude"""
+enums["MAV_CMD"][611].label[7] = """Altitude"""
 MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW = 1000
 enums["MAV_CMD"][1000] = EnumEntry("MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW", """Set gimbal manager pitch/yaw setpoints (low rate command). It is possible to set combinations of the values below. E.g. an angle as well as a desired angular rate can be used to get to this angle at a certain angular rate, or an angular rate only will result in continuous turning. NaN is to be used to signal unset. Note: only the gimbal manager will react to this command - it will be ignored by a gimbal device. Use GIMBAL_MANAGER_SET_PITCHYAW if you need to stream pitch/yaw setpoints at higher rate. """)
 enums["MAV_CMD"][1000].param[1] = """Pitch angle (positive to pitch up, relative to vehicle for FOLLOW mode, relative to world horizon for LOCK mode)."""
@@ -2116,6 +2152,30 @@ enums["MAV_CMD"][2010].param[4] = """Reserved (default:0)"""
 enums["MAV_CMD"][2010].param[5] = """Reserved (default:0)"""
 enums["MAV_CMD"][2010].param[6] = """Reserved (default:0)"""
 enums["MAV_CMD"][2010].param[7] = """Reserved (default:0)"""
+MAV_CMD_CAMERA_START_MTI = 2020
+enums["MAV_CMD"][2020] = EnumEntry(
+    "MAV_CMD_CAMERA_START_MTI",
+    """Enable Moving Target Indicators (MTI) on streamed video.
+          Support for feature can be checked with CAMERA_CAP_FLAGS_HAS_MTI, and disabled with MAV_CMD_CAMERA_STOP_MTI.""",
+)
+enums["MAV_CMD"][2020].param[1] = """Target camera ID. 7 to 255: MAVLink camera component id. 1 to 6 for cameras attached to the autopilot, which don't have a distinct component id. 0: all cameras. This is used to target specific autopilot-connected cameras. It is also used to target specific cameras when the MAV_CMD is used in a mission."""
+enums["MAV_CMD"][2020].label[1] = """Target Camera ID"""
+enums["MAV_CMD"][2020].param[2] = """Reserved (default:0)"""
+enums["MAV_CMD"][2020].param[3] = """Reserved (default:0)"""
+enums["MAV_CMD"][2020].param[4] = """Reserved (default:0)"""
+enums["MAV_CMD"][2020].param[5] = """Reserved (default:0)"""
+enums["MAV_CMD"][2020].param[6] = """Reserved (default:0)"""
+enums["MAV_CMD"][2020].param[7] = """Reserved (default:0)"""
+MAV_CMD_CAMERA_STOP_MTI = 2021
+enums["MAV_CMD"][2021] = EnumEntry("MAV_CMD_CAMERA_STOP_MTI", """Disable Moving Target Indicators (MTI) on streamed video.""")
+enums["MAV_CMD"][2021].param[1] = """Target camera ID. 7 to 255: MAVLink camera component id. 1 to 6 for cameras attached to the autopilot, which don't have a distinct component id. 0: all cameras. This is used to target specific autopilot-connected cameras. It is also used to target specific cameras when the MAV_CMD is used in a mission."""
+enums["MAV_CMD"][2021].label[1] = """Target Camera ID"""
+enums["MAV_CMD"][2021].param[2] = """Reserved (default:0)"""
+enums["MAV_CMD"][2021].param[3] = """Reserved (default:0)"""
+enums["MAV_CMD"][2021].param[4] = """Reserved (default:0)"""
+enums["MAV_CMD"][2021].param[5] = """Reserved (default:0)"""
+enums["MAV_CMD"][2021].param[6] = """Reserved (default:0)"""
+enums["MAV_CMD"][2021].param[7] = """Reserved (default:0)"""
 MAV_CMD_VIDEO_START_CAPTURE = 2500
 enums["MAV_CMD"][2500] = EnumEntry("MAV_CMD_VIDEO_START_CAPTURE", """Starts video capture (recording).""")
 enums["MAV_CMD"][2500].param[1] = """Video Stream ID (0 for all streams)"""
@@ -2390,6 +2450,17 @@ enums["MAV_CMD"][5004].label[5] = """Latitude"""
 enums["MAV_CMD"][5004].param[6] = """Longitude"""
 enums["MAV_CMD"][5004].label[6] = """Longitude"""
 enums["MAV_CMD"][5004].param[7] = """Reserved"""
+MAV_CMD_NAV_FENCE_HOME_CIRCLE_INCLUSION = 5005
+enums["MAV_CMD"][5005] = EnumEntry("MAV_CMD_NAV_FENCE_HOME_CIRCLE_INCLUSION", """Circular fence area centered on home. The vehicle must stay inside this area. If home is moved, the fence moves.""")
+enums["MAV_CMD"][5005].param[1] = """Radius."""
+enums["MAV_CMD"][5005].label[1] = """Radius"""
+enums["MAV_CMD"][5005].param[2] = """Vehicle must be inside ALL inclusion zones in a single group, vehicle must be inside at least one group. Ignored when sent as a command."""
+enums["MAV_CMD"][5005].label[2] = """Inclusion Group"""
+enums["MAV_CMD"][5005].param[3] = """Reserved (default:0)"""
+enums["MAV_CMD"][5005].param[4] = """Reserved (default:0)"""
+enums["MAV_CMD"][5005].param[5] = """Reserved (default:0)"""
+enums["MAV_CMD"][5005].param[6] = """Reserved (default:0)"""
+enums["MAV_CMD"][5005].param[7] = """Reserved (default:0)"""
 MAV_CMD_NAV_RALLY_POINT = 5100
 enums["MAV_CMD"][5100] = EnumEntry(
     "MAV_CMD_NAV_RALLY_POINT",
@@ -2754,8 +2825,153 @@ enums["MAV_CMD"][43003].param[6] = """Longitude"""
 enums["MAV_CMD"][43003].label[6] = """Longitude"""
 enums["MAV_CMD"][43003].param[7] = """Altitude, not used. Should be sent as NaN. May be supported in a future version of this message."""
 enums["MAV_CMD"][43003].label[7] = """Altitude"""
-MAV_CMD_ENUM_END = 43004
-enums["MAV_CMD"][43004] = EnumEntry("MAV_CMD_ENUM_END", """""")
+MAV_CMD_EXTERNAL_WIND_ESTIMATE = 43004
+enums["MAV_CMD"][43004] = EnumEntry(
+    "MAV_CMD_EXTERNAL_WIND_ESTIMATE",
+    """Set an external estimate of wind direction and speed.
+          This might be used to provide an initial wind estimate to the estimator (EKF) in the case where the vehicle is wind dead-reckoning, extending the time when operating without GPS before before position drift builds to an unsafe level. For this use case the command might reasonably be sent every few minutes when operating at altitude, and the value is cleared if the estimator resets itself.
+        """,
+)
+enums["MAV_CMD"][43004].param[1] = """Horizontal wind speed."""
+enums["MAV_CMD"][43004].label[1] = """Wind speed"""
+enums["MAV_CMD"][43004].param[2] = """Estimated 1 sigma accuracy of wind speed. Set to NaN if unknown."""
+enums["MAV_CMD"][43004].label[2] = """Wind speed accuracy"""
+enums["MAV_CMD"][43004].param[3] = """Azimuth (relative to true north) from where the wind is blowing."""
+enums["MAV_CMD"][43004].label[3] = """Direction"""
+enums["MAV_CMD"][43004].param[4] = """Estimated 1 sigma accuracy of wind direction. Set to NaN if unknown."""
+enums["MAV_CMD"][43004].label[4] = """Direction accuracy"""
+enums["MAV_CMD"][43004].param[5] = """Reserved (default:0)"""
+enums["MAV_CMD"][43004].param[6] = """Reserved (default:0)"""
+enums["MAV_CMD"][43004].param[7] = """Reserved (default:0)"""
+MAV_CMD_ENUM_END = 43005
+enums["MAV_CMD"][43005] = EnumEntry("MAV_CMD_ENUM_END", """""")
+
+# RADIO_RC_CHANNELS_FLAGS
+enums["RADIO_RC_CHANNELS_FLAGS"] = Enum()
+enums["RADIO_RC_CHANNELS_FLAGS"].bitmask = True
+RADIO_RC_CHANNELS_FLAGS_FAILSAFE = 1
+enums["RADIO_RC_CHANNELS_FLAGS"][1] = EnumEntry("RADIO_RC_CHANNELS_FLAGS_FAILSAFE", """Failsafe is active. The content of the RC channels data in the RADIO_RC_CHANNELS message is implementation dependent.""")
+RADIO_RC_CHANNELS_FLAGS_OUTDATED = 2
+enums["RADIO_RC_CHANNELS_FLAGS"][2] = EnumEntry("RADIO_RC_CHANNELS_FLAGS_OUTDATED", """Channel data may be out of date. This is set when the receiver is unable to validate incoming data from the transmitter and has therefore resent the last valid data it received.""")
+RADIO_RC_CHANNELS_FLAGS_ENUM_END = 3
+enums["RADIO_RC_CHANNELS_FLAGS"][3] = EnumEntry("RADIO_RC_CHANNELS_FLAGS_ENUM_END", """""")
+
+# MAV_MODE_PROPERTY
+enums["MAV_MODE_PROPERTY"] = Enum()
+enums["MAV_MODE_PROPERTY"].bitmask = True
+MAV_MODE_PROPERTY_ADVANCED = 1
+enums["MAV_MODE_PROPERTY"][1] = EnumEntry(
+    "MAV_MODE_PROPERTY_ADVANCED",
+    """If set, this mode is an advanced mode.
+          For example a rate-controlled manual mode might be advanced, whereas a position-controlled manual mode is not.
+          A GCS can optionally use this flag to configure the UI for its intended users.
+        """,
+)
+MAV_MODE_PROPERTY_NOT_USER_SELECTABLE = 2
+enums["MAV_MODE_PROPERTY"][2] = EnumEntry(
+    "MAV_MODE_PROPERTY_NOT_USER_SELECTABLE",
+    """If set, this mode should not be added to the list of selectable modes.
+          The mode might still be selected by the FC directly (for example as part of a failsafe).
+        """,
+)
+MAV_MODE_PROPERTY_ENUM_END = 3
+enums["MAV_MODE_PROPERTY"][3] = EnumEntry("MAV_MODE_PROPERTY_ENUM_END", """""")
+
+# GPS_SYSTEM_ERROR_FLAGS
+enums["GPS_SYSTEM_ERROR_FLAGS"] = Enum()
+enums["GPS_SYSTEM_ERROR_FLAGS"].bitmask = True
+GPS_SYSTEM_ERROR_INCOMING_CORRECTIONS = 1
+enums["GPS_SYSTEM_ERROR_FLAGS"][1] = EnumEntry("GPS_SYSTEM_ERROR_INCOMING_CORRECTIONS", """There are problems with incoming correction streams.""")
+GPS_SYSTEM_ERROR_CONFIGURATION = 2
+enums["GPS_SYSTEM_ERROR_FLAGS"][2] = EnumEntry("GPS_SYSTEM_ERROR_CONFIGURATION", """There are problems with the configuration.""")
+GPS_SYSTEM_ERROR_SOFTWARE = 4
+enums["GPS_SYSTEM_ERROR_FLAGS"][4] = EnumEntry("GPS_SYSTEM_ERROR_SOFTWARE", """There are problems with the software on the GPS receiver.""")
+GPS_SYSTEM_ERROR_ANTENNA = 8
+enums["GPS_SYSTEM_ERROR_FLAGS"][8] = EnumEntry("GPS_SYSTEM_ERROR_ANTENNA", """There are problems with an antenna connected to the GPS receiver.""")
+GPS_SYSTEM_ERROR_EVENT_CONGESTION = 16
+enums["GPS_SYSTEM_ERROR_FLAGS"][16] = EnumEntry("GPS_SYSTEM_ERROR_EVENT_CONGESTION", """There are problems handling all incoming events.""")
+GPS_SYSTEM_ERROR_CPU_OVERLOAD = 32
+enums["GPS_SYSTEM_ERROR_FLAGS"][32] = EnumEntry("GPS_SYSTEM_ERROR_CPU_OVERLOAD", """The GPS receiver CPU is overloaded.""")
+GPS_SYSTEM_ERROR_OUTPUT_CONGESTION = 64
+enums["GPS_SYSTEM_ERROR_FLAGS"][64] = EnumEntry("GPS_SYSTEM_ERROR_OUTPUT_CONGESTION", """The GPS receiver is experiencing output congestion.""")
+GPS_SYSTEM_ERROR_FLAGS_ENUM_END = 65
+enums["GPS_SYSTEM_ERROR_FLAGS"][65] = EnumEntry("GPS_SYSTEM_ERROR_FLAGS_ENUM_END", """""")
+
+# GPS_AUTHENTICATION_STATE
+enums["GPS_AUTHENTICATION_STATE"] = Enum()
+enums["GPS_AUTHENTICATION_STATE"].bitmask = False
+GPS_AUTHENTICATION_STATE_UNKNOWN = 0
+enums["GPS_AUTHENTICATION_STATE"][0] = EnumEntry("GPS_AUTHENTICATION_STATE_UNKNOWN", """The GPS receiver does not provide GPS signal authentication info.""")
+GPS_AUTHENTICATION_STATE_INITIALIZING = 1
+enums["GPS_AUTHENTICATION_STATE"][1] = EnumEntry("GPS_AUTHENTICATION_STATE_INITIALIZING", """The GPS receiver is initializing signal authentication.""")
+GPS_AUTHENTICATION_STATE_ERROR = 2
+enums["GPS_AUTHENTICATION_STATE"][2] = EnumEntry("GPS_AUTHENTICATION_STATE_ERROR", """The GPS receiver encountered an error while initializing signal authentication.""")
+GPS_AUTHENTICATION_STATE_OK = 3
+enums["GPS_AUTHENTICATION_STATE"][3] = EnumEntry("GPS_AUTHENTICATION_STATE_OK", """The GPS receiver has correctly authenticated all signals.""")
+GPS_AUTHENTICATION_STATE_DISABLED = 4
+enums["GPS_AUTHENTICATION_STATE"][4] = EnumEntry("GPS_AUTHENTICATION_STATE_DISABLED", """GPS signal authentication is disabled on the receiver.""")
+GPS_AUTHENTICATION_STATE_ENUM_END = 5
+enums["GPS_AUTHENTICATION_STATE"][5] = EnumEntry("GPS_AUTHENTICATION_STATE_ENUM_END", """""")
+
+# GPS_JAMMING_STATE
+enums["GPS_JAMMING_STATE"] = Enum()
+enums["GPS_JAMMING_STATE"].bitmask = False
+GPS_JAMMING_STATE_UNKNOWN = 0
+enums["GPS_JAMMING_STATE"][0] = EnumEntry("GPS_JAMMING_STATE_UNKNOWN", """The GPS receiver does not provide GPS signal jamming info.""")
+GPS_JAMMING_STATE_NOT_JAMMED = 1
+enums["GPS_JAMMING_STATE"][1] = EnumEntry("GPS_JAMMING_STATE_NOT_JAMMED", """The GPS receiver detected no signal jamming.""")
+GPS_JAMMING_STATE_MITIGATED = 2
+enums["GPS_JAMMING_STATE"][2] = EnumEntry("GPS_JAMMING_STATE_MITIGATED", """The GPS receiver detected and mitigated signal jamming.""")
+GPS_JAMMING_STATE_DETECTED = 3
+enums["GPS_JAMMING_STATE"][3] = EnumEntry("GPS_JAMMING_STATE_DETECTED", """The GPS receiver detected signal jamming.""")
+GPS_JAMMING_STATE_ENUM_END = 4
+enums["GPS_JAMMING_STATE"][4] = EnumEntry("GPS_JAMMING_STATE_ENUM_END", """""")
+
+# GPS_SPOOFING_STATE
+enums["GPS_SPOOFING_STATE"] = Enum()
+enums["GPS_SPOOFING_STATE"].bitmask = False
+GPS_SPOOFING_STATE_UNKNOWN = 0
+enums["GPS_SPOOFING_STATE"][0] = EnumEntry("GPS_SPOOFING_STATE_UNKNOWN", """The GPS receiver does not provide GPS signal spoofing info.""")
+GPS_SPOOFING_STATE_NOT_SPOOFED = 1
+enums["GPS_SPOOFING_STATE"][1] = EnumEntry("GPS_SPOOFING_STATE_NOT_SPOOFED", """The GPS receiver detected no signal spoofing.""")
+GPS_SPOOFING_STATE_MITIGATED = 2
+enums["GPS_SPOOFING_STATE"][2] = EnumEntry("GPS_SPOOFING_STATE_MITIGATED", """The GPS receiver detected and mitigated signal spoofing.""")
+GPS_SPOOFING_STATE_DETECTED = 3
+enums["GPS_SPOOFING_STATE"][3] = EnumEntry("GPS_SPOOFING_STATE_DETECTED", """The GPS receiver detected signal spoofing but still has a fix.""")
+GPS_SPOOFING_STATE_ENUM_END = 4
+enums["GPS_SPOOFING_STATE"][4] = EnumEntry("GPS_SPOOFING_STATE_ENUM_END", """""")
+
+# GPS_RAIM_STATE
+enums["GPS_RAIM_STATE"] = Enum()
+enums["GPS_RAIM_STATE"].bitmask = False
+GPS_RAIM_STATE_UNKNOWN = 0
+enums["GPS_RAIM_STATE"][0] = EnumEntry("GPS_RAIM_STATE_UNKNOWN", """RAIM capability is unknown.""")
+GPS_RAIM_STATE_DISABLED = 1
+enums["GPS_RAIM_STATE"][1] = EnumEntry("GPS_RAIM_STATE_DISABLED", """RAIM is disabled.""")
+GPS_RAIM_STATE_OK = 2
+enums["GPS_RAIM_STATE"][2] = EnumEntry("GPS_RAIM_STATE_OK", """RAIM integrity check was successful.""")
+GPS_RAIM_STATE_FAILED = 3
+enums["GPS_RAIM_STATE"][3] = EnumEntry("GPS_RAIM_STATE_FAILED", """RAIM integrity check failed.""")
+GPS_RAIM_STATE_ENUM_END = 4
+enums["GPS_RAIM_STATE"][4] = EnumEntry("GPS_RAIM_STATE_ENUM_END", """""")
+
+# RANGING_BEACON_ALT_TYPE
+enums["RANGING_BEACON_ALT_TYPE"] = Enum()
+enums["RANGING_BEACON_ALT_TYPE"].bitmask = False
+RANGING_BEACON_ALT_TYPE_WGS84 = 0
+enums["RANGING_BEACON_ALT_TYPE"][0] = EnumEntry("RANGING_BEACON_ALT_TYPE_WGS84", """Altitude above WGS84 ellipsoid.""")
+RANGING_BEACON_ALT_TYPE_MSL = 1
+enums["RANGING_BEACON_ALT_TYPE"][1] = EnumEntry("RANGING_BEACON_ALT_TYPE_MSL", """Altitude above Mean Sea Level (AMSL).""")
+RANGING_BEACON_ALT_TYPE_ENUM_END = 2
+enums["RANGING_BEACON_ALT_TYPE"][2] = EnumEntry("RANGING_BEACON_ALT_TYPE_ENUM_END", """""")
+
+# RANGING_BEACON_STATUS_FLAG
+enums["RANGING_BEACON_STATUS_FLAG"] = Enum()
+enums["RANGING_BEACON_STATUS_FLAG"].bitmask = True
+RANGING_BEACON_STATUS_FLAG_STATION_SIGNAL_POOR = 1
+enums["RANGING_BEACON_STATUS_FLAG"][1] = EnumEntry("RANGING_BEACON_STATUS_FLAG_STATION_SIGNAL_POOR", """Station signal is poor. This might indicate channel fading, interference, or other signal quality issues.""")
+RANGING_BEACON_STATUS_FLAG_ENUM_END = 2
+enums["RANGING_BEACON_STATUS_FLAG"][2] = EnumEntry("RANGING_BEACON_STATUS_FLAG_ENUM_END", """""")
 
 # HL_FAILURE_FLAG
 enums["HL_FAILURE_FLAG"] = Enum()
@@ -6446,6 +6662,13 @@ MAVLINK_MSG_ID_FORMATION_ELLIPSE = 52500
 MAVLINK_MSG_ID_FORMATION_NEIGHBOUR_STATE = 52501
 MAVLINK_MSG_ID_FORMATION_STATUS = 52502
 MAVLINK_MSG_ID_FORMATION_LINK_STATS = 52503
+MAVLINK_MSG_ID_MISSION_CHECKSUM = 53
+MAVLINK_MSG_ID_RADIO_RC_CHANNELS = 420
+MAVLINK_MSG_ID_AVAILABLE_MODES = 435
+MAVLINK_MSG_ID_CURRENT_MODE = 436
+MAVLINK_MSG_ID_AVAILABLE_MODES_MONITOR = 437
+MAVLINK_MSG_ID_GNSS_INTEGRITY = 441
+MAVLINK_MSG_ID_RANGING_BEACON = 513
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -6877,6 +7100,378 @@ class MAVLink_formation_link_stats_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_formation_link_stats_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_mission_checksum_message(MAVLink_message):
+    """
+    Checksum for the current mission, rally point or geofence plan, or
+    for the "combined" plan (a GCS can use these checksums to
+    determine if it has matching plans).         This message must be
+    broadcast with the appropriate checksum following any change to a
+    mission, geofence or rally point definition         (immediately
+    after the MISSION_ACK that completes the upload sequence).
+    It may also be requested using MAV_CMD_REQUEST_MESSAGE, where
+    param 2 indicates the plan type for which the checksum is
+    required.         The checksum must be calculated on the
+    autopilot, but may also be calculated by the GCS.         The
+    checksum uses the same CRC32 algorithm as MAVLink FTP
+    (https://mavlink.io/en/services/ftp.html#crc32-implementation).
+    The checksum for a mission, geofence or rally point definition is
+    run over each item in the plan in seq order (excluding the home
+    location if present in the plan), and covers the following fields
+    (in order):         frame, command, autocontinue, param1, param2,
+    param3, param4, param5, param6, param7.         The checksum for
+    the whole plan (MAV_MISSION_TYPE_ALL) is calculated using the same
+    approach, running over each sub-plan in the following order:
+    mission, geofence then rally point.
+    """
+
+    id = MAVLINK_MSG_ID_MISSION_CHECKSUM
+    msgname = "MISSION_CHECKSUM"
+    fieldnames = ["mission_type", "checksum"]
+    ordered_fieldnames = ["checksum", "mission_type"]
+    fieldtypes = ["uint8_t", "uint32_t"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {"mission_type": "MAV_MISSION_TYPE"}
+    fieldunits_by_name: Dict[str, str] = {}
+    native_format = bytearray(b"<IB")
+    orders = [1, 0]
+    lengths = [1, 1]
+    array_lengths = [0, 0]
+    crc_extra = 3
+    unpacker = struct.Struct("<IB")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, mission_type: int, checksum: int):
+        MAVLink_message.__init__(self, MAVLink_mission_checksum_message.id, MAVLink_mission_checksum_message.msgname)
+        self._fieldnames = MAVLink_mission_checksum_message.fieldnames
+        self._instance_field = MAVLink_mission_checksum_message.instance_field
+        self._instance_offset = MAVLink_mission_checksum_message.instance_offset
+        self.mission_type = mission_type
+        self.checksum = checksum
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.checksum, self.mission_type), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_mission_checksum_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_radio_rc_channels_message(MAVLink_message):
+    """
+    RC channel outputs from a MAVLink RC receiver for input to a
+    flight controller or other components (allows an RC receiver to
+    connect via MAVLink instead of some other protocol such as PPM-Sum
+    or S.BUS).         Note that this is not intended to be an over-
+    the-air format, and does not replace RC_CHANNELS and similar
+    messages reported by the flight controller.         The
+    target_system field should normally be set to the system id of the
+    system to control, typically the flight controller.         The
+    target_component field can normally be set to 0, so that all
+    components of the system can receive the message.         The
+    channels array field can publish up to 32 channels; the number of
+    channel items used in the array is specified in the count field.
+    The time_last_update_ms field contains the timestamp of the last
+    received valid channels data in the receiver's time domain.
+    The count field indicates the first index of the channel array
+    that is not used for channel data (this and later indexes are
+    zero-filled).         The RADIO_RC_CHANNELS_FLAGS_OUTDATED flag is
+    set by the receiver if the channels data is not up-to-date (for
+    example, if new data from the transmitter could not be validated
+    so the last valid data is resent).         The
+    RADIO_RC_CHANNELS_FLAGS_FAILSAFE failsafe flag is set by the
+    receiver if the receiver's failsafe condition is met
+    (implementation dependent, e.g., connection to the RC radio is
+    lost).         In this case time_last_update_ms still contains the
+    timestamp of the last valid channels data, but the content of the
+    channels data is not defined by the protocol (it is up to the
+    implementation of the receiver).         For instance, the
+    channels data could contain failsafe values configured in the
+    receiver; the default is to carry the last valid data.
+    Note: The RC channels fields are extensions to ensure that they
+    are located at the end of the serialized payload and subject to
+    MAVLink's trailing-zero trimming.
+    """
+
+    id = MAVLINK_MSG_ID_RADIO_RC_CHANNELS
+    msgname = "RADIO_RC_CHANNELS"
+    fieldnames = ["target_system", "target_component", "time_last_update_ms", "flags", "count", "channels"]
+    ordered_fieldnames = ["time_last_update_ms", "flags", "target_system", "target_component", "count", "channels"]
+    fieldtypes = ["uint8_t", "uint8_t", "uint32_t", "uint16_t", "uint8_t", "int16_t"]
+    fielddisplays_by_name: Dict[str, str] = {"flags": "bitmask"}
+    fieldenums_by_name: Dict[str, str] = {"flags": "RADIO_RC_CHANNELS_FLAGS"}
+    fieldunits_by_name: Dict[str, str] = {"time_last_update_ms": "ms"}
+    native_format = bytearray(b"<IHBBBh")
+    orders = [2, 3, 0, 1, 4, 5]
+    lengths = [1, 1, 1, 1, 1, 32]
+    array_lengths = [0, 0, 0, 0, 0, 32]
+    crc_extra = 20
+    unpacker = struct.Struct("<IHBBB32h")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, target_system: int, target_component: int, time_last_update_ms: int, flags: int, count: int, channels: Sequence[int] = (0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)):
+        MAVLink_message.__init__(self, MAVLink_radio_rc_channels_message.id, MAVLink_radio_rc_channels_message.msgname)
+        self._fieldnames = MAVLink_radio_rc_channels_message.fieldnames
+        self._instance_field = MAVLink_radio_rc_channels_message.instance_field
+        self._instance_offset = MAVLink_radio_rc_channels_message.instance_offset
+        self.target_system = target_system
+        self.target_component = target_component
+        self.time_last_update_ms = time_last_update_ms
+        self.flags = flags
+        self.count = count
+        self.channels = channels
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_last_update_ms, self.flags, self.target_system, self.target_component, self.count, self.channels[0], self.channels[1], self.channels[2], self.channels[3], self.channels[4], self.channels[5], self.channels[6], self.channels[7], self.channels[8], self.channels[9], self.channels[10], self.channels[11], self.channels[12], self.channels[13], self.channels[14], self.channels[15], self.channels[16], self.channels[17], self.channels[18], self.channels[19], self.channels[20], self.channels[21], self.channels[22], self.channels[23], self.channels[24], self.channels[25], self.channels[26], self.channels[27], self.channels[28], self.channels[29], self.channels[30], self.channels[31]), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_radio_rc_channels_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_available_modes_message(MAVLink_message):
+    """
+    Get information about a particular flight modes.         The
+    message can be enumerated or requested for a particular mode using
+    MAV_CMD_REQUEST_MESSAGE.         Specify 0 in param2 to request
+    that the message is emitted for all available modes or the
+    specific index for just one mode.         The modes must be
+    available/settable for the current vehicle/frame type.
+    Each modes should only be emitted once (even if it is both
+    standard and custom).
+    """
+
+    id = MAVLINK_MSG_ID_AVAILABLE_MODES
+    msgname = "AVAILABLE_MODES"
+    fieldnames = ["number_modes", "mode_index", "standard_mode", "custom_mode", "properties", "mode_name"]
+    ordered_fieldnames = ["custom_mode", "properties", "number_modes", "mode_index", "standard_mode", "mode_name"]
+    fieldtypes = ["uint8_t", "uint8_t", "uint8_t", "uint32_t", "uint32_t", "char"]
+    fielddisplays_by_name: Dict[str, str] = {"properties": "bitmask"}
+    fieldenums_by_name: Dict[str, str] = {"standard_mode": "MAV_STANDARD_MODE", "properties": "MAV_MODE_PROPERTY"}
+    fieldunits_by_name: Dict[str, str] = {}
+    native_format = bytearray(b"<IIBBBc")
+    orders = [2, 3, 4, 0, 1, 5]
+    lengths = [1, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0, 35]
+    crc_extra = 134
+    unpacker = struct.Struct("<IIBBB35s")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, number_modes: int, mode_index: int, standard_mode: int, custom_mode: int, properties: int, mode_name: bytes):
+        MAVLink_message.__init__(self, MAVLink_available_modes_message.id, MAVLink_available_modes_message.msgname)
+        self._fieldnames = MAVLink_available_modes_message.fieldnames
+        self._instance_field = MAVLink_available_modes_message.instance_field
+        self._instance_offset = MAVLink_available_modes_message.instance_offset
+        self.number_modes = number_modes
+        self.mode_index = mode_index
+        self.standard_mode = standard_mode
+        self.custom_mode = custom_mode
+        self.properties = properties
+        self._mode_name_raw = mode_name
+        self.mode_name = mode_name.split(b"\x00", 1)[0].decode("ascii", errors="replace")
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.custom_mode, self.properties, self.number_modes, self.mode_index, self.standard_mode, self._mode_name_raw), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_available_modes_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_current_mode_message(MAVLink_message):
+    """
+    Get the current mode.         This should be emitted on any mode
+    change, and broadcast at low rate (nominally 0.5 Hz).         It
+    may be requested using MAV_CMD_REQUEST_MESSAGE.
+    """
+
+    id = MAVLINK_MSG_ID_CURRENT_MODE
+    msgname = "CURRENT_MODE"
+    fieldnames = ["standard_mode", "custom_mode", "intended_custom_mode"]
+    ordered_fieldnames = ["custom_mode", "intended_custom_mode", "standard_mode"]
+    fieldtypes = ["uint8_t", "uint32_t", "uint32_t"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {"standard_mode": "MAV_STANDARD_MODE"}
+    fieldunits_by_name: Dict[str, str] = {}
+    native_format = bytearray(b"<IIB")
+    orders = [2, 0, 1]
+    lengths = [1, 1, 1]
+    array_lengths = [0, 0, 0]
+    crc_extra = 193
+    unpacker = struct.Struct("<IIB")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, standard_mode: int, custom_mode: int, intended_custom_mode: int):
+        MAVLink_message.__init__(self, MAVLink_current_mode_message.id, MAVLink_current_mode_message.msgname)
+        self._fieldnames = MAVLink_current_mode_message.fieldnames
+        self._instance_field = MAVLink_current_mode_message.instance_field
+        self._instance_offset = MAVLink_current_mode_message.instance_offset
+        self.standard_mode = standard_mode
+        self.custom_mode = custom_mode
+        self.intended_custom_mode = intended_custom_mode
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.custom_mode, self.intended_custom_mode, self.standard_mode), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_current_mode_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_available_modes_monitor_message(MAVLink_message):
+    """
+    A change to the sequence number indicates that the set of
+    AVAILABLE_MODES has changed.         A receiver must re-request
+    all available modes whenever the sequence number changes.
+    This is only emitted after the first change and should then be
+    broadcast at low rate (nominally 0.3 Hz) and on change.
+    """
+
+    id = MAVLINK_MSG_ID_AVAILABLE_MODES_MONITOR
+    msgname = "AVAILABLE_MODES_MONITOR"
+    fieldnames = ["seq"]
+    ordered_fieldnames = ["seq"]
+    fieldtypes = ["uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {}
+    fieldunits_by_name: Dict[str, str] = {}
+    native_format = bytearray(b"<B")
+    orders = [0]
+    lengths = [1]
+    array_lengths = [0]
+    crc_extra = 30
+    unpacker = struct.Struct("<B")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, seq: int):
+        MAVLink_message.__init__(self, MAVLink_available_modes_monitor_message.id, MAVLink_available_modes_monitor_message.msgname)
+        self._fieldnames = MAVLink_available_modes_monitor_message.fieldnames
+        self._instance_field = MAVLink_available_modes_monitor_message.instance_field
+        self._instance_offset = MAVLink_available_modes_monitor_message.instance_offset
+        self.seq = seq
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.seq), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_available_modes_monitor_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_gnss_integrity_message(MAVLink_message):
+    """
+    Information about key components of GNSS receivers, like signal
+    authentication, interference and system errors.
+    """
+
+    id = MAVLINK_MSG_ID_GNSS_INTEGRITY
+    msgname = "GNSS_INTEGRITY"
+    fieldnames = ["id", "system_errors", "authentication_state", "jamming_state", "spoofing_state", "raim_state", "raim_hfom", "raim_vfom", "corrections_quality", "system_status_summary", "gnss_signal_quality", "post_processing_quality"]
+    ordered_fieldnames = ["system_errors", "raim_hfom", "raim_vfom", "id", "authentication_state", "jamming_state", "spoofing_state", "raim_state", "corrections_quality", "system_status_summary", "gnss_signal_quality", "post_processing_quality"]
+    fieldtypes = ["uint8_t", "uint32_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint16_t", "uint16_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {"system_errors": "bitmask"}
+    fieldenums_by_name: Dict[str, str] = {"system_errors": "GPS_SYSTEM_ERROR_FLAGS", "authentication_state": "GPS_AUTHENTICATION_STATE", "jamming_state": "GPS_JAMMING_STATE", "spoofing_state": "GPS_SPOOFING_STATE", "raim_state": "GPS_RAIM_STATE"}
+    fieldunits_by_name: Dict[str, str] = {"raim_hfom": "cm", "raim_vfom": "cm"}
+    native_format = bytearray(b"<IHHBBBBBBBBB")
+    orders = [3, 0, 4, 5, 6, 7, 1, 2, 8, 9, 10, 11]
+    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
+    crc_extra = 169
+    unpacker = struct.Struct("<IHHBBBBBBBBB")
+    instance_field = "id"
+    instance_offset = 8
+
+    def __init__(self, id: int, system_errors: int, authentication_state: int, jamming_state: int, spoofing_state: int, raim_state: int, raim_hfom: int, raim_vfom: int, corrections_quality: int, system_status_summary: int, gnss_signal_quality: int, post_processing_quality: int):
+        MAVLink_message.__init__(self, MAVLink_gnss_integrity_message.id, MAVLink_gnss_integrity_message.msgname)
+        self._fieldnames = MAVLink_gnss_integrity_message.fieldnames
+        self._instance_field = MAVLink_gnss_integrity_message.instance_field
+        self._instance_offset = MAVLink_gnss_integrity_message.instance_offset
+        self.id = id
+        self.system_errors = system_errors
+        self.authentication_state = authentication_state
+        self.jamming_state = jamming_state
+        self.spoofing_state = spoofing_state
+        self.raim_state = raim_state
+        self.raim_hfom = raim_hfom
+        self.raim_vfom = raim_vfom
+        self.corrections_quality = corrections_quality
+        self.system_status_summary = system_status_summary
+        self.gnss_signal_quality = gnss_signal_quality
+        self.post_processing_quality = post_processing_quality
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.system_errors, self.raim_hfom, self.raim_vfom, self.id, self.authentication_state, self.jamming_state, self.spoofing_state, self.raim_state, self.corrections_quality, self.system_status_summary, self.gnss_signal_quality, self.post_processing_quality), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_gnss_integrity_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_ranging_beacon_message(MAVLink_message):
+    """
+    Range information from a radio beacon for trilateration-based
+    positioning.         This message is telemetry intended for
+    consumption by an autopilot (MAVLink does not define the mechanism
+    used to determine the range).
+    """
+
+    id = MAVLINK_MSG_ID_RANGING_BEACON
+    msgname = "RANGING_BEACON"
+    fieldnames = ["time_usec", "target_system", "target_component", "beacon_id", "range", "lat", "lon", "alt", "alt_type", "hacc_est", "vacc_est", "carrier_freq", "range_accuracy", "sequence", "status"]
+    ordered_fieldnames = ["time_usec", "range", "lat", "lon", "alt", "hacc_est", "vacc_est", "range_accuracy", "beacon_id", "carrier_freq", "target_system", "target_component", "alt_type", "sequence", "status"]
+    fieldtypes = ["uint64_t", "uint8_t", "uint8_t", "uint16_t", "uint32_t", "int32_t", "int32_t", "float", "uint8_t", "uint32_t", "uint32_t", "uint16_t", "uint32_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {"status": "bitmask"}
+    fieldenums_by_name: Dict[str, str] = {"alt_type": "RANGING_BEACON_ALT_TYPE", "status": "RANGING_BEACON_STATUS_FLAG"}
+    fieldunits_by_name: Dict[str, str] = {"time_usec": "us", "range": "mm", "lat": "degE7", "lon": "degE7", "alt": "m", "hacc_est": "mm", "vacc_est": "mm", "carrier_freq": "MHz", "range_accuracy": "mm"}
+    native_format = bytearray(b"<QIiifIIIHHBBBBB")
+    orders = [0, 10, 11, 8, 1, 2, 3, 4, 12, 5, 6, 9, 7, 13, 14]
+    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
+    crc_extra = 99
+    unpacker = struct.Struct("<QIiifIIIHHBBBBB")
+    instance_field = "beacon_id"
+    instance_offset = 36
+
+    def __init__(self, time_usec: int, target_system: int, target_component: int, beacon_id: int, range: int, lat: int, lon: int, alt: float, alt_type: int, hacc_est: int, vacc_est: int, carrier_freq: int, range_accuracy: int, sequence: int, status: int):
+        MAVLink_message.__init__(self, MAVLink_ranging_beacon_message.id, MAVLink_ranging_beacon_message.msgname)
+        self._fieldnames = MAVLink_ranging_beacon_message.fieldnames
+        self._instance_field = MAVLink_ranging_beacon_message.instance_field
+        self._instance_offset = MAVLink_ranging_beacon_message.instance_offset
+        self.time_usec = time_usec
+        self.target_system = target_system
+        self.target_component = target_component
+        self.beacon_id = beacon_id
+        self.range = range
+        self.lat = lat
+        self.lon = lon
+        self.alt = alt
+        self.alt_type = alt_type
+        self.hacc_est = hacc_est
+        self.vacc_est = vacc_est
+        self.carrier_freq = carrier_freq
+        self.range_accuracy = range_accuracy
+        self.sequence = sequence
+        self.status = status
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.range, self.lat, self.lon, self.alt, self.hacc_est, self.vacc_est, self.range_accuracy, self.beacon_id, self.carrier_freq, self.target_system, self.target_component, self.alt_type, self.sequence, self.status), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_ranging_beacon_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -16956,6 +17551,13 @@ mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_FORMATION_NEIGHBOUR_STATE: MAVLink_formation_neighbour_state_message,
     MAVLINK_MSG_ID_FORMATION_STATUS: MAVLink_formation_status_message,
     MAVLINK_MSG_ID_FORMATION_LINK_STATS: MAVLink_formation_link_stats_message,
+    MAVLINK_MSG_ID_MISSION_CHECKSUM: MAVLink_mission_checksum_message,
+    MAVLINK_MSG_ID_RADIO_RC_CHANNELS: MAVLink_radio_rc_channels_message,
+    MAVLINK_MSG_ID_AVAILABLE_MODES: MAVLink_available_modes_message,
+    MAVLINK_MSG_ID_CURRENT_MODE: MAVLink_current_mode_message,
+    MAVLINK_MSG_ID_AVAILABLE_MODES_MONITOR: MAVLink_available_modes_monitor_message,
+    MAVLINK_MSG_ID_GNSS_INTEGRITY: MAVLink_gnss_integrity_message,
+    MAVLINK_MSG_ID_RANGING_BEACON: MAVLink_ranging_beacon_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -17771,6 +18373,352 @@ class MAVLink(object):
 
         """
         self.send(self.formation_link_stats_encode(time_usec, link_id, src_system, dst_system, direction, sent, delivered, lost, duplicated, reordered, queue_drops, latency_p50, latency_p95, latency_p99, loss_rate), force_mavlink1=force_mavlink1)
+
+    def mission_checksum_encode(self, mission_type: int, checksum: int) -> MAVLink_mission_checksum_message:
+        """
+        Checksum for the current mission, rally point or geofence plan, or for
+        the "combined" plan (a GCS can use these checksums to
+        determine if it has matching plans).         This message must
+        be broadcast with the appropriate checksum following any
+        change to a mission, geofence or rally point definition
+        (immediately after the MISSION_ACK that completes the upload
+        sequence).         It may also be requested using
+        MAV_CMD_REQUEST_MESSAGE, where param 2 indicates the plan type
+        for which the checksum is required.         The checksum must
+        be calculated on the autopilot, but may also be calculated by
+        the GCS.         The checksum uses the same CRC32 algorithm as
+        MAVLink FTP (https://mavlink.io/en/services/ftp.html#crc32-
+        implementation).         The checksum for a mission, geofence
+        or rally point definition is run over each item in the plan in
+        seq order (excluding the home location if present in the
+        plan), and covers the following fields (in order):
+        frame, command, autocontinue, param1, param2, param3, param4,
+        param5, param6, param7.         The checksum for the whole
+        plan (MAV_MISSION_TYPE_ALL) is calculated using the same
+        approach, running over each sub-plan in the following order:
+        mission, geofence then rally point.
+
+        mission_type              : Mission type. (type:uint8_t, values:MAV_MISSION_TYPE)
+        checksum                  : CRC32 checksum of current plan for specified type. (type:uint32_t)
+
+        """
+        return MAVLink_mission_checksum_message(mission_type, checksum)
+
+    def mission_checksum_send(self, mission_type: int, checksum: int, force_mavlink1: bool = False) -> None:
+        """
+        Checksum for the current mission, rally point or geofence plan, or for
+        the "combined" plan (a GCS can use these checksums to
+        determine if it has matching plans).         This message must
+        be broadcast with the appropriate checksum following any
+        change to a mission, geofence or rally point definition
+        (immediately after the MISSION_ACK that completes the upload
+        sequence).         It may also be requested using
+        MAV_CMD_REQUEST_MESSAGE, where param 2 indicates the plan type
+        for which the checksum is required.         The checksum must
+        be calculated on the autopilot, but may also be calculated by
+        the GCS.         The checksum uses the same CRC32 algorithm as
+        MAVLink FTP (https://mavlink.io/en/services/ftp.html#crc32-
+        implementation).         The checksum for a mission, geofence
+        or rally point definition is run over each item in the plan in
+        seq order (excluding the home location if present in the
+        plan), and covers the following fields (in order):
+        frame, command, autocontinue, param1, param2, param3, param4,
+        param5, param6, param7.         The checksum for the whole
+        plan (MAV_MISSION_TYPE_ALL) is calculated using the same
+        approach, running over each sub-plan in the following order:
+        mission, geofence then rally point.
+
+        mission_type              : Mission type. (type:uint8_t, values:MAV_MISSION_TYPE)
+        checksum                  : CRC32 checksum of current plan for specified type. (type:uint32_t)
+
+        """
+        self.send(self.mission_checksum_encode(mission_type, checksum), force_mavlink1=force_mavlink1)
+
+    def radio_rc_channels_encode(self, target_system: int, target_component: int, time_last_update_ms: int, flags: int, count: int, channels: Sequence[int] = (0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)) -> MAVLink_radio_rc_channels_message:
+        """
+        RC channel outputs from a MAVLink RC receiver for input to a flight
+        controller or other components (allows an RC receiver to
+        connect via MAVLink instead of some other protocol such as
+        PPM-Sum or S.BUS).         Note that this is not intended to
+        be an over-the-air format, and does not replace RC_CHANNELS
+        and similar messages reported by the flight controller.
+        The target_system field should normally be set to the system
+        id of the system to control, typically the flight controller.
+        The target_component field can normally be set to 0, so that
+        all components of the system can receive the message.
+        The channels array field can publish up to 32 channels; the
+        number of channel items used in the array is specified in the
+        count field.         The time_last_update_ms field contains
+        the timestamp of the last received valid channels data in the
+        receiver's time domain.         The count field indicates the
+        first index of the channel array that is not used for channel
+        data (this and later indexes are zero-filled).         The
+        RADIO_RC_CHANNELS_FLAGS_OUTDATED flag is set by the receiver
+        if the channels data is not up-to-date (for example, if new
+        data from the transmitter could not be validated so the last
+        valid data is resent).         The
+        RADIO_RC_CHANNELS_FLAGS_FAILSAFE failsafe flag is set by the
+        receiver if the receiver's failsafe condition is met
+        (implementation dependent, e.g., connection to the RC radio is
+        lost).         In this case time_last_update_ms still contains
+        the timestamp of the last valid channels data, but the content
+        of the channels data is not defined by the protocol (it is up
+        to the implementation of the receiver).         For instance,
+        the channels data could contain failsafe values configured in
+        the receiver; the default is to carry the last valid data.
+        Note: The RC channels fields are extensions to ensure that
+        they are located at the end of the serialized payload and
+        subject to MAVLink's trailing-zero trimming.
+
+        target_system             : System ID (ID of target system, normally flight controller). (type:uint8_t)
+        target_component          : Component ID (normally 0 for broadcast). (type:uint8_t)
+        time_last_update_ms        : Time when the data in the channels field were last updated (time since boot in the receiver's time domain). [ms] (type:uint32_t)
+        flags                     : Radio RC channels status flags. (type:uint16_t, values:RADIO_RC_CHANNELS_FLAGS)
+        count                     : Total number of RC channels being received. This can be larger than 32, indicating that more channels are available but not given in this message. (type:uint8_t)
+        channels                  : RC channels.
+        Channel values are in centered 13 bit format. Range is -4096 to 4096, center is 0. Conversion to PWM is x * 5/32 + 1500.
+        Channels with indexes equal or above count should be set to 0, to benefit from MAVLink's trailing-zero trimming. (type:int16_t)
+
+        """
+        return MAVLink_radio_rc_channels_message(target_system, target_component, time_last_update_ms, flags, count, channels)
+
+    def radio_rc_channels_send(self, target_system: int, target_component: int, time_last_update_ms: int, flags: int, count: int, channels: Sequence[int] = (0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0), force_mavlink1: bool = False) -> None:
+        """
+        RC channel outputs from a MAVLink RC receiver for input to a flight
+        controller or other components (allows an RC receiver to
+        connect via MAVLink instead of some other protocol such as
+        PPM-Sum or S.BUS).         Note that this is not intended to
+        be an over-the-air format, and does not replace RC_CHANNELS
+        and similar messages reported by the flight controller.
+        The target_system field should normally be set to the system
+        id of the system to control, typically the flight controller.
+        The target_component field can normally be set to 0, so that
+        all components of the system can receive the message.
+        The channels array field can publish up to 32 channels; the
+        number of channel items used in the array is specified in the
+        count field.         The time_last_update_ms field contains
+        the timestamp of the last received valid channels data in the
+        receiver's time domain.         The count field indicates the
+        first index of the channel array that is not used for channel
+        data (this and later indexes are zero-filled).         The
+        RADIO_RC_CHANNELS_FLAGS_OUTDATED flag is set by the receiver
+        if the channels data is not up-to-date (for example, if new
+        data from the transmitter could not be validated so the last
+        valid data is resent).         The
+        RADIO_RC_CHANNELS_FLAGS_FAILSAFE failsafe flag is set by the
+        receiver if the receiver's failsafe condition is met
+        (implementation dependent, e.g., connection to the RC radio is
+        lost).         In this case time_last_update_ms still contains
+        the timestamp of the last valid channels data, but the content
+        of the channels data is not defined by the protocol (it is up
+        to the implementation of the receiver).         For instance,
+        the channels data could contain failsafe values configured in
+        the receiver; the default is to carry the last valid data.
+        Note: The RC channels fields are extensions to ensure that
+        they are located at the end of the serialized payload and
+        subject to MAVLink's trailing-zero trimming.
+
+        target_system             : System ID (ID of target system, normally flight controller). (type:uint8_t)
+        target_component          : Component ID (normally 0 for broadcast). (type:uint8_t)
+        time_last_update_ms        : Time when the data in the channels field were last updated (time since boot in the receiver's time domain). [ms] (type:uint32_t)
+        flags                     : Radio RC channels status flags. (type:uint16_t, values:RADIO_RC_CHANNELS_FLAGS)
+        count                     : Total number of RC channels being received. This can be larger than 32, indicating that more channels are available but not given in this message. (type:uint8_t)
+        channels                  : RC channels.
+        Channel values are in centered 13 bit format. Range is -4096 to 4096, center is 0. Conversion to PWM is x * 5/32 + 1500.
+        Channels with indexes equal or above count should be set to 0, to benefit from MAVLink's trailing-zero trimming. (type:int16_t)
+
+        """
+        self.send(self.radio_rc_channels_encode(target_system, target_component, time_last_update_ms, flags, count, channels), force_mavlink1=force_mavlink1)
+
+    def available_modes_encode(self, number_modes: int, mode_index: int, standard_mode: int, custom_mode: int, properties: int, mode_name: bytes) -> MAVLink_available_modes_message:
+        """
+        Get information about a particular flight modes.         The message
+        can be enumerated or requested for a particular mode using
+        MAV_CMD_REQUEST_MESSAGE.         Specify 0 in param2 to
+        request that the message is emitted for all available modes or
+        the specific index for just one mode.         The modes must
+        be available/settable for the current vehicle/frame type.
+        Each modes should only be emitted once (even if it is both
+        standard and custom).
+
+        number_modes              : The total number of available modes for the current vehicle type. (type:uint8_t)
+        mode_index                : The current mode index within number_modes, indexed from 1. (type:uint8_t)
+        standard_mode             : Standard mode. (type:uint8_t, values:MAV_STANDARD_MODE)
+        custom_mode               : A bitfield for use for autopilot-specific flags (type:uint32_t)
+        properties                : Mode properties. (type:uint32_t, values:MAV_MODE_PROPERTY)
+        mode_name                 : Name of custom mode, with null termination character. Should be omitted for standard modes. (type:char)
+
+        """
+        return MAVLink_available_modes_message(number_modes, mode_index, standard_mode, custom_mode, properties, mode_name)
+
+    def available_modes_send(self, number_modes: int, mode_index: int, standard_mode: int, custom_mode: int, properties: int, mode_name: bytes, force_mavlink1: bool = False) -> None:
+        """
+        Get information about a particular flight modes.         The message
+        can be enumerated or requested for a particular mode using
+        MAV_CMD_REQUEST_MESSAGE.         Specify 0 in param2 to
+        request that the message is emitted for all available modes or
+        the specific index for just one mode.         The modes must
+        be available/settable for the current vehicle/frame type.
+        Each modes should only be emitted once (even if it is both
+        standard and custom).
+
+        number_modes              : The total number of available modes for the current vehicle type. (type:uint8_t)
+        mode_index                : The current mode index within number_modes, indexed from 1. (type:uint8_t)
+        standard_mode             : Standard mode. (type:uint8_t, values:MAV_STANDARD_MODE)
+        custom_mode               : A bitfield for use for autopilot-specific flags (type:uint32_t)
+        properties                : Mode properties. (type:uint32_t, values:MAV_MODE_PROPERTY)
+        mode_name                 : Name of custom mode, with null termination character. Should be omitted for standard modes. (type:char)
+
+        """
+        self.send(self.available_modes_encode(number_modes, mode_index, standard_mode, custom_mode, properties, mode_name), force_mavlink1=force_mavlink1)
+
+    def current_mode_encode(self, standard_mode: int, custom_mode: int, intended_custom_mode: int) -> MAVLink_current_mode_message:
+        """
+        Get the current mode.         This should be emitted on any mode
+        change, and broadcast at low rate (nominally 0.5 Hz).
+        It may be requested using MAV_CMD_REQUEST_MESSAGE.
+
+        standard_mode             : Standard mode. (type:uint8_t, values:MAV_STANDARD_MODE)
+        custom_mode               : A bitfield for use for autopilot-specific flags (type:uint32_t)
+        intended_custom_mode        : The custom_mode of the mode that was last commanded by the user (for example, with MAV_CMD_DO_SET_STANDARD_MODE, MAV_CMD_DO_SET_MODE or via RC). This should usually be the same as custom_mode. It will be different if the vehicle is unable to enter the intended mode, or has left that mode due to a failsafe condition. 0 indicates the intended custom mode is unknown/not supplied (type:uint32_t)
+
+        """
+        return MAVLink_current_mode_message(standard_mode, custom_mode, intended_custom_mode)
+
+    def current_mode_send(self, standard_mode: int, custom_mode: int, intended_custom_mode: int, force_mavlink1: bool = False) -> None:
+        """
+        Get the current mode.         This should be emitted on any mode
+        change, and broadcast at low rate (nominally 0.5 Hz).
+        It may be requested using MAV_CMD_REQUEST_MESSAGE.
+
+        standard_mode             : Standard mode. (type:uint8_t, values:MAV_STANDARD_MODE)
+        custom_mode               : A bitfield for use for autopilot-specific flags (type:uint32_t)
+        intended_custom_mode        : The custom_mode of the mode that was last commanded by the user (for example, with MAV_CMD_DO_SET_STANDARD_MODE, MAV_CMD_DO_SET_MODE or via RC). This should usually be the same as custom_mode. It will be different if the vehicle is unable to enter the intended mode, or has left that mode due to a failsafe condition. 0 indicates the intended custom mode is unknown/not supplied (type:uint32_t)
+
+        """
+        self.send(self.current_mode_encode(standard_mode, custom_mode, intended_custom_mode), force_mavlink1=force_mavlink1)
+
+    def available_modes_monitor_encode(self, seq: int) -> MAVLink_available_modes_monitor_message:
+        """
+        A change to the sequence number indicates that the set of
+        AVAILABLE_MODES has changed.         A receiver must re-
+        request all available modes whenever the sequence number
+        changes.         This is only emitted after the first change
+        and should then be broadcast at low rate (nominally 0.3 Hz)
+        and on change.
+
+        seq                       : Sequence number. The value iterates sequentially whenever AVAILABLE_MODES changes (e.g. support for a new mode is added/removed dynamically). (type:uint8_t)
+
+        """
+        return MAVLink_available_modes_monitor_message(seq)
+
+    def available_modes_monitor_send(self, seq: int, force_mavlink1: bool = False) -> None:
+        """
+        A change to the sequence number indicates that the set of
+        AVAILABLE_MODES has changed.         A receiver must re-
+        request all available modes whenever the sequence number
+        changes.         This is only emitted after the first change
+        and should then be broadcast at low rate (nominally 0.3 Hz)
+        and on change.
+
+        seq                       : Sequence number. The value iterates sequentially whenever AVAILABLE_MODES changes (e.g. support for a new mode is added/removed dynamically). (type:uint8_t)
+
+        """
+        self.send(self.available_modes_monitor_encode(seq), force_mavlink1=force_mavlink1)
+
+    def gnss_integrity_encode(self, id: int, system_errors: int, authentication_state: int, jamming_state: int, spoofing_state: int, raim_state: int, raim_hfom: int, raim_vfom: int, corrections_quality: int, system_status_summary: int, gnss_signal_quality: int, post_processing_quality: int) -> MAVLink_gnss_integrity_message:
+        """
+        Information about key components of GNSS receivers, like signal
+        authentication, interference and system errors.
+
+        id                        : GNSS receiver id. Must match instance ids of other messages from same receiver. (type:uint8_t)
+        system_errors             : Errors in the GPS system. (type:uint32_t, values:GPS_SYSTEM_ERROR_FLAGS)
+        authentication_state        : Signal authentication state of the GPS system. (type:uint8_t, values:GPS_AUTHENTICATION_STATE)
+        jamming_state             : Signal jamming state of the GPS system. (type:uint8_t, values:GPS_JAMMING_STATE)
+        spoofing_state            : Signal spoofing state of the GPS system. (type:uint8_t, values:GPS_SPOOFING_STATE)
+        raim_state                : The state of the RAIM processing. (type:uint8_t, values:GPS_RAIM_STATE)
+        raim_hfom                 : Horizontal expected accuracy using satellites successfully validated using RAIM. [cm] (type:uint16_t)
+        raim_vfom                 : Vertical expected accuracy using satellites successfully validated using RAIM. [cm] (type:uint16_t)
+        corrections_quality        : An abstract value representing the estimated quality of incoming corrections, or 255 if not available. (type:uint8_t)
+        system_status_summary        : An abstract value representing the overall status of the receiver, or 255 if not available. (type:uint8_t)
+        gnss_signal_quality        : An abstract value representing the quality of incoming GNSS signals, or 255 if not available. (type:uint8_t)
+        post_processing_quality        : An abstract value representing the estimated PPK quality, or 255 if not available. (type:uint8_t)
+
+        """
+        return MAVLink_gnss_integrity_message(id, system_errors, authentication_state, jamming_state, spoofing_state, raim_state, raim_hfom, raim_vfom, corrections_quality, system_status_summary, gnss_signal_quality, post_processing_quality)
+
+    def gnss_integrity_send(self, id: int, system_errors: int, authentication_state: int, jamming_state: int, spoofing_state: int, raim_state: int, raim_hfom: int, raim_vfom: int, corrections_quality: int, system_status_summary: int, gnss_signal_quality: int, post_processing_quality: int, force_mavlink1: bool = False) -> None:
+        """
+        Information about key components of GNSS receivers, like signal
+        authentication, interference and system errors.
+
+        id                        : GNSS receiver id. Must match instance ids of other messages from same receiver. (type:uint8_t)
+        system_errors             : Errors in the GPS system. (type:uint32_t, values:GPS_SYSTEM_ERROR_FLAGS)
+        authentication_state        : Signal authentication state of the GPS system. (type:uint8_t, values:GPS_AUTHENTICATION_STATE)
+        jamming_state             : Signal jamming state of the GPS system. (type:uint8_t, values:GPS_JAMMING_STATE)
+        spoofing_state            : Signal spoofing state of the GPS system. (type:uint8_t, values:GPS_SPOOFING_STATE)
+        raim_state                : The state of the RAIM processing. (type:uint8_t, values:GPS_RAIM_STATE)
+        raim_hfom                 : Horizontal expected accuracy using satellites successfully validated using RAIM. [cm] (type:uint16_t)
+        raim_vfom                 : Vertical expected accuracy using satellites successfully validated using RAIM. [cm] (type:uint16_t)
+        corrections_quality        : An abstract value representing the estimated quality of incoming corrections, or 255 if not available. (type:uint8_t)
+        system_status_summary        : An abstract value representing the overall status of the receiver, or 255 if not available. (type:uint8_t)
+        gnss_signal_quality        : An abstract value representing the quality of incoming GNSS signals, or 255 if not available. (type:uint8_t)
+        post_processing_quality        : An abstract value representing the estimated PPK quality, or 255 if not available. (type:uint8_t)
+
+        """
+        self.send(self.gnss_integrity_encode(id, system_errors, authentication_state, jamming_state, spoofing_state, raim_state, raim_hfom, raim_vfom, corrections_quality, system_status_summary, gnss_signal_quality, post_processing_quality), force_mavlink1=force_mavlink1)
+
+    def ranging_beacon_encode(self, time_usec: int, target_system: int, target_component: int, beacon_id: int, range: int, lat: int, lon: int, alt: float, alt_type: int, hacc_est: int, vacc_est: int, carrier_freq: int, range_accuracy: int, sequence: int, status: int) -> MAVLink_ranging_beacon_message:
+        """
+        Range information from a radio beacon for trilateration-based
+        positioning.         This message is telemetry intended for
+        consumption by an autopilot (MAVLink does not define the
+        mechanism used to determine the range).
+
+        time_usec                 : Timestamp (UNIX Epoch time or time since system boot). The receiving end can infer timestamp format (since 1.1.1970 or since system boot) by checking for the magnitude of the number. [us] (type:uint64_t)
+        target_system             : System ID. (type:uint8_t)
+        target_component          : Component ID. (type:uint8_t)
+        beacon_id                 : ID of the ranging beacon/station. (type:uint16_t)
+        range                     : Range measurement between a beacon and a vehicle. [mm] (type:uint32_t)
+        lat                       : Beacon latitude (WGS84). [degE7] (type:int32_t)
+        lon                       : Beacon longitude (WGS84). [degE7] (type:int32_t)
+        alt                       : Beacon altitude (frame defined in alt_type). [m] (type:float)
+        alt_type                  : Altitude frame for alt field. RANGING_BEACON_ALT_TYPE_WGS84 (0) preferred. (type:uint8_t, values:RANGING_BEACON_ALT_TYPE)
+        hacc_est                  : Beacon 1-sigma horizontal accuracy estimate. [mm] (type:uint32_t)
+        vacc_est                  : Beacon 1-sigma vertical accuracy estimate. [mm] (type:uint32_t)
+        carrier_freq              : Ranging carrier frequency. [MHz] (type:uint16_t)
+        range_accuracy            : Estimated 1-sigma range measurement accuracy. [mm] (type:uint32_t)
+        sequence                  : Measurement sequence number. (type:uint8_t)
+        status                    : Ranging beacon status. (type:uint8_t, values:RANGING_BEACON_STATUS_FLAG)
+
+        """
+        return MAVLink_ranging_beacon_message(time_usec, target_system, target_component, beacon_id, range, lat, lon, alt, alt_type, hacc_est, vacc_est, carrier_freq, range_accuracy, sequence, status)
+
+    def ranging_beacon_send(self, time_usec: int, target_system: int, target_component: int, beacon_id: int, range: int, lat: int, lon: int, alt: float, alt_type: int, hacc_est: int, vacc_est: int, carrier_freq: int, range_accuracy: int, sequence: int, status: int, force_mavlink1: bool = False) -> None:
+        """
+        Range information from a radio beacon for trilateration-based
+        positioning.         This message is telemetry intended for
+        consumption by an autopilot (MAVLink does not define the
+        mechanism used to determine the range).
+
+        time_usec                 : Timestamp (UNIX Epoch time or time since system boot). The receiving end can infer timestamp format (since 1.1.1970 or since system boot) by checking for the magnitude of the number. [us] (type:uint64_t)
+        target_system             : System ID. (type:uint8_t)
+        target_component          : Component ID. (type:uint8_t)
+        beacon_id                 : ID of the ranging beacon/station. (type:uint16_t)
+        range                     : Range measurement between a beacon and a vehicle. [mm] (type:uint32_t)
+        lat                       : Beacon latitude (WGS84). [degE7] (type:int32_t)
+        lon                       : Beacon longitude (WGS84). [degE7] (type:int32_t)
+        alt                       : Beacon altitude (frame defined in alt_type). [m] (type:float)
+        alt_type                  : Altitude frame for alt field. RANGING_BEACON_ALT_TYPE_WGS84 (0) preferred. (type:uint8_t, values:RANGING_BEACON_ALT_TYPE)
+        hacc_est                  : Beacon 1-sigma horizontal accuracy estimate. [mm] (type:uint32_t)
+        vacc_est                  : Beacon 1-sigma vertical accuracy estimate. [mm] (type:uint32_t)
+        carrier_freq              : Ranging carrier frequency. [MHz] (type:uint16_t)
+        range_accuracy            : Estimated 1-sigma range measurement accuracy. [mm] (type:uint32_t)
+        sequence                  : Measurement sequence number. (type:uint8_t)
+        status                    : Ranging beacon status. (type:uint8_t, values:RANGING_BEACON_STATUS_FLAG)
+
+        """
+        self.send(self.ranging_beacon_encode(time_usec, target_system, target_component, beacon_id, range, lat, lon, alt, alt_type, hacc_est, vacc_est, carrier_freq, range_accuracy, sequence, status), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """

@@ -204,8 +204,19 @@ class Operator:
     async def set_mode(
         self, mode: str | int, vehicles: VehicleSelection = "all"
     ) -> dict[int, CommandResult]:
-        """DO_SET_MODE to a FORMATION_MODE by name (FORMATION, HOLD, LAND, ...) or number."""
+        """DO_SET_MODE to a FORMATION_CUSTOM_MODE by name (HOLD, MISSION, RTL, LAND,
+        TAKEOFF, FORMATION) or number."""
         return await self.command(cc.set_mode(mode), vehicles)
+
+    async def hold(self, vehicles: VehicleSelection = "all") -> dict[int, CommandResult]:
+        """HOLD: hover in place (docs/operator.md: hold all, or move a single one away)."""
+        return await self.command(cc.hold(), vehicles)
+
+    async def return_to_launch(
+        self, vehicles: VehicleSelection = "all"
+    ) -> dict[int, CommandResult]:
+        """NAV_RETURN_TO_LAUNCH: back over home at the current altitude, land, disarm."""
+        return await self.command(cc.return_to_launch(), vehicles)
 
     async def reboot(self, vehicles: VehicleSelection = "all") -> dict[int, CommandResult]:
         return await self.command(cc.reboot(), vehicles)

@@ -39,18 +39,18 @@ def result_name(code: int | None) -> str:
 
 
 def mode_number(mode: str | int) -> int:
-    """A FORMATION_MODE by name (case-insensitive) or number; ValueError otherwise."""
+    """A FORMATION_CUSTOM_MODE by name (case-insensitive) or number; ValueError otherwise."""
     if isinstance(mode, bool):
         raise ValueError(f"mode {mode!r}")
     if isinstance(mode, int):
         if mode not in MODE_NAMES:
-            raise ValueError(f"mode {mode}: not a FORMATION_MODE ({_modes()})")
+            raise ValueError(f"mode {mode}: not a FORMATION_CUSTOM_MODE ({_modes()})")
         return mode
     text = str(mode).strip().upper()
     if text.isdigit():
         return mode_number(int(text))
     if text not in MODE_BY_NAME:
-        raise ValueError(f"mode {mode!r}: not a FORMATION_MODE ({_modes()})")
+        raise ValueError(f"mode {mode!r}: not a FORMATION_CUSTOM_MODE ({_modes()})")
     return MODE_BY_NAME[text]
 
 
@@ -120,6 +120,16 @@ def set_mode(mode: str | int) -> Command:
         float(dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
         float(number),
     )
+
+
+def hold() -> Command:
+    """DO_SET_MODE HOLD: hover where the vehicle is (on the ground: nothing to do)."""
+    return set_mode("HOLD")
+
+
+def return_to_launch() -> Command:
+    """NAV_RETURN_TO_LAUNCH: fly back over home at the current altitude and land there."""
+    return Command.of(dialect.MAV_CMD_NAV_RETURN_TO_LAUNCH, "rtl")
 
 
 def reboot() -> Command:

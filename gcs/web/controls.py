@@ -151,7 +151,7 @@ class ControlPanel:
                 self._button(label, fn)
             self.vehicle = gui.add_dropdown("vehicle", ids, initial_value=ids[0])
             self.per_vehicle = gui.add_button_group(
-                "this vehicle", ("arm", "take off", "start", "land", "hold", "disarm")
+                "this vehicle", ("arm", "take off", "start", "hold", "rtl", "land", "disarm")
             )
             self.per_vehicle.on_click(lambda event: self._vehicle_action(event.target.value))
         with gui.add_folder("Mission", expand_by_default=False):
@@ -188,7 +188,8 @@ class ControlPanel:
             "take off": lambda op: op.takeoff(v, wait=False),
             "start": lambda op: op.start_formation(v),
             "land": lambda op: op.land(v, wait=False),
-            "hold": lambda op: op.set_mode("HOLD", v),
+            "hold": lambda op: op.hold(v),
+            "rtl": lambda op: op.return_to_launch(v),
             "disarm": lambda op: op.disarm(v),
         }
         self.controls.run_operator(f"{which} {v}", actions[which])

@@ -35,8 +35,9 @@ TABLE_STYLE = (
 STATE_SHORT = {"IDLE": "idle", "JOINING": "join", "IN_FORMATION": "in", "FAILSAFE": "fail"}
 """FORMATION_STATE as its cell shows it (the full name is ``data-state`` and the tooltip)."""
 HEALTH_LETTERS = (("vis", "V"), ("flow", "F"), ("imu", "I"))
-RESUMABLE_MODES = ("FAILSAFE", "HOLD")
-"""Modes a vehicle stays in after a link loss until the operator starts it again."""
+RESUMABLE_MODES = ("HOLD",)
+"""Modes an airborne vehicle stays in after a failsafe (link loss) until the operator starts
+it again (a failsafe is a reason, not a mode: it shows HOLD or LAND)."""
 
 
 def _num(value: float | None, fmt: str) -> str:
@@ -68,7 +69,9 @@ def vehicle_row(v: VehicleView, leader_sysid: int, trigger_rate_hz: float | None
     link = f"{_num(loss, '{:.1%}')} {_num(p99, '{:.0f}ms')}" if v.link_ok else "LOST"
     cells = [
         f'<td style="color:rgb({r},{g},{b});font-weight:700">{v.sysid}</td>',
-        f'<td class="mode">{html.escape(v.mode)}</td>',
+        f'<td class="mode{" bad" if v.failsafe else ""}"'
+        f' title="{"failsafe: " if v.failsafe else ""}{html.escape(v.mode)}">'
+        f"{html.escape(v.mode)}{'!' if v.failsafe else ''}</td>",
         f'<td class="state" title="formation state {html.escape(state)}">'
         f"{html.escape(STATE_SHORT.get(state, state))}</td>",
         f'<td class="{"ok" if v.armed else ""}">{"yes" if v.armed else "-"}</td>',
@@ -89,9 +92,9 @@ def vehicle_row(v: VehicleView, leader_sysid: int, trigger_rate_hz: float | None
 
 
 def resume_note(snap: Snapshot) -> str:
-    """What the operator must do for vehicles left in FAILSAFE / HOLD with their link up
+    """What the operator must do for vehicles left hovering in HOLD with their link up
     (the FC does not resume the formation by itself when the link comes back)."""
-    views = [v for v in snap.vehicles if v.mode in RESUMABLE_MODES and v.link_ok]
+    views = [v for v in snap.vehicles if v.mode in RESUMABLE_MODES and v.airborne and v.link_ok]
     waiting = [v.sysid for v in views]
     if not waiting:
         return ""

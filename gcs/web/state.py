@@ -81,6 +81,7 @@ class VehicleView:
 
     sysid: int
     mode: str
+    """The flight mode's name (HOLD, TAKEOFF, MISSION, RTL, LAND, FORMATION)."""
     armed: bool
     link_ok: bool
     position_m: tuple[float, float, float] | None
@@ -104,6 +105,10 @@ class VehicleView:
     ellipse_seq: int | None = None
     links: tuple[LinkView, ...] = ()
     heartbeat_age_s: float | None = None
+    airborne: bool = False
+    """HEARTBEAT.base_mode has AUTO_ENABLED (the FCs set it while airborne)."""
+    failsafe: bool = False
+    """HEARTBEAT.system_status is MAV_STATE_CRITICAL: a failsafe chose the mode."""
 
     @property
     def link_sent(self) -> int:
@@ -234,6 +239,8 @@ def _vehicle_view(v, now_s: float, timeout_s: float, tracker=None) -> VehicleVie
         position_source=source,
         links=links,
         heartbeat_age_s=now_s - v.link.last_heartbeat_s,
+        airborne=bool(v.base_mode & dialect.MAV_MODE_FLAG_AUTO_ENABLED),
+        failsafe=v.system_status == dialect.MAV_STATE_CRITICAL,
         **kwargs,
     )
 

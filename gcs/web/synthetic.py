@@ -38,7 +38,7 @@ def synthetic_snapshot(
         vehicles.append(
             VehicleView(
                 sysid=sysid,
-                mode="FORMATION",
+                mode="MISSION",
                 armed=True,
                 link_ok=True,
                 position_m=(x, y, 1.5 + 0.3 * group),
