@@ -17,7 +17,7 @@ import pymavlink
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-from pymavlink.dialects.v20 import ardupilotmega, common
+from pymavlink.dialects.v20 import ardupilotmega, common, development
 from pymavlink.generator.mavcrc import x25crc
 
 from firmware_model import mavlink as fm
@@ -287,9 +287,13 @@ def test_message_ids_unique_and_unused_upstream():
     assert all(52000 <= i <= 16_777_215 for i in ids)
     for upstream in (common, ardupilotmega):
         assert not set(ids) & set(upstream.mavlink_map), upstream.__name__
-    # the generated dialect still has all of common.xml
-    assert set(common.mavlink_map) <= set(dialect.mavlink_map)
-    assert len(dialect.mavlink_map) == len(common.mavlink_map) + len(ids)
+    # the generated dialect has all of development.xml (which includes common.xml)
+    assert set(common.mavlink_map) <= set(development.mavlink_map)
+    assert set(development.mavlink_map) <= set(dialect.mavlink_map)
+    assert len(dialect.mavlink_map) == len(development.mavlink_map) + len(ids)
+    for name in ("AVAILABLE_MODES", "CURRENT_MODE", "AVAILABLE_MODES_MONITOR"):
+        msg_id = getattr(development, f"MAVLINK_MSG_ID_{name}")
+        assert dialect.mavlink_map[msg_id].crc_extra == development.mavlink_map[msg_id].crc_extra
 
 
 def test_mav_cmd_ids_unique_and_unused_upstream():
@@ -303,7 +307,10 @@ def test_mav_cmd_ids_unique_and_unused_upstream():
 
 
 def test_enum_values_used_by_other_modules():
-    assert [dialect.FORMATION_MODE_BOOT, dialect.FORMATION_MODE_HOLD] == [0, 7]
+    # PX4's custom_mode layout, main << 16 | sub << 24 (AUTO = 4: LOITER 3, RTL 5, ...)
+    assert dialect.FORMATION_CUSTOM_MODE_HOLD == 4 << 16 | 3 << 24
+    assert dialect.FORMATION_CUSTOM_MODE_RTL == 4 << 16 | 5 << 24
+    assert dialect.FORMATION_CUSTOM_MODE_FORMATION == 128 << 16
     assert dialect.FORMATION_PREDICTOR_STRAIGHT == 0
     assert dialect.FORMATION_PREDICTOR_CONSTANT_TURN == 1
     assert dialect.FORMATION_FAILSAFE_ACTION_LAND == 2

@@ -12,7 +12,7 @@ from firmware_model import mission as fm
 from firmware_model.fc.command_service import CommandOutcome, CommandService
 from firmware_model.fc.telemetry import CAPABILITIES, PROTOCOL_VERSION, ProtocolVersionMessage
 from firmware_model.mavlink import dialect
-from firmware_model.modes import Behaviour, Phase
+from firmware_model.modes import Behaviour, FlightMode, Phase
 
 D = dialect
 ACCEPTED = D.MAV_RESULT_ACCEPTED
@@ -205,7 +205,7 @@ def test_mission_start_flies_the_mission(fc) -> None:
     assert vehicle.calls[-1] == ("takeoff", pytest.approx(1.2))
     assert endpoint.mode_state.flight_failsafe_action == 2
     gcs.run(gcs.now + 2.0, ellipse=True)
-    assert endpoint.mode_state.mode is Phase.FORMATION
+    assert endpoint.mode_state.mode is Phase.MISSION
     assert vehicle.calls[-1] == ("formation", 3, 0)
     current = of_type(gcs.run(gcs.now + 1.0, ellipse=True), "MISSION_CURRENT")[-1]
     assert current.mission_state == D.MISSION_STATE_ACTIVE and current.mission_mode == 1
@@ -214,25 +214,28 @@ def test_mission_start_flies_the_mission(fc) -> None:
 
 def test_set_mode(fc) -> None:
     endpoint, vehicle, gcs = fc
-    ack = ack_of(gcs.command(D.MAV_CMD_DO_SET_MODE, 0, Phase.HOLD), 176)
+    ack = ack_of(gcs.command(D.MAV_CMD_DO_SET_MODE, 0, FlightMode.HOLD), 176)
     assert ack.result == D.MAV_RESULT_DENIED, "base mode without CUSTOM_MODE_ENABLED"
     ack = ack_of(gcs.command(176, CUSTOM, 42), 176)
     assert ack.result == D.MAV_RESULT_DENIED
     fly(gcs)
-    ack = ack_of(gcs.command(176, CUSTOM, Phase.FORMATION), 176)
+    ack = ack_of(gcs.command(176, CUSTOM, FlightMode.FORMATION), 176)
     assert ack.result == ACCEPTED and endpoint.mode_state.mode is Phase.FORMATION
     assert vehicle.behaviour is Behaviour.FORMATION
     hb = of_type(gcs.run(gcs.now + 1.1), "HEARTBEAT")[-1]
-    assert hb.custom_mode == D.FORMATION_MODE_FORMATION
-    assert hb.base_mode & D.MAV_MODE_FLAG_AUTO_ENABLED
-    ack = ack_of(gcs.command(176, CUSTOM, Phase.LAND), 176)
+    assert hb.custom_mode == D.FORMATION_CUSTOM_MODE_FORMATION == 0x00800000
+    auto = D.MAV_MODE_FLAG_AUTO_ENABLED | D.MAV_MODE_FLAG_GUIDED_ENABLED
+    assert hb.base_mode & auto == auto and hb.base_mode & D.MAV_MODE_FLAG_SAFETY_ARMED
+    ack = ack_of(gcs.command(176, CUSTOM, FlightMode.LAND), 176)
     assert ack.result == ACCEPTED and vehicle.behaviour is Behaviour.LAND
 
 
 def test_legacy_set_mode_message(fc) -> None:
     endpoint, _, gcs = fc
     fly(gcs)
-    gcs.send(D.MAVLink_set_mode_message(1, CUSTOM, Phase.LAND))
+    assert gcs.send(D.MAVLink_set_mode_message(1, CUSTOM, 0x00050000))[0].get_type() == "STATUSTEXT"
+    assert endpoint.mode_state.mode is Phase.HOLD, "ArduCopter LOITER (5 << 16) is no mode"
+    gcs.send(D.MAVLink_set_mode_message(1, CUSTOM, FlightMode.LAND))
     assert endpoint.mode_state.mode is Phase.LAND
 
 

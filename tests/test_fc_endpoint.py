@@ -35,7 +35,7 @@ def test_heartbeat_identity(fc) -> None:
     assert hb.type == D.MAV_TYPE_QUADROTOR
     assert hb.autopilot == D.MAV_AUTOPILOT_GENERIC
     assert hb.base_mode == D.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    assert hb.custom_mode == D.FORMATION_MODE_STANDBY
+    assert hb.custom_mode == D.FORMATION_CUSTOM_MODE_HOLD  # on the ground: HOLD, disarmed
     assert hb.system_status == D.MAV_STATE_STANDBY
     assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == D.MAV_COMP_ID_AUTOPILOT1
     assert hb.get_header().mlen > 0 and hb.get_msgbuf()[0] == 0xFD, "MAVLink 2"
@@ -55,6 +55,7 @@ def test_default_rates(fc) -> None:
         D.MAVLINK_MSG_ID_HOME_POSITION: "HOME_POSITION",
         D.MAVLINK_MSG_ID_FORMATION_STATUS: "FORMATION_STATUS",
         D.MAVLINK_MSG_ID_MISSION_CURRENT: "MISSION_CURRENT",
+        D.MAVLINK_MSG_ID_CURRENT_MODE: "CURRENT_MODE",
     }
     for msg_id, hz in DEFAULT_RATES_HZ.items():
         assert measured[names[msg_id]] == pytest.approx(hz, rel=0.11), names[msg_id]
@@ -306,7 +307,8 @@ def test_gcs_loss_failsafe_through_the_endpoint(fc) -> None:
     assert vehicle.behaviour is Behaviour.LAND
     hb = of_type(out, "HEARTBEAT")[-1]
     assert hb.system_status == D.MAV_STATE_CRITICAL
-    assert hb.custom_mode == D.FORMATION_MODE_FAILSAFE
+    assert hb.custom_mode == D.FORMATION_CUSTOM_MODE_LAND  # the failsafe's action, no mode
+    assert text.text == "Failsafe: GCS heartbeat lost -> LAND"
     gcs.run(gcs.now + 3.0, heartbeat=False)
     assert endpoint.mode_state.mode is Phase.STANDBY and vehicle.behaviour is Behaviour.IDLE
 
@@ -316,17 +318,15 @@ def test_ellipse_loss_failsafe_hold_then_resume(fc) -> None:
     gcs.command(400, 1)
     gcs.command(D.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.0)
     gcs.run(gcs.now + 2.0, ellipse=True)
-    gcs.command(D.MAV_CMD_DO_SET_MODE, D.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4)
+    gcs.command(D.MAV_CMD_DO_SET_MODE, D.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 4)  # PX4 split
     gcs.run(gcs.now + 1.0, ellipse=True)
-    assert endpoint.mode_state.mode is Phase.FORMATION
+    assert endpoint.mode_state.mode is Phase.MISSION
     gcs.run(gcs.now + 1.5)
-    assert (
-        endpoint.mode_state.mode is Phase.FAILSAFE and vehicle.behaviour is Behaviour.HOLD
-    )
+    assert endpoint.mode_state.mode is Phase.FAILSAFE and vehicle.behaviour is Behaviour.HOLD
     gcs.run(gcs.now + 0.5, ellipse=True)
     assert endpoint.mode_state.mode is Phase.FAILSAFE, "HOLD waits for the operator"
     gcs.command(D.MAV_CMD_MISSION_START)
-    assert endpoint.mode_state.mode is Phase.FORMATION
+    assert endpoint.mode_state.mode is Phase.MISSION
     assert vehicle.behaviour is Behaviour.FORMATION
 
 

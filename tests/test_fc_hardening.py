@@ -37,7 +37,7 @@ from sitl.world.dynamics import V_THETA, V_X, V_Y
 
 D = dialect
 ELLIPSE_PERIOD_S = 0.05
-FORMATION = Phase.FORMATION
+FORMATION = Phase.MISSION  # flying the formation mission (MISSION_START)
 
 
 def decodable(fc, packets: list[bytes]) -> list:

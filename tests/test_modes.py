@@ -17,12 +17,13 @@ from firmware_model.modes import (
     Disarm,
     EllipseReceived,
     FailsafeAction,
-    Phase,
+    FlightMode,
     GcsHeartbeat,
     Land,
     LandedState,
     ModeConfig,
     NavigationFault,
+    Phase,
     SetMode,
     StartMission,
     Takeoff,
@@ -61,8 +62,8 @@ def test_constants_match_the_dialect() -> None:
     assert modes.MAV_MODE_FLAG_SAFETY_ARMED == dialect.MAV_MODE_FLAG_SAFETY_ARMED
     assert modes.MAV_MODE_FLAG_AUTO_ENABLED == dialect.MAV_MODE_FLAG_AUTO_ENABLED
     assert modes.MAV_STATE_CRITICAL == dialect.MAV_STATE_CRITICAL
-    for mode in Phase:
-        assert getattr(dialect, f"FORMATION_MODE_{mode.name}") == mode.value
+    for mode in FlightMode:
+        assert getattr(dialect, f"FORMATION_CUSTOM_MODE_{mode.name}") == mode.value
     for action in FailsafeAction:
         assert getattr(dialect, f"FORMATION_FAILSAFE_ACTION_{action.name}") == action.value
     for landed in LandedState:
@@ -126,22 +127,22 @@ def test_mission_start_takes_off_into_formation() -> None:
     state = standby()
     state, _ = run(state, Arm(True), 1.1)
     state, _ = run(state, StartMission(2.0, FailsafeAction.LAND), 1.2)
-    assert state.mode is Phase.TAKEOFF and state.formation_after_takeoff
+    assert state.mode is Phase.TAKEOFF and state.after_takeoff is Phase.MISSION
+    assert modes.flight_mode(state) is FlightMode.TAKEOFF
+    assert modes.intended_mode(state) is FlightMode.MISSION
     assert state.flight_failsafe_action is FailsafeAction.LAND
     state, _ = run(state, Tick(2.0, False), 3.0)
-    assert state.mode is Phase.FORMATION
+    assert state.mode is Phase.MISSION
     assert modes.behaviour(state) is Behaviour.FORMATION
-    assert modes.custom_mode(state) == dialect.FORMATION_MODE_FORMATION
+    assert modes.custom_mode(state) == dialect.FORMATION_CUSTOM_MODE_MISSION
 
 
 def test_set_mode_formation_from_hold_and_land_cycle() -> None:
     state = airborne_hold()
-    state, outcome = run(state, SetMode(Phase.FORMATION, 1.5), 3.1)
+    state, outcome = run(state, SetMode(FlightMode.FORMATION, 1.5), 3.1)
     assert outcome.accepted and state.mode is Phase.FORMATION
-    state, outcome = run(state, SetMode(Phase.HOLD, 1.5), 3.2)
+    state, outcome = run(state, SetMode(FlightMode.HOLD, 1.5), 3.2)
     assert state.mode is Phase.HOLD
-    _, outcome = run(state, SetMode(Phase.BOOT, 1.5), 3.2)
-    assert not outcome.accepted
     state, outcome = run(state, Land(), 3.3)
     assert state.mode is Phase.LAND
     assert modes.landed_state(state) is LandedState.LANDING
@@ -159,7 +160,7 @@ def test_set_mode_formation_from_hold_and_land_cycle() -> None:
 def test_ellipse_timeout_failsafe_hold_needs_operator() -> None:
     state = airborne_hold()
     state, _ = run(state, EllipseReceived(), 3.0)
-    state, _ = run(state, SetMode(Phase.FORMATION, 1.5), 3.0)
+    state, _ = run(state, SetMode(FlightMode.FORMATION, 1.5), 3.0)
     state, _ = run(state, GcsHeartbeat(), 3.5)
     state, _ = run(state, Tick(1.5, False), 3.9)
     assert state.mode is Phase.FORMATION
@@ -174,26 +175,31 @@ def test_ellipse_timeout_failsafe_hold_needs_operator() -> None:
     state, _ = run(state, Tick(1.5, False), 4.3)
     assert state.mode is Phase.FAILSAFE
     state, outcome = run(state, StartMission(1.5), 4.3)
-    assert outcome.accepted and state.mode is Phase.FORMATION
+    assert outcome.accepted and state.mode is Phase.MISSION
 
 
 def test_failsafe_exit_denied_while_cause_active() -> None:
     state = airborne_hold()
-    state, _ = run(state, SetMode(Phase.FORMATION, 1.5), 3.0)
+    state, _ = run(state, SetMode(FlightMode.FORMATION, 1.5), 3.0)
     state, _ = run(state, GcsHeartbeat(), 4.0)
     state, _ = run(state, Tick(1.5, False), 4.5)
     assert state.mode is Phase.FAILSAFE
-    _, outcome = run(state, SetMode(Phase.FORMATION, 1.5), 4.6)
+    _, outcome = run(state, SetMode(FlightMode.FORMATION, 1.5), 4.6)
     assert not outcome.accepted and outcome.temporary and "ellipse" in outcome.reason
-    state, outcome = run(state, SetMode(Phase.HOLD, 1.5), 4.6)
-    assert outcome.accepted and state.mode is Phase.HOLD
+    # HOLD is the mode the failsafe shows already: accepted, nothing changes
+    held, outcome = run(state, SetMode(FlightMode.HOLD, 1.5), 4.6)
+    assert outcome.accepted and held == state
+    assert modes.flight_mode(state) is FlightMode.HOLD
+    assert modes.intended_mode(state) is FlightMode.FORMATION
+    state, outcome = run(state, SetMode(FlightMode.LAND, 1.5), 4.6)  # always allowed
+    assert outcome.accepted and state.mode is Phase.LAND and modes.system_status(state) == 4
 
 
 def test_continue_failsafe_keeps_flying_and_recovers_by_itself() -> None:
     cfg = ModeConfig(failsafe_action=FailsafeAction.CONTINUE)
     state = airborne_hold(cfg=cfg)
     state, _ = run(state, EllipseReceived(), 3.0, cfg)
-    state, _ = run(state, SetMode(Phase.FORMATION, 1.5), 3.0, cfg)
+    state, _ = run(state, SetMode(FlightMode.FORMATION, 1.5), 3.0, cfg)
     state, _ = run(state, GcsHeartbeat(), 4.0, cfg)
     state, _ = run(state, Tick(1.5, False), 4.5, cfg)
     assert state.mode is Phase.FAILSAFE
@@ -224,7 +230,7 @@ def test_flight_failsafe_override_from_mission() -> None:
     state, _ = run(state, Arm(True), 1.0)
     state, _ = run(state, StartMission(1.0, FailsafeAction.LAND), 1.0)
     state, _ = run(state, Tick(1.0, False), 1.5)
-    assert state.mode is Phase.FORMATION
+    assert state.mode is Phase.MISSION
     state, _ = run(state, Tick(1.0, False), 2.6)
     assert state.mode is Phase.FAILSAFE
     assert state.failsafe_action is FailsafeAction.LAND
@@ -233,7 +239,7 @@ def test_flight_failsafe_override_from_mission() -> None:
 def test_timeouts_zero_disable_failsafes() -> None:
     cfg = ModeConfig(ellipse_timeout_s=0.0, gcs_timeout_s=0.0)
     state = airborne_hold(cfg=cfg)
-    state, _ = run(state, SetMode(Phase.FORMATION, 1.5), 3.0, cfg)
+    state, _ = run(state, SetMode(FlightMode.FORMATION, 1.5), 3.0, cfg)
     state, _ = run(state, Tick(1.5, False), 1000.0, cfg)
     assert state.mode is Phase.FORMATION
 
@@ -353,9 +359,7 @@ def test_quiet_until_is_the_failsafe_timeout_in_formation() -> None:
     )
     for mode in (Phase.TAKEOFF, Phase.LAND):  # altitude decides: every Tick
         assert modes.quiet_until_s(replace(state, mode=mode), config, 20.0) == -math.inf
-    assert modes.quiet_until_s(replace(state, mode=Phase.STANDBY), config, 20.0) == (
-        math.inf
-    )
+    assert modes.quiet_until_s(replace(state, mode=Phase.STANDBY), config, 20.0) == (math.inf)
 
 
 # ---------------------------------------------------------------- navigation faults
@@ -363,7 +367,7 @@ def test_quiet_until_is_the_failsafe_timeout_in_formation() -> None:
 
 def formation(cfg: ModeConfig = CFG, now: float = 3.0) -> modes.ModeState:
     state, outcome = run(airborne_hold(now, cfg), StartMission(1.5), now, cfg)
-    assert outcome.accepted and state.mode is Phase.FORMATION
+    assert outcome.accepted and state.mode is Phase.MISSION
     state, _ = run(state, EllipseReceived(), now, cfg)
     return state
 
@@ -416,7 +420,7 @@ def test_navigation_fault_refuses_takeoff_and_formation_until_cleared() -> None:
     state, _ = run(state, GcsHeartbeat(), 1.0)
     state, _ = run(state, Arm(estimator_healthy=True), 1.0)
     state, _ = run(state, NavigationFault("estimator not initialised"), 1.1)
-    for event in (Takeoff(1.5), StartMission(1.5), SetMode(Phase.FORMATION, 1.5)):
+    for event in (Takeoff(1.5), StartMission(1.5), SetMode(FlightMode.FORMATION, 1.5)):
         _, outcome = run(state, event, 1.2)
         assert not outcome.accepted and outcome.temporary and "navigation" in outcome.reason
     state, _ = run(state, Disarm(), 1.3)  # disarming forgets it
