@@ -168,7 +168,12 @@ class FakeFleet:
         v = self.vehicles[sysid]
         v.sock.sendto(msg.pack(v.mav), self.gcs)
 
-    def heartbeat(self, sysid: int, custom_mode: int = 4, armed: bool = True) -> None:
+    def heartbeat(
+        self,
+        sysid: int,
+        custom_mode: int = dialect.FORMATION_CUSTOM_MODE_MISSION,
+        armed: bool = True,
+    ) -> None:
         base = dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if armed:
             base |= dialect.MAV_MODE_FLAG_SAFETY_ARMED
@@ -179,7 +184,7 @@ class FakeFleet:
             ),
         )
 
-    def heartbeat_all(self, custom_mode: int = 4) -> None:
+    def heartbeat_all(self, custom_mode: int = dialect.FORMATION_CUSTOM_MODE_MISSION) -> None:
         for s in self.vehicles:
             self.heartbeat(s, custom_mode)
 

@@ -48,7 +48,7 @@ SERVICE_READY_TIMEOUT_S = 180.0
 READY = re.compile(r"\bready\b")
 MAX_VEHICLES = 100
 """The largest fleet a documented command starts (README: twenty formations)."""
-FORMATION_MODE = dialect.FORMATION_MODE_FORMATION
+FORMATION_MODE = dialect.FORMATION_CUSTOM_MODE_MISSION  # started by MISSION_START
 STAY_S = 8.0
 """Longer than FS_ELL_TIMEOUT (1 s) and FS_GCS_TIMEOUT (5 s)."""
 

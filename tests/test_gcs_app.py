@@ -176,7 +176,7 @@ def test_vehicles_discovered_with_mode_and_telemetry(lap_run: LapRun) -> None:
     vehicles = lap_run.status_lap["vehicles"]
     assert [v["sysid"] for v in vehicles] == [1, 2, 3, 4, 5]
     for v in vehicles:
-        assert (v["mode"], v["armed"], v["link_ok"]) == ("FORMATION", True, True)
+        assert (v["mode"], v["armed"], v["link_ok"]) == ("MISSION", True, True)
         assert v["address"] == f"127.0.0.1:{lap_run.fleet.vehicles[v['sysid']].port}"
         assert v["position_world_m"] == [float(v["sysid"]), 1.0, 1.5]
         assert v["formation_status"]["formation_state"] == 2
@@ -377,7 +377,7 @@ def test_leader_outside_formation_mode_does_not_feed_the_fit() -> None:
     fleet = FakeFleet(mav_port, sysids=(1,))
     try:
         with running_gcs(GcsConfig(port=mav_port, vicon_port=vicon_port)) as gcs:
-            fleet.heartbeat(1, custom_mode=dialect.FORMATION_MODE_TAKEOFF)
+            fleet.heartbeat(1, custom_mode=dialect.FORMATION_CUSTOM_MODE_TAKEOFF)
             assert fleet.wait_for(lambda: gcs.registry.vehicle(1) is not None)
             sent = feed_vicon(vicon_port, 0, int(3 * RATE_HZ), speed=SPEED)
             assert fleet.wait_for(lambda: gcs.vicon.receiver.stats.datagrams >= sent)

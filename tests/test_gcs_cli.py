@@ -33,8 +33,8 @@ def test_serves_and_stops_cleanly_on_sigint(tmp_path: Path) -> None:
     assert code == 0, "\n".join(lines)
     status = json.loads(status_path.read_text())
     assert [(v["sysid"], v["mode"]) for v in status["vehicles"]] == [
-        (1, "FORMATION"),
-        (2, "FORMATION"),
+        (1, "MISSION"),  # the fake fleet's heartbeats: flying the formation mission
+        (2, "MISSION"),
     ]
     assert status["ellipse"]["packets"] > 0 and status["vicon"]["frames"] == 240
     assert status["poses"]["rate_hz_gcs_time"]["2"] == pytest.approx(30.0, abs=0.5)

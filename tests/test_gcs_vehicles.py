@@ -14,7 +14,11 @@ A1 = ("127.0.0.1", 18570)
 A2 = ("127.0.0.1", 18571)
 
 
-def hb(custom_mode: int = 4, armed: bool = True, mav_type: int = dialect.MAV_TYPE_QUADROTOR):
+def hb(
+    custom_mode: int = dialect.FORMATION_CUSTOM_MODE_FORMATION,
+    armed: bool = True,
+    mav_type: int = dialect.MAV_TYPE_QUADROTOR,
+):
     base = dialect.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     base |= dialect.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
     return dialect.MAVLink_heartbeat_message(mav_type, 0, base, custom_mode, 4, 3)
@@ -35,11 +39,12 @@ def test_discovery_mode_armed_and_telemetry() -> None:
     fc1, fc2 = make_mav(1, 1), make_mav(2, 1)
     assert reg.handle_datagram(lpn().pack(fc1), A1, 0.0, 0.0) == []
     assert reg.stats.before_heartbeat == 1 and not reg.vehicles  # no heartbeat, no vehicle
-    reg.handle_datagram(hb(custom_mode=1, armed=False).pack(fc1), A1, 1.0, 1.0)
+    ground = hb(custom_mode=dialect.FORMATION_CUSTOM_MODE_HOLD, armed=False)
+    reg.handle_datagram(ground.pack(fc1), A1, 1.0, 1.0)
     reg.handle_datagram(hb().pack(fc2), A2, 1.1, 1.1)
     v1, v2 = reg.vehicle(1), reg.vehicle(2)
     assert v1 is not None and v2 is not None
-    assert (v1.mode_name, v1.armed) == ("STANDBY", False)
+    assert (v1.mode_name, v1.armed) == ("HOLD", False)
     assert (v2.mode_name, v2.armed) == ("FORMATION", True)
     assert reg.address_of(1) == A1 and reg.address_of(2) == A2
     reg.handle_datagram(lpn(3.0, 4.0, -1.0).pack(fc1), A1, 1.2, 1.2)

@@ -189,7 +189,7 @@ def test_commands_report_per_vehicle(sitl) -> None:
             out["takeoff"] = await op.takeoff([1, 2], altitude_m=0.6)
             out["refused"] = await op.takeoff(3)  # not armed
             out["hold"] = await op.set_mode("HOLD", [1, 2])
-            out["bad_mode"] = await op.set_mode("BOOT", 1)
+            out["bad_mode"] = await op.set_mode("RTL", 3)  # on the ground: not airborne
             out["land"] = await op.land([1, 2])
             out["reboot"] = await op.reboot(4)
             silent = await op.wait_heartbeats("all", 5.0)
@@ -204,7 +204,7 @@ def test_commands_report_per_vehicle(sitl) -> None:
     refused = out["refused"][3]
     assert not refused.ok and refused.result == dialect.MAV_RESULT_DENIED
     assert "not armed" in refused.detail, refused.detail
-    assert not out["bad_mode"][1].ok and out["bad_mode"][1].result == dialect.MAV_RESULT_DENIED
+    assert not out["bad_mode"][3].ok and out["bad_mode"][3].result == dialect.MAV_RESULT_DENIED
     assert out["reboot"][4].ok
     assert silent == []
     assert armed == [], "landed and disarmed (the heartbeats say so)"

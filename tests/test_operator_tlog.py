@@ -91,7 +91,9 @@ def test_operator_run_tlog_dumps_and_replays_to_the_live_states(tmp_path: Path) 
             try:
                 assert all(r.ok for r in (await op.upload_mission(LAB)).values())
                 await op.fetch_params(1)
-                booted = await op.wait_until(lambda v: v.mode_name == "STANDBY", "all", 10.0)
+                booted = await op.wait_until(
+                    lambda v: v.system_status == dialect.MAV_STATE_STANDBY, "all", 10.0
+                )
                 assert booted == []
                 armed = await op.arm([1, 2])
                 assert all(r.ok for r in armed.values()), armed
@@ -122,7 +124,7 @@ def test_operator_run_tlog_dumps_and_replays_to_the_live_states(tmp_path: Path) 
     assert comparable(replayed) == comparable(json.loads(json.dumps(live, default=float)))
     by_id = {v["sysid"]: v for v in replayed}
     assert [by_id[k]["mode"] for k in (1, 2)] == ["HOLD", "HOLD"] and by_id[1]["armed"]
-    assert by_id[3]["mode"] == "STANDBY" and "formation_status" in by_id[1]
+    assert by_id[3]["mode"] == "HOLD" and not by_id[3]["armed"] and "formation_status" in by_id[1]
     text = subprocess.run([*CLI, "log", "replay", str(tlog)], capture_output=True, text=True)
     assert text.returncode == 0 and "vehicle 1/1: HOLD" in text.stdout, text.stdout
 
@@ -152,7 +154,7 @@ def test_ground_station_tlog(tmp_path: Path) -> None:
     )
     states = json.loads(replay.stdout)["vehicles"]
     assert [v["sysid"] for v in states] == [1, 2, 3, 4, 5]
-    assert all(v["mode"] == "STANDBY" and v["heartbeats"] >= 2 for v in states), states
+    assert all(v["mode"] == "HOLD" and not v["armed"] and v["heartbeats"] >= 2 for v in states)
 
 
 @pytest.mark.parametrize("junk", [b"\x00" * 8 + b"\x42xyz", b""])

@@ -292,7 +292,7 @@ def test_partitioned_follower_recovers_within_the_lab_thresholds_on_esp32(
     _arc_within_threshold([recovery[PARTITIONED]])
     for r in recovery.values():
         assert r["max_arc_error_m"] <= 0.5, r  # the others: the bound
-    assert gcs.modes == dict.fromkeys(range(1, 6), dialect.FORMATION_MODE_FORMATION)
+    assert gcs.modes == dict.fromkeys(range(1, 6), dialect.FORMATION_CUSTOM_MODE_MISSION)
 
 
 def test_degraded_links_keep_the_formation_bounded_through_a_partition(degraded_run) -> None:
@@ -306,7 +306,8 @@ def test_degraded_links_keep_the_formation_bounded_through_a_partition(degraded_
         assert r["samples"] > (PARTITION_RUN_S - 6.0 - 30.0 - 1.0) * 100, r
         assert r["max_arc_error_m"] < 4.0, r  # less than a quarter of the ~16 m ellipse
         assert 0.35 < r["delivery_ratio"] < 0.85, r  # two lossy hops of ~20 % each
-    assert gcs.modes == dict.fromkeys(range(1, 6), dialect.FORMATION_MODE_FORMATION)  # no FAILSAFE
+    mission = dialect.FORMATION_CUSTOM_MODE_MISSION
+    assert gcs.modes == dict.fromkeys(range(1, 6), mission)  # no failsafe: it would HOLD
     assert metrics["links"]["partitions"] == [[PARTITIONED, *PARTITION]]
 
 

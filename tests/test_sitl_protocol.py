@@ -604,7 +604,8 @@ def test_fence_and_rally_items_are_unsupported(vehicle2: StdClient) -> None:
 
 # ---------------------------------------------------------------- commands
 
-STANDBY, TAKEOFF_MODE, FORMATION_MODE, HOLD, BOOT = 1, 3, 4, 7, 0
+HOLD, MISSION = C.FORMATION_CUSTOM_MODE_HOLD, C.FORMATION_CUSTOM_MODE_MISSION
+BOOT, STANDBY, ACTIVE = C.MAV_STATE_BOOT, C.MAV_STATE_STANDBY, C.MAV_STATE_ACTIVE
 ARMED_FLAG = C.MAV_MODE_FLAG_SAFETY_ARMED
 CUSTOM = C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 UNKNOWN_COMMAND = C.MAV_CMD_DO_SET_SERVO
@@ -623,11 +624,15 @@ def test_every_supported_command_is_acknowledged(sitl: SitlHandle, client_factor
         side.pump(0.0)
         side.inbox.clear()
 
-    def mode(custom_mode: int, timeout_s: float = 10.0) -> Msg:
-        return c.recv("HEARTBEAT", timeout_s, lambda m: m.custom_mode == custom_mode, gcs)
+    def mode(custom_mode: int, status: int, armed: bool, timeout_s: float = 10.0) -> Msg:
+        def match(m: Msg) -> bool:
+            flags = (m.custom_mode, m.system_status, bool(m.base_mode & ARMED_FLAG))
+            return flags == (custom_mode, status, armed)
+
+        return c.recv("HEARTBEAT", timeout_s, match, gcs)
 
     try:
-        mode(STANDBY)
+        mode(HOLD, STANDBY, armed=False)  # on the ground the mode is HOLD
         # unknown commands, as COMMAND_LONG and COMMAND_INT
         assert c.run(UNKNOWN_COMMAND, 1, 1500).result == C.MAV_RESULT_UNSUPPORTED
         c.mav.command_int_send(3, 1, NED, 31_999, 0, 0, 0, 0, 0, 0, 0, 0, 0)
@@ -658,8 +663,8 @@ def test_every_supported_command_is_acknowledged(sitl: SitlHandle, client_factor
         # reboot: p1 0 is a no-op, p1 1 reboots (BOOT, then STANDBY again)
         assert c.run(C.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0).result == C.MAV_RESULT_ACCEPTED
         assert c.run(C.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 1).result == C.MAV_RESULT_ACCEPTED
-        assert mode(BOOT, 3.0).system_status == C.MAV_STATE_BOOT
-        mode(STANDBY)
+        mode(HOLD, BOOT, armed=False, timeout_s=3.0)
+        mode(HOLD, STANDBY, armed=False)
         c.recv(
             "SYS_STATUS", 10.0, lambda m: m.onboard_control_sensors_health & C.MAV_SYS_STATUS_AHRS
         )
@@ -667,7 +672,7 @@ def test_every_supported_command_is_acknowledged(sitl: SitlHandle, client_factor
         # flight: arm, takeoff (long-running), hold, mission start, land (long-running)
         assert c.run(C.MAV_CMD_NAV_TAKEOFF, *[0] * 6, 0.6).result == C.MAV_RESULT_DENIED
         assert c.run(C.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == C.MAV_RESULT_ACCEPTED
-        assert mode(2).base_mode & ARMED_FLAG
+        mode(HOLD, STANDBY, armed=True)
         takeoff = (0, 0, 0, 0, 0, 0, 0.6)
         c.command(C.MAV_CMD_NAV_TAKEOFF, *takeoff)
         first = c.ack(C.MAV_CMD_NAV_TAKEOFF, final=False)
@@ -677,7 +682,7 @@ def test_every_supported_command_is_acknowledged(sitl: SitlHandle, client_factor
         assert again.result == C.MAV_RESULT_IN_PROGRESS, "not a second takeoff"
         final = c.ack(C.MAV_CMD_NAV_TAKEOFF, 15.0, on_idle=gcs)
         assert final.result == C.MAV_RESULT_ACCEPTED and final.progress == 100
-        mode(HOLD)
+        mode(HOLD, ACTIVE, armed=True)
         c.command(C.MAV_CMD_NAV_TAKEOFF, *takeoff, confirmation=2)  # late retransmission
         assert c.ack(C.MAV_CMD_NAV_TAKEOFF).result == C.MAV_RESULT_ACCEPTED, "recorded ACK"
         c.command(C.MAV_CMD_NAV_TAKEOFF, *takeoff)  # a new takeoff while airborne
@@ -687,12 +692,12 @@ def test_every_supported_command_is_acknowledged(sitl: SitlHandle, client_factor
         assert c.run(C.MAV_CMD_DO_SET_MODE, CUSTOM, BOOT).result == C.MAV_RESULT_DENIED
         assert c.run(C.MAV_CMD_DO_SET_MODE, 0, HOLD).result == C.MAV_RESULT_DENIED
         assert c.run(C.MAV_CMD_MISSION_START, 0, 0).result == C.MAV_RESULT_ACCEPTED
-        mode(FORMATION_MODE)
+        mode(MISSION, ACTIVE, armed=True)
         c.command(C.MAV_CMD_NAV_LAND)
         assert c.ack(C.MAV_CMD_NAV_LAND, final=False).result == C.MAV_RESULT_IN_PROGRESS
         landed = c.ack(C.MAV_CMD_NAV_LAND, 20.0, on_idle=gcs)
         assert landed.result == C.MAV_RESULT_ACCEPTED
-        assert not mode(STANDBY).base_mode & ARMED_FLAG
+        mode(HOLD, STANDBY, armed=False)
         assert c.run(C.MAV_CMD_NAV_LAND).result == C.MAV_RESULT_DENIED  # on the ground
     finally:
         side.close()

@@ -37,7 +37,7 @@ from gcs.web.synthetic import lab_slots
 
 pytestmark = pytest.mark.slow
 
-FORMATION = dialect.FORMATION_MODE_FORMATION
+FORMATION = dialect.FORMATION_CUSTOM_MODE_MISSION
 ARMED = dialect.MAV_MODE_FLAG_SAFETY_ARMED
 LOAD_TIMEOUT_MS = 30_000
 ROWS = ".vehicle-row"
@@ -167,7 +167,9 @@ def test_mission_from_the_form_is_on_every_vehicle(live) -> None:
 def test_arm_all_then_start_puts_the_fleet_in_formation(live) -> None:
     page = live.page
     # what an operator waits for: every vehicle on the ground, its estimator healthy
-    _rows_where(page, "r.dataset.mode === 'STANDBY' && r.dataset.ready === '1'")
+    _rows_where(
+        page, "r.dataset.mode === 'HOLD' && r.dataset.armed === '0' && r.dataset.ready === '1'"
+    )
     page.get_by_role("button", name="Arm all", exact=True).click()
     _wait_result(page, "Arm all", "5/5")
     page.get_by_role("button", name="Start", exact=True).click()

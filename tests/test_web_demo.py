@@ -254,11 +254,11 @@ def test_demo_ports_confine_every_socket_and_ctrl_c_to_the_group_keeps_the_repor
         deadline = time.monotonic() + 60.0
         modes: dict[int, int] = {}
         while time.monotonic() < deadline and not (
-            len(modes) == n and all(m == D.FORMATION_MODE_FORMATION for m in modes.values())
+            len(modes) == n and all(m == D.FORMATION_CUSTOM_MODE_MISSION for m in modes.values())
         ):
             modes = next(stream)
         stream.close()
-        assert all(m == D.FORMATION_MODE_FORMATION for m in modes.values()), modes
+        assert all(m == D.FORMATION_CUSTOM_MODE_MISSION for m in modes.values()), modes
         os.killpg(demo.pid, signal.SIGINT)
         code = demo.wait(60.0)
     finally:

@@ -3,7 +3,7 @@
 No traceback while no vehicle is known (``formation gcs --view-port`` before the fleet
 appears); in a real headless Chromium, the fleet table fits the docked panel, shows each
 vehicle's formation state in its own column and says how to resume a vehicle left in
-FAILSAFE with its link up; the initial camera frames the path (lab and paper scale).
+HOLD by a failsafe with its link up; the initial camera frames the path (lab and paper scale).
 Synthetic snapshots, no SITL.
 """
 
@@ -34,7 +34,8 @@ def _failsafe_fifth(t_s: float = 10.0, link_ok: bool = True):
     snap = synthetic_snapshot(t_s)
     vehicles = list(snap.vehicles)
     vehicles[4] = dataclasses.replace(
-        vehicles[4], mode="FAILSAFE", formation_state=3, link_ok=link_ok, battery_pct=100.0,
+        vehicles[4], mode="HOLD", failsafe=True, formation_state=3, link_ok=link_ok,
+        battery_pct=100.0,
         path_error_m=-0.123, arc_error_m=-1.234, estimator_health=7 | 8,
     )  # fmt: skip
     return dataclasses.replace(snap, vehicles=tuple(vehicles))
@@ -76,6 +77,7 @@ def test_the_table_names_the_state_and_the_way_to_resume() -> None:
     table = fleet_table(_failsafe_fifth(), History())
     row = re.search(r'<tr class="vehicle-row" data-sysid="5".*?</tr>', table).group()
     assert 'data-state="FAILSAFE"' in row and '<td class="state"' in row and ">fail<" in row
+    assert '<td class="mode bad" title="failsafe: HOLD">HOLD!</td>' in row
     assert 'data-waiting="5"' in table and "press Start (all) or 'start' for vehicle 5" in table
     lost = fleet_table(_failsafe_fifth(link_ok=False), History())
     assert 'class="fleet-note"' not in lost  # the link is still down: nothing to resume yet

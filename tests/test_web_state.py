@@ -39,7 +39,7 @@ def _packets(sysid: int, t_s: float, x: float, y: float, triggers: int) -> list[
     base = D.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | D.MAV_MODE_FLAG_SAFETY_ARMED
     msgs = [
         D.MAVLink_heartbeat_message(
-            D.MAV_TYPE_QUADROTOR, 0, base, D.FORMATION_MODE_FORMATION, 4, 3
+            D.MAV_TYPE_QUADROTOR, 0, base, D.FORMATION_CUSTOM_MODE_FORMATION, 4, 3
         ),
         D.MAVLink_local_position_ned_message(int(t_s * 1e3), north, east, down, 0.0, 0.5, 0.0),
         D.MAVLink_attitude_message(

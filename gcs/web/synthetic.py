@@ -40,6 +40,7 @@ def synthetic_snapshot(
                 sysid=sysid,
                 mode="MISSION",
                 armed=True,
+                airborne=True,
                 link_ok=True,
                 position_m=(x, y, 1.5 + 0.3 * group),
                 heading_rad=heading,
