@@ -604,7 +604,7 @@ def test_fence_and_rally_items_are_unsupported(vehicle2: StdClient) -> None:
 
 # ---------------------------------------------------------------- commands
 
-HOLD, MISSION = C.FORMATION_CUSTOM_MODE_HOLD, C.FORMATION_CUSTOM_MODE_MISSION
+HOLD, MISSION = 4 << 16 | 3 << 24, 4 << 16 | 4 << 24  # PX4 layout: AUTO.LOITER, AUTO.MISSION
 BOOT, STANDBY, ACTIVE = C.MAV_STATE_BOOT, C.MAV_STATE_STANDBY, C.MAV_STATE_ACTIVE
 ARMED_FLAG = C.MAV_MODE_FLAG_SAFETY_ARMED
 CUSTOM = C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
