@@ -195,7 +195,7 @@ def bench_latency(args) -> dict:
             deadline = time.monotonic() + 30
             while time.monotonic() < deadline:
                 states = [op.op.vehicle_state(k) for k in range(1, 6)]
-                if all(s is not None and s.mode_name != "BOOT" for s in states):
+                if all(s is not None and s.system_status != 1 for s in states):  # not BOOT
                     break
                 time.sleep(0.1)
             op.call(lambda o: o.upload_mission(FormationMission(Ellipse(0, 0, 3, 2), 1.5, 0.5)), 60)

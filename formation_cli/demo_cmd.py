@@ -441,12 +441,13 @@ def print_metrics(metrics: dict, thresholds, after_s: float, out=sys.stdout) -> 
 
 VISION_SENSOR = 128  # MAV_SYS_STATUS_SENSOR_VISION_POSITION
 AHRS = 2097152  # MAV_SYS_STATUS_AHRS: the estimator is healthy
+BOOT = 1  # MAV_STATE_BOOT (HEARTBEAT.system_status; the mode shows HOLD while booting)
 
 
 def _ready(state) -> bool:
     """Booted, and its SYS_STATUS says the estimator (and the vision fix, if it has one)
     is healthy."""
-    if state is None or state.mode_name == "BOOT":
+    if state is None or state.system_status == BOOT:
         return False
     sys_status = state.last.get("SYS_STATUS")
     if sys_status is None:

@@ -16,6 +16,9 @@ from sitl.batch.run import run_batch
 from sitl.runtime.flash_files import store_params
 from sitl.scenario import load_scenario
 
+STANDBY = dialect.MAV_STATE_STANDBY  # booted, on the ground (the mode is HOLD)
+MISSION = dialect.FORMATION_CUSTOM_MODE_MISSION  # flying the formation mission
+
 LAB_ELLIPSE = (0.0, 0.0, 3.0, 2.0, 0.0)
 
 
@@ -47,11 +50,11 @@ class SmallGcs:
     def fly(self, until_exit: SitlHandle, period_s: float) -> None:
         for c in self.clients:
             c.heartbeat()
-            c.wait("HEARTBEAT", 30, lambda m: m.custom_mode == 1, on_idle=self.cycle)
+            c.wait("HEARTBEAT", 30, lambda m: m.system_status == STANDBY, on_idle=self.cycle)
         assert self.command_all(dialect.MAV_CMD_COMPONENT_ARM_DISARM, 1) == [0] * 5
         assert self.command_all(dialect.MAV_CMD_MISSION_START, 0, 0) == [0] * 5
         for c in self.clients:
-            c.wait("HEARTBEAT", 30, lambda m: m.custom_mode == 4, on_idle=self.cycle)
+            c.wait("HEARTBEAT", 30, lambda m: m.custom_mode == MISSION, on_idle=self.cycle)
         while until_exit.process.poll() is None:
             self.cycle()
             time.sleep(period_s)

@@ -14,6 +14,8 @@ from sitl_harness import SitlHandle, running_sitl
 from firmware_model.mavlink import dialect
 from sitl.runtime.flash_files import store_params
 
+MISSION = dialect.FORMATION_CUSTOM_MODE_MISSION
+
 D = dialect
 LAB_ELLIPSE = (0.0, 0.0, 3.0, 2.0, 0.0)
 TARGET = 3
@@ -51,7 +53,7 @@ def test_crash_rows_over_udp_the_sitl_survives_and_keeps_serving(tmp_path: Path)
         attacker = MavClient(sitl.api_port(TARGET), sysid=250)
         fc = ground.clients[TARGET - 1]
         try:
-            fc.wait("HEARTBEAT", 40, lambda m: m.custom_mode == 4, on_idle=ground.cycle)
+            fc.wait("HEARTBEAT", 40, lambda m: m.custom_mode == MISSION, on_idle=ground.cycle)
             # row 1: GET_MESSAGE_INTERVAL with param1 outside 0..65535
             for param1 in (-1.0, 65536.0, 1e30):
                 ack = attacker.command(D.MAV_CMD_GET_MESSAGE_INTERVAL, param1, target=TARGET)
@@ -81,7 +83,7 @@ def test_crash_rows_over_udp_the_sitl_survives_and_keeps_serving(tmp_path: Path)
             reply = attacker.wait("MESSAGE_INTERVAL", 5)
             assert reply.interval_us == 1_000_000
             beat = fc.wait("HEARTBEAT", 5, on_idle=ground.cycle)
-            assert beat.custom_mode in (4, 6)  # FORMATION (or a CONTINUE failsafe: flying)
+            assert beat.custom_mode == MISSION  # (a CONTINUE failsafe shows MISSION too: flying)
             status = fc.wait("FORMATION_STATUS", 5, on_idle=ground.cycle)
             assert math.isfinite(status.path_error) and abs(status.path_error) < 5.0  # (joining)
         finally:
