@@ -444,6 +444,11 @@ def test_config_validation_names_the_field() -> None:
     )
     assert cfg.target_sysids == (1, 2) and cfg.port == 15000 and cfg.mission.semi_major_m == 4
     assert GcsConfig(pose_rate_hz=0).pose_rate_hz == 0  # forwarding off
+    modes = GcsConfig.from_mapping({"fit_leader_modes": ["mission", 8388608]}).fit_leader_modes
+    assert modes == (dialect.FORMATION_CUSTOM_MODE_MISSION, dialect.FORMATION_CUSTOM_MODE_FORMATION)
+    assert GcsConfig().fit_leader_modes == modes  # the default: the modes flying the formation
+    with pytest.raises(ValueError, match="fit_leader_modes: 'STANDBY' is not a mode"):
+        GcsConfig.from_mapping({"fit_leader_modes": ["STANDBY"]})
 
 
 def test_bind_failure_names_the_socket_and_leaves_nothing_bound() -> None:
