@@ -270,7 +270,7 @@ EVENTS = st.one_of(
     st.builds(Takeoff, st.floats(-1, 3)),
     st.just(Land()),
     st.builds(StartMission, st.floats(0.1, 3), st.sampled_from([None, *FailsafeAction])),
-    st.builds(SetMode, st.sampled_from(list(Phase)), st.floats(0.1, 3)),
+    st.builds(SetMode, st.sampled_from(list(FlightMode)), st.floats(0.1, 3)),
     st.just(EllipseReceived()),
     st.just(GcsHeartbeat()),
     st.builds(NavigationFault, st.sampled_from(["", "estimator diverged"])),
@@ -290,6 +290,11 @@ def test_invariants_under_random_event_sequences(steps) -> None:
         state = outcome.state
         armed_flag = bool(modes.base_mode(state) & dialect.MAV_MODE_FLAG_SAFETY_ARMED)
         assert armed_flag == state.armed
+        shown = FlightMode(modes.custom_mode(state))  # always one of the six
+        if not state.airborne:
+            assert shown is FlightMode.HOLD, "on the ground the mode is HOLD"
+        if isinstance(event, SetMode) and outcome.accepted:
+            assert shown is event.mode or state.mode is Phase.TAKEOFF or not state.airborne
         assert (modes.system_status(state) == dialect.MAV_STATE_CRITICAL) == (
             state.mode is Phase.FAILSAFE
         )
