@@ -84,7 +84,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--fit-any-mode",
         action="store_true",
-        help="feed the fit in every leader mode (default: only in FORMATION)",
+        help="feed the fit in every leader mode (default: only in MISSION and FORMATION)",
     )
     p.add_argument(
         "--leader-gets-fit",
