@@ -182,7 +182,7 @@ class ModeState:
     """Action in effect while in FAILSAFE."""
     failsafe_reason: str = ""
     resume_mode: Phase = Phase.HOLD
-    """Mode before FAILSAFE (CONTINUE returns to it)."""
+    """Phase before FAILSAFE (CONTINUE returns to it; CURRENT_MODE shows it as intended)."""
     last_ellipse_s: float = -math.inf
     last_gcs_s: float = -math.inf
     landed_since_s: float | None = None
