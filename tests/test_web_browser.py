@@ -174,9 +174,7 @@ def test_arm_all_then_start_puts_the_fleet_in_formation(live) -> None:
     _wait_result(page, "Arm all", "5/5")
     page.get_by_role("button", name="Start", exact=True).click()
     _wait_result(page, "Start", "5/5")
-    _rows_where(
-        page, "r.dataset.armed === '1' && r.dataset.mode === 'MISSION'", timeout_ms=60_000
-    )
+    _rows_where(page, "r.dataset.armed === '1' && r.dataset.mode === 'MISSION'", timeout_ms=60_000)
     # independently of the GCS and the page: each vehicle's own heartbeat on its API port
     for sysid in range(1, 6):
         client = MavClient(live.sitl.api_port(sysid))
