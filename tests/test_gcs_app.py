@@ -178,7 +178,7 @@ def test_vehicles_discovered_with_mode_and_telemetry(lap_run: LapRun) -> None:
     vehicles = lap_run.status_lap["vehicles"]
     assert [v["sysid"] for v in vehicles] == [1, 2, 3, 4, 5]
     for v in vehicles:
-        assert (v["mode"], v["armed"], v["link_ok"]) == ("FORMATION", True, True)
+        assert (v["mode"], v["armed"], v["link_ok"]) == ("MISSION", True, True)
         assert v["address"] == f"127.0.0.1:{lap_run.fleet.vehicles[v['sysid']].port}"
         assert v["position_world_m"] == [float(v["sysid"]), 1.0, 1.5]
         assert v["formation_status"]["formation_state"] == 2
@@ -381,7 +381,7 @@ def test_frame_numbering_restart_is_followed(one_vehicle: OneVehicle) -> None:
 
 def test_leader_outside_formation_mode_does_not_feed_the_fit(one_vehicle: OneVehicle) -> None:
     fleet, gcs, vicon_port = one_vehicle
-    fleet.heartbeat(1, custom_mode=dialect.FORMATION_MODE_TAKEOFF)
+    fleet.heartbeat(1, custom_mode=dialect.FORMATION_CUSTOM_MODE_TAKEOFF)
     assert fleet.wait_for(lambda: gcs.registry.vehicle(1) is not None)
     sent = feed_vicon(vicon_port, 0, int(3 * RATE_HZ), speed=SPEED)
     assert fleet.wait_for(lambda: gcs.vicon.receiver.stats.datagrams >= sent)
@@ -439,6 +439,11 @@ def test_config_validation_names_the_field() -> None:
     )
     assert cfg.target_sysids == (1, 2) and cfg.port == 15000 and cfg.mission.semi_major_m == 4
     assert GcsConfig(pose_rate_hz=0).pose_rate_hz == 0  # forwarding off
+    modes = GcsConfig.from_mapping({"fit_leader_modes": ["mission", 8388608]}).fit_leader_modes
+    assert modes == (dialect.FORMATION_CUSTOM_MODE_MISSION, dialect.FORMATION_CUSTOM_MODE_FORMATION)
+    assert GcsConfig().fit_leader_modes == modes  # the default: the modes flying the formation
+    with pytest.raises(ValueError, match="fit_leader_modes: 'STANDBY' is not a mode"):
+        GcsConfig.from_mapping({"fit_leader_modes": ["STANDBY"]})
 
 
 def test_bind_failure_names_the_socket_and_leaves_nothing_bound() -> None:

@@ -38,8 +38,9 @@ def synthetic_snapshot(
         vehicles.append(
             VehicleView(
                 sysid=sysid,
-                mode="FORMATION",
+                mode="MISSION",
                 armed=True,
+                airborne=True,
                 link_ok=True,
                 position_m=(x, y, 1.5 + 0.3 * group),
                 heading_rad=heading,
