@@ -16,12 +16,13 @@ import math
 import operator
 import struct
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, TypeAlias
 
 import numpy as np
 
 from . import formation_dialect as dialect
+from .signing import SIGNATURE_BLOCK_LEN, SIGNED_FLAG, SigningState
 
 Message: TypeAlias = Any
 """A MAVLink message in annotations: pymavlink's message classes get their fields as
@@ -145,6 +146,9 @@ class DatagramFaults:
     malformed: int = 0  # BAD_DATA other than a CRC error, or a datagram the parser refused
     truncated: int = 0  # the datagram ended inside a packet
     unknown_ids: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+    """Good packets refused by the receiver's ``admit`` rule or by signing, by cause
+    (``unsigned``, ``bad_signature``, ``replay``, or the admit rule's cause)."""
 
     @property
     def bad(self) -> int:
@@ -159,16 +163,52 @@ def reset_parser(mav: dialect.MAVLink) -> None:
     mav.have_prefix_error = False
 
 
-def parse_datagram(mav: dialect.MAVLink, data: bytes) -> tuple[list[Message], DatagramFaults]:
+def parse_datagram(
+    mav: dialect.MAVLink,
+    data: bytes,
+    signing: SigningState | None = None,
+    admit: Callable[[Message], str] | None = None,
+) -> tuple[list[Message], DatagramFaults]:
     """Decode one datagram with a peer's parser; bad and unknown packets are counted, not kept.
 
     Never raises: a datagram pymavlink refuses counts as malformed and resets the parser.
-    A datagram of whole unsigned MAVLink 2 packets (what every MAVLink tool sends over UDP)
-    takes a fast path with the same result; anything else goes through pymavlink's parser.
+    A datagram of whole MAVLink 2 packets (what every MAVLink tool sends over UDP), signed
+    or not, takes a fast path with the same result; anything else goes through pymavlink's
+    parser (which never holds a key here: signatures are judged by ``signing``).
+
+    Each good packet is then offered to ``admit`` (the receiver's rule from the header, e.g.
+    "wrong link"; "" admits) and to ``signing.verify`` (firmware_model.mavlink.signing),
+    in that order, so a packet the receiver refuses never advances a signed stream. Refused
+    packets are counted in ``faults.rejected`` by cause; accepted signed packets come back
+    with ``msg.get_signed()`` True and their ``msg._link_id``.
     """
     frames = whole_v2_frames(data) if mav.signing.secret_key is None else None
-    if frames is not None:  # (a parser with a signing key judges unsigned packets itself)
-        return _decode_v2_frames(mav, frames)
+    if frames is not None:  # (a parser given a pymavlink key judges packets itself)
+        good, faults = _decode_v2_frames(mav, frames)
+    else:
+        good, faults = _parse_slowly(mav, data)
+    if admit is None and (signing is None or not signing.keyed):
+        return good, faults
+    kept = []
+    for msg in good:
+        cause = admit(msg) if admit is not None else ""
+        if not cause and signing is not None and signing.keyed:
+            frame = msg.get_msgbuf()
+            cause = signing.verify(
+                frame, msg.get_msgId(), msg.get_srcSystem(), msg.get_srcComponent()
+            )
+            if not cause and frame[0] == 0xFD and frame[2] & SIGNED_FLAG:
+                msg._signed = True
+                msg._link_id = frame[-SIGNATURE_BLOCK_LEN]
+        if cause:
+            faults.rejected[cause] = faults.rejected.get(cause, 0) + 1
+        else:
+            kept.append(msg)
+    return kept, faults
+
+
+def _parse_slowly(mav: dialect.MAVLink, data: bytes) -> tuple[list[Message], DatagramFaults]:
+    """pymavlink's byte-wise parser on one datagram (counted faults, never raises)."""
     faults = DatagramFaults()
     try:
         parsed = mav.parse_buffer(bytes(data)) or []
@@ -200,15 +240,18 @@ _crc16 = dialect.mcrf4xx  # fastcrc's CRC-16/MCRF4XX (pymavlink's x25crc), or No
 
 
 def whole_v2_frames(data: bytes) -> list[bytes] | None:
-    """The packets of a datagram made only of whole unsigned MAVLink 2 packets, else None."""
+    """The packets of a datagram made only of whole MAVLink 2 packets (signed or not), else
+    None."""
     if _crc16 is None:
         return None
     frames = []
     pos, end = 0, len(data)
     while pos < end:
-        if data[pos] != 0xFD or pos + _V2_OVERHEAD > end or data[pos + 2] != 0:
-            return None  # MAVLink 1, garbage, signed or unknown flags, a truncated header
+        if data[pos] != 0xFD or pos + _V2_OVERHEAD > end or data[pos + 2] & ~SIGNED_FLAG:
+            return None  # MAVLink 1, garbage, unknown flags, a truncated header
         stop = pos + _V2_OVERHEAD + data[pos + 1]
+        if data[pos + 2]:
+            stop += SIGNATURE_BLOCK_LEN
         if stop > end:
             return None  # truncated
         frames.append(data[pos:stop])
@@ -250,12 +293,13 @@ _WIRE_VALUES = {
 def _decode_v2_frames(
     mav: dialect.MAVLink, frames: list[bytes]
 ) -> tuple[list[Message], DatagramFaults]:
-    """pymavlink's decode of whole unsigned MAVLink 2 packets, without its byte-wise parser."""
+    """pymavlink's decode of whole MAVLink 2 packets, without its byte-wise parser (a signed
+    packet is decoded as one: its signature is for ``SigningState.verify``)."""
     faults = DatagramFaults()
     good = []
     for frame in frames:
-        _, length, _, compat, seq, system, component, id_low, id_high = _V2_HEADER.unpack_from(
-            frame
+        _, length, incompat, compat, seq, system, component, id_low, id_high = (
+            _V2_HEADER.unpack_from(frame)
         )
         msg_id = id_low | id_high << 16
         mav.total_packets_received += 1
@@ -263,8 +307,9 @@ def _decode_v2_frames(
         if msgtype is None:
             faults.unknown_ids += 1
             continue
-        crc = frame[-2] | frame[-1] << 8
-        if _crc16(bytes(frame[1:-2]) + _CRC_EXTRA[msg_id], 0xFFFF) != crc:
+        body_end = 10 + length
+        crc = frame[body_end] | frame[body_end + 1] << 8
+        if _crc16(bytes(frame[1:body_end]) + _CRC_EXTRA[msg_id], 0xFFFF) != crc:
             faults.crc_errors += 1
             mav.total_receive_errors += 1
             continue
@@ -274,36 +319,52 @@ def _decode_v2_frames(
             except dialect.MAVError:
                 faults.malformed += 1
             continue
-        payload = frame[10:-2]
+        payload = frame[10:body_end]
         size = msgtype.unpacker.size
         if length < size:
             payload = payload + bytes(size - length)  # MAVLink 2 trims trailing zeros
         msg = msgtype(*_IN_ORDER[msg_id](msgtype.unpacker.unpack(payload[:size])))
         msg._msgbuf = bytearray(frame)
-        msg._payload = frame[6:-2]
+        msg._payload = frame[6:body_end]
         msg._crc = crc
-        msg._header = dialect.MAVLink_header(msg_id, 0, compat, length, seq, system, component)
+        msg._header = dialect.MAVLink_header(
+            msg_id, incompat, compat, length, seq, system, component
+        )
         good.append(msg)
     return good, faults
 
 
-def encode(msg: Message, mav: dialect.MAVLink) -> bytes:
-    """``msg.pack(mav)`` (MAVLink 2, as ``mav``'s sender and sequence), the same bytes faster.
+def encode(msg: Message, mav: dialect.MAVLink, signing: SigningState | None = None) -> bytes:
+    """``msg.pack(mav)`` (MAVLink 2, as ``mav``'s sender and sequence), the same bytes faster;
+    signed by ``signing`` if it has a key.
 
-    Messages without arrays or char fields are packed here; any other message, or a ``mav``
-    that signs, goes through pymavlink's own ``pack``. Like ``pack``, this does not advance
-    ``mav.seq``; unlike it, it leaves the message's cached header and buffer as they were
-    (``get_msgbuf`` of a message is for messages that were parsed or ``pack``-ed).
+    Messages without arrays or char fields are packed here; any other message goes through
+    pymavlink's own ``pack`` (``mav`` never signs itself: ``signing`` does, with the same
+    bytes as pymavlink's ``sign_packet`` for the same link id and timestamp). Like ``pack``,
+    this does not advance ``mav.seq``; unlike it, it leaves the message's cached header and
+    buffer as they were (``get_msgbuf`` of a message is for messages that were parsed or
+    ``pack``-ed).
     """
     msg_id = msg.get_msgId()  # (not msg.id: some messages have a field of that name)
+    keyed = signing is not None and signing.keyed
     if _crc16 is None or not _PLAIN.get(msg_id, False) or mav.signing.sign_outgoing:
-        return msg.pack(mav)
+        packet = msg.pack(mav)
+        if keyed and msg_id in _CRC_EXTRA:
+            return signing.sign_frame(packet, _CRC_EXTRA[msg_id][0], _crc_from_start)
+        return packet
     full = msg.unpacker.pack(*_WIRE_VALUES[msg_id](msg))
     payload = full.rstrip(b"\0") or full[:1]  # MAVLink 2 trims trailing zeros (keeps one)
     header = _V2_HEADER.pack(
-        0xFD, len(payload), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
-        msg_id & 0xFFFF, msg_id >> 16,
+        0xFD, len(payload), SIGNED_FLAG if keyed else 0, 0, mav.seq, mav.srcSystem,
+        mav.srcComponent, msg_id & 0xFFFF, msg_id >> 16,
     )  # fmt: skip
     body = header + payload
     crc = _crc16(body[1:] + _CRC_EXTRA[msg_id], 0xFFFF)
-    return body + crc.to_bytes(2, "little")
+    packet = body + crc.to_bytes(2, "little")
+    if keyed:
+        return packet + signing.signature_block(packet)
+    return packet
+
+
+def _crc_from_start(data: bytes) -> int:
+    return _crc16(data, 0xFFFF) if _crc16 is not None else dialect.x25crc(data).crc

@@ -13,13 +13,22 @@
   (LOCAL_POSITION_NED, ATTITUDE, ...) keep their NED meaning: north = world y, east = world x,
   down = -world z, yaw_ned = wrap(pi/2 - heading_world).
 
-  Ids. Messages 52500-52503 and MAV_CMD 42800-42801 are unused by every dialect shipped with
+  Ids. Messages 52500-52504 and MAV_CMD 42800-42801 are unused by every dialect shipped with
   pymavlink 2.4.50 (common.xml, ardupilotmega.xml and all.xml; csAirLink uses 52000-52001).
 -->
 <mavlink>
   <include>common.xml</include>
   <version>3</version>
   <enums>
+    <enum name="FORMATION_SIGNING_FLAGS" bitmask="true">
+      <description>State bits of FORMATION_SIGNING_STATUS.</description>
+      <entry value="1" name="FORMATION_SIGNING_FLAGS_ON">
+        <description>A key is set: the FC signs what it sends and accepts only packets signed with that key.</description>
+      </entry>
+      <entry value="2" name="FORMATION_SIGNING_FLAGS_STORAGE_ERROR">
+        <description>The stored signing record could not be read; the FC accepts nothing unsigned but SETUP_SIGNING until a key is installed.</description>
+      </entry>
+    </enum>
     <enum name="FORMATION_ELLIPSE_FLAGS" bitmask="true">
       <description>Quality and origin of a published FORMATION_ELLIPSE.</description>
       <entry value="1" name="FORMATION_ELLIPSE_FLAGS_FIT_VALID">
@@ -215,6 +224,19 @@
       <field type="float" name="latency_p95" units="ms">95th percentile one-way message latency. NaN if nothing was delivered yet.</field>
       <field type="float" name="latency_p99" units="ms">99th percentile one-way message latency. NaN if nothing was delivered yet.</field>
       <field type="float" name="loss_rate">Fraction (0 to 1) of the transmitted datagrams lost on the air (lost / transmitted; 0 before the first transmission).</field>
+    </message>
+    <message id="52504" name="FORMATION_SIGNING_STATUS">
+      <description>MAVLink 2 signing state of an FC (1 Hz while the FC has a key; also on REQUEST_MESSAGE). The counts are cumulative since boot: packets dropped by the FC's signature check, by cause (docs/protocol.md, section "Signing"). The key itself is never sent.</description>
+      <field type="uint32_t" name="time_boot_ms" units="ms">Timestamp (time since FC boot).</field>
+      <field type="uint32_t" name="key_id">First 4 bytes (big-endian) of SHA-256 of the key in use; 0 if signing is off.</field>
+      <field type="uint8_t" name="flags" enum="FORMATION_SIGNING_FLAGS" display="bitmask">Signing state.</field>
+      <field type="uint32_t" name="accepted">Signed packets accepted.</field>
+      <field type="uint32_t" name="unsigned">Unsigned (or MAVLink 1) packets dropped.</field>
+      <field type="uint32_t" name="bad_signature">Signed packets dropped because the signature did not match the key.</field>
+      <field type="uint32_t" name="replay">Correctly signed packets dropped because their timestamp was not newer than the stream's last one, or more than 60 s behind the FC's clock on a new stream.</field>
+      <field type="uint32_t" name="wrong_link">Packets dropped because they came on a path their claimed sender never uses (a neighbour's broadcast on the unicast path, anything but a neighbour broadcast on the group path).</field>
+      <field type="uint16_t" name="setup_refused">SETUP_SIGNING messages refused (wrong target, armed, or the key could not be stored).</field>
+      <field type="uint8_t" name="streams">Signed streams (system, component, link id) the FC keeps timestamps for.</field>
     </message>
   </messages>
 </mavlink>

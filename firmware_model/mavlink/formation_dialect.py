@@ -358,6 +358,16 @@ class Enum(Dict[int, EnumEntry]):
 
 enums: Dict[str, Enum] = {}
 
+# FORMATION_SIGNING_FLAGS
+enums["FORMATION_SIGNING_FLAGS"] = Enum()
+enums["FORMATION_SIGNING_FLAGS"].bitmask = True
+FORMATION_SIGNING_FLAGS_ON = 1
+enums["FORMATION_SIGNING_FLAGS"][1] = EnumEntry("FORMATION_SIGNING_FLAGS_ON", """A key is set: the FC signs what it sends and accepts only packets signed with that key.""")
+FORMATION_SIGNING_FLAGS_STORAGE_ERROR = 2
+enums["FORMATION_SIGNING_FLAGS"][2] = EnumEntry("FORMATION_SIGNING_FLAGS_STORAGE_ERROR", """The stored signing record could not be read; the FC accepts nothing unsigned but SETUP_SIGNING until a key is installed.""")
+FORMATION_SIGNING_FLAGS_ENUM_END = 3
+enums["FORMATION_SIGNING_FLAGS"][3] = EnumEntry("FORMATION_SIGNING_FLAGS_ENUM_END", """""")
+
 # FORMATION_ELLIPSE_FLAGS
 enums["FORMATION_ELLIPSE_FLAGS"] = Enum()
 enums["FORMATION_ELLIPSE_FLAGS"].bitmask = True
@@ -6446,6 +6456,7 @@ MAVLINK_MSG_ID_FORMATION_ELLIPSE = 52500
 MAVLINK_MSG_ID_FORMATION_NEIGHBOUR_STATE = 52501
 MAVLINK_MSG_ID_FORMATION_STATUS = 52502
 MAVLINK_MSG_ID_FORMATION_LINK_STATS = 52503
+MAVLINK_MSG_ID_FORMATION_SIGNING_STATUS = 52504
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -6877,6 +6888,57 @@ class MAVLink_formation_link_stats_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_formation_link_stats_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_formation_signing_status_message(MAVLink_message):
+    """
+    MAVLink 2 signing state of an FC (1 Hz while the FC has a key;
+    also on REQUEST_MESSAGE). The counts are cumulative since boot:
+    packets dropped by the FC's signature check, by cause
+    (docs/protocol.md, section "Signing"). The key itself is never
+    sent.
+    """
+
+    id = MAVLINK_MSG_ID_FORMATION_SIGNING_STATUS
+    msgname = "FORMATION_SIGNING_STATUS"
+    fieldnames = ["time_boot_ms", "key_id", "flags", "accepted", "unsigned", "bad_signature", "replay", "wrong_link", "setup_refused", "streams"]
+    ordered_fieldnames = ["time_boot_ms", "key_id", "accepted", "unsigned", "bad_signature", "replay", "wrong_link", "setup_refused", "flags", "streams"]
+    fieldtypes = ["uint32_t", "uint32_t", "uint8_t", "uint32_t", "uint32_t", "uint32_t", "uint32_t", "uint32_t", "uint16_t", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {"flags": "bitmask"}
+    fieldenums_by_name: Dict[str, str] = {"flags": "FORMATION_SIGNING_FLAGS"}
+    fieldunits_by_name: Dict[str, str] = {"time_boot_ms": "ms"}
+    native_format = bytearray(b"<IIIIIIIHBB")
+    orders = [0, 1, 8, 2, 3, 4, 5, 6, 7, 9]
+    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
+    crc_extra = 214
+    unpacker = struct.Struct("<IIIIIIIHBB")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_boot_ms: int, key_id: int, flags: int, accepted: int, unsigned: int, bad_signature: int, replay: int, wrong_link: int, setup_refused: int, streams: int):
+        MAVLink_message.__init__(self, MAVLink_formation_signing_status_message.id, MAVLink_formation_signing_status_message.msgname)
+        self._fieldnames = MAVLink_formation_signing_status_message.fieldnames
+        self._instance_field = MAVLink_formation_signing_status_message.instance_field
+        self._instance_offset = MAVLink_formation_signing_status_message.instance_offset
+        self.time_boot_ms = time_boot_ms
+        self.key_id = key_id
+        self.flags = flags
+        self.accepted = accepted
+        self.unsigned = unsigned
+        self.bad_signature = bad_signature
+        self.replay = replay
+        self.wrong_link = wrong_link
+        self.setup_refused = setup_refused
+        self.streams = streams
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_boot_ms, self.key_id, self.accepted, self.unsigned, self.bad_signature, self.replay, self.wrong_link, self.setup_refused, self.flags, self.streams), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_formation_signing_status_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -16956,6 +17018,7 @@ mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_FORMATION_NEIGHBOUR_STATE: MAVLink_formation_neighbour_state_message,
     MAVLINK_MSG_ID_FORMATION_STATUS: MAVLink_formation_status_message,
     MAVLINK_MSG_ID_FORMATION_LINK_STATS: MAVLink_formation_link_stats_message,
+    MAVLINK_MSG_ID_FORMATION_SIGNING_STATUS: MAVLink_formation_signing_status_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -17771,6 +17834,50 @@ class MAVLink(object):
 
         """
         self.send(self.formation_link_stats_encode(time_usec, link_id, src_system, dst_system, direction, sent, delivered, lost, duplicated, reordered, queue_drops, latency_p50, latency_p95, latency_p99, loss_rate), force_mavlink1=force_mavlink1)
+
+    def formation_signing_status_encode(self, time_boot_ms: int, key_id: int, flags: int, accepted: int, unsigned: int, bad_signature: int, replay: int, wrong_link: int, setup_refused: int, streams: int) -> MAVLink_formation_signing_status_message:
+        """
+        MAVLink 2 signing state of an FC (1 Hz while the FC has a key; also on
+        REQUEST_MESSAGE). The counts are cumulative since boot:
+        packets dropped by the FC's signature check, by cause
+        (docs/protocol.md, section "Signing"). The key itself is never
+        sent.
+
+        time_boot_ms              : Timestamp (time since FC boot). [ms] (type:uint32_t)
+        key_id                    : First 4 bytes (big-endian) of SHA-256 of the key in use; 0 if signing is off. (type:uint32_t)
+        flags                     : Signing state. (type:uint8_t, values:FORMATION_SIGNING_FLAGS)
+        accepted                  : Signed packets accepted. (type:uint32_t)
+        unsigned                  : Unsigned (or MAVLink 1) packets dropped. (type:uint32_t)
+        bad_signature             : Signed packets dropped because the signature did not match the key. (type:uint32_t)
+        replay                    : Correctly signed packets dropped because their timestamp was not newer than the stream's last one, or more than 60 s behind the FC's clock on a new stream. (type:uint32_t)
+        wrong_link                : Packets dropped because they came on a path their claimed sender never uses (a neighbour's broadcast on the unicast path, anything but a neighbour broadcast on the group path). (type:uint32_t)
+        setup_refused             : SETUP_SIGNING messages refused (wrong target, armed, or the key could not be stored). (type:uint16_t)
+        streams                   : Signed streams (system, component, link id) the FC keeps timestamps for. (type:uint8_t)
+
+        """
+        return MAVLink_formation_signing_status_message(time_boot_ms, key_id, flags, accepted, unsigned, bad_signature, replay, wrong_link, setup_refused, streams)
+
+    def formation_signing_status_send(self, time_boot_ms: int, key_id: int, flags: int, accepted: int, unsigned: int, bad_signature: int, replay: int, wrong_link: int, setup_refused: int, streams: int, force_mavlink1: bool = False) -> None:
+        """
+        MAVLink 2 signing state of an FC (1 Hz while the FC has a key; also on
+        REQUEST_MESSAGE). The counts are cumulative since boot:
+        packets dropped by the FC's signature check, by cause
+        (docs/protocol.md, section "Signing"). The key itself is never
+        sent.
+
+        time_boot_ms              : Timestamp (time since FC boot). [ms] (type:uint32_t)
+        key_id                    : First 4 bytes (big-endian) of SHA-256 of the key in use; 0 if signing is off. (type:uint32_t)
+        flags                     : Signing state. (type:uint8_t, values:FORMATION_SIGNING_FLAGS)
+        accepted                  : Signed packets accepted. (type:uint32_t)
+        unsigned                  : Unsigned (or MAVLink 1) packets dropped. (type:uint32_t)
+        bad_signature             : Signed packets dropped because the signature did not match the key. (type:uint32_t)
+        replay                    : Correctly signed packets dropped because their timestamp was not newer than the stream's last one, or more than 60 s behind the FC's clock on a new stream. (type:uint32_t)
+        wrong_link                : Packets dropped because they came on a path their claimed sender never uses (a neighbour's broadcast on the unicast path, anything but a neighbour broadcast on the group path). (type:uint32_t)
+        setup_refused             : SETUP_SIGNING messages refused (wrong target, armed, or the key could not be stored). (type:uint16_t)
+        streams                   : Signed streams (system, component, link id) the FC keeps timestamps for. (type:uint8_t)
+
+        """
+        self.send(self.formation_signing_status_encode(time_boot_ms, key_id, flags, accepted, unsigned, bad_signature, replay, wrong_link, setup_refused, streams), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """
