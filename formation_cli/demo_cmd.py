@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Any
 
 from formation_cli.arg_types import DURATION_S, PORT, PORT_OR_OFF, SEED, SPEED
 from formation_cli.ports import resolve
+from formation_cli.signing_args import add_signing_args, describe, resolve_key, write_key_file
 
 if TYPE_CHECKING:  # (imported where used: the CLI starts without them)
     from gcs.operator import FormationMission
@@ -130,6 +131,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="KEY=VALUE",
         help="override a scenario value, repeatable (as formation sitl --set)",
     )
+    add_signing_args(p, "; created on first use. The demo is signed unless --unsigned")
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     p.set_defaults(func=run)
 
@@ -554,6 +556,7 @@ def run_replay(args: argparse.Namespace) -> int:
 
 def run_live(args: argparse.Namespace) -> int:
     from gcs.app import GcsConfig, GroundStation
+    from gcs.mavlink_link import VIEW_OPERATOR_LINK_ID
     from gcs.operator import OperatorThread
     from sitl.scenario import load_scenario
 
@@ -563,6 +566,7 @@ def run_live(args: argparse.Namespace) -> int:
     links = args.links or ("esp32" if lab_scale else None)
     n = 1 + len(scenario.followers)
     ports = demo_ports(args, n)
+    key = resolve_key(args, create_default=True)
     stop = threading.Event()
     _install_stop(stop)
     failures: list[str] = []
@@ -592,6 +596,12 @@ def run_live(args: argparse.Namespace) -> int:
             cmd += ["--links", links]
         if args.duration is not None:
             cmd += ["--duration", str(args.duration)]
+        if key is None:
+            cmd += ["--unsigned"]
+        else:  # (a file: a key on a command line is visible in ps)
+            write_key_file(tmp / "signing.key", key)
+            cmd += ["--signing-key", str(tmp / "signing.key")]
+        print(f"signing: {describe(key)}", flush=True)
         for override in args.overrides:
             cmd += ["--set", override]
         print("starting the SITL (its first run on a machine compiles the kernels, about "
@@ -605,6 +615,7 @@ def run_live(args: argparse.Namespace) -> int:
 
         mission = replace(scenario.path.ellipse, center_z_m=1.5)
         gcs_config = GcsConfig(port=ports.gcs, vicon_port=ports.vicon, mission=mission,
+                               signing_key=key,
                                **({} if lab_scale else wall_clock_rates(args.speed)))  # fmt: skip
         gcs = GroundStation(gcs_config)
         stack.callback(gcs.close)
@@ -614,6 +625,8 @@ def run_live(args: argparse.Namespace) -> int:
             count=n,
             tlog_path=args.tlog,
             bind=("127.0.0.1", ports.operator),
+            signing_key=key,
+            link_id=VIEW_OPERATOR_LINK_ID,
         )
         stack.callback(op.close)
         if not args.headless:

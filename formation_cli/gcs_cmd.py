@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import os
@@ -14,6 +15,7 @@ from typing import Any
 
 from formation_cli.arg_types import DURATION_S, PORT, PORT_OR_OFF
 from formation_cli.ports import port_help, resolve
+from formation_cli.signing_args import add_signing_args, describe, resolve_key
 
 MAX_CONFIG_BYTES = 1_000_000
 
@@ -112,6 +114,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tlog", type=Path, metavar="FILE", help="record every MAVLink packet here")
     p.add_argument("--duration", type=DURATION_S, help="stop after this many wall seconds")
     p.add_argument("--status-json", type=Path, help="write the status here on exit")
+    add_signing_args(p)
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     p.set_defaults(func=run)
 
@@ -180,6 +183,8 @@ def run(args: argparse.Namespace) -> int:
         leader_sysid=args.leader,
         tlog_path=args.tlog,
     )
+    key = resolve_key(args)
+    config = dataclasses.replace(config, signing_key=key)
     gcs = GroundStation(config)
     stop = threading.Event()
 
@@ -196,7 +201,8 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"GCS ready: MAVLink {config.host}:{config.port}, Vicon {config.vicon_host}:"
         f"{config.vicon_port}, bodies {bodies}, leader {config.leader_sysid}, ellipse "
-        f"{config.ellipse_rate_hz:g} Hz, poses {config.pose_rate_hz:g} Hz, {mission}",
+        f"{config.ellipse_rate_hz:g} Hz, poses {config.pose_rate_hz:g} Hz, {mission}, "
+        f"{describe(key)}",
         flush=True,
     )
     view = _start_view(args, gcs, config) if args.view_port is not None else None
@@ -230,6 +236,7 @@ def _start_view(args: argparse.Namespace, gcs, config):
         port=args.view_port,
         allow_remote=args.allow_remote_view,
         api_base=resolve(args.api_base, "FORMATION_API_BASE"),
+        signing_key=config.signing_key,
     )
     print(f"web view: {session.view.url}", flush=True)  # with the operator token
     return session

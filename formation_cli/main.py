@@ -16,6 +16,7 @@ from formation_cli import (
     cmd_cmd,
     demo_cmd,
     gcs_cmd,
+    keys_cmd,
     log_cmd,
     mission_cmd,
     param_cmd,
@@ -39,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     mission_cmd.add_parser(sub)
     param_cmd.add_parser(sub)
     cmd_cmd.add_parser(sub)
+    keys_cmd.add_parser(sub)
     log_cmd.add_parser(sub)
     return parser
 

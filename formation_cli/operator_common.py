@@ -16,6 +16,7 @@ from typing import Any, TextIO, TypeVar
 
 from formation_cli.arg_types import MAX_SYSID, PORT, PORT_OR_OFF, SYSID, integer
 from formation_cli.ports import port_help, resolve
+from formation_cli.signing_args import add_signing_args, resolve_key
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -75,6 +76,7 @@ def connection_parent(vehicle_default: str | None = "all") -> argparse.ArgumentP
     g.add_argument("--bind", type=_bind, metavar="HOST[:PORT]", help="local socket (ephemeral)")
     g.add_argument("--tlog", type=Path, metavar="FILE", help="record every packet to this .tlog")
     g.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    add_signing_args(p)
     return p
 
 
@@ -102,6 +104,7 @@ async def with_operator(args: argparse.Namespace, body: Callable[[Any], Awaitabl
         bind=args.bind,
         tlog_path=args.tlog,
         mission_capacity=getattr(args, "capacity", None) or MISSION_CAPACITY,
+        signing_key=resolve_key(args),
     )
     try:
         return await body(op)

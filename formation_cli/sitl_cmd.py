@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import time
 from pathlib import Path
 
 from formation_cli.arg_types import (
@@ -18,6 +19,7 @@ from formation_cli.arg_types import (
     integer,
 )
 from formation_cli.ports import port_help, resolve
+from formation_cli.signing_args import add_signing_args, describe, explicit, resolve_key
 
 MAX_VEHICLES = MAX_SYSID // 5 * 5
 """250: whole groups of five, every system id below the ground station's 255."""
@@ -153,6 +155,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="T",
         help="also report truth metrics accumulated from simulated time T (e.g. a recovery)",
     )
+    add_signing_args(
+        p,
+        "; with a scenario signed by default (lab) the user's key is created on first use. "
+        "The key goes into the flash of every FC that has none",
+    )
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     p.set_defaults(func=run)
 
@@ -182,6 +189,8 @@ def run(args: argparse.Namespace) -> int:
         file=sys.stderr,
         flush=True,
     )
+    from firmware_model.mavlink.signing import signing_timestamp
+    from sitl.runtime.flash_files import provision_signing
     from sitl.runtime.loop import (
         PortConfig,
         Sitl,
@@ -205,8 +214,19 @@ def run(args: argparse.Namespace) -> int:
     bypass = args.links is not None and args.links.lower() == "none"
     if args.links is not None and not bypass:
         overrides.append(f"links.profile={_toml_string(args.links)}")
+    scenario = load_scenario(args.scenario, overrides)
+    signed = explicit(args) or scenario.signed
+    key = resolve_key(args, create_default=signed, user_default=signed)
+    if signed:  # (otherwise the FCs keep what their flash holds)
+        for note in provision_signing(
+            args.flash_dir,
+            range(1, args.vehicles + 1),
+            key,
+            signing_timestamp(time.time()),
+        ):
+            print(f"signing: {note}", file=sys.stderr, flush=True)
     config = SitlConfig(
-        scenario=load_scenario(args.scenario, overrides),
+        scenario=scenario,
         flash_dir=args.flash_dir,
         vehicles=args.vehicles,
         speed=args.speed,
@@ -241,7 +261,8 @@ def run(args: argparse.Namespace) -> int:
         f"SITL ready: {args.vehicles} vehicles{workers}, scenario {config.scenario.name}, "
         f"speed {args.speed:g}x, API {args.host}:{args.api_base}-{last}, "
         f"telemetry to {args.gcs_host}:{args.gcs_port}, links {_links_text(config)}, "
-        f"Vicon {_vicon_text(config)}",
+        f"Vicon {_vicon_text(config)}, "
+        f"{describe(key) if signed else 'signing as stored in the flash'}",
         flush=True,
     )
     try:

@@ -28,9 +28,10 @@ from typing import Any
 from firmware_model.config import ConfigError, convert, converted, from_table, internal, table
 from firmware_model.ellipse import Ellipse
 from firmware_model.mavlink import Message, dialect
+from firmware_model.mavlink.signing import SigningKey
 from firmware_model.schedule import Periodic
 from gcs.ellipse_fit import SlidingEllipseFitter, SlidingFitterConfig
-from gcs.mavlink_link import Address, MavlinkLink
+from gcs.mavlink_link import GCS_LINK_ID, Address, MavlinkLink, ground_signing
 from gcs.operator.tlog import TlogWriter
 from gcs.scheduler import ClockSource, TimeBase
 from gcs.uplink import EllipseUplink, PoseForwarder
@@ -151,6 +152,9 @@ class GcsConfig:
     within this: its approach to the path is not part of the path (docs/gcs.md); None: off."""
     fit_cpu_share: float = 0.5
     """At most this fraction of wall time is spent fitting; further fits are deferred."""
+    signing_key: SigningKey | None = internal(default=None)
+    """Sign every packet with this key (MAVLink 2 signing; docs/protocol.md, "Signing") and
+    verify signed packets; None: unsigned."""
     leader_flies_mission: bool = True
     """The leader's copy carries the mission ellipse (FROM_MISSION) in every cycle while the
     followers get the fit, so that the leader does not chase the fit of its own track (a
@@ -274,7 +278,11 @@ class GroundStation:
             if cfg.tlog_path is not None:
                 self.tlog = TlogWriter(cfg.tlog_path)
             tap = self.tlog.write_datagram if self.tlog is not None else None
-            self.link = MavlinkLink(cfg.host, cfg.port, cfg.sysid, cfg.compid, tap=tap)
+            signing = ground_signing(cfg.signing_key, GCS_LINK_ID)
+            self.link = MavlinkLink(
+                cfg.host, cfg.port, cfg.sysid, cfg.compid, tap=tap, signing=signing
+            )
+            self.registry.parsers.signing = signing
             self.vicon = ViconInput(
                 cfg.vicon_host,
                 cfg.vicon_port,

@@ -6,21 +6,47 @@ the GCS answers each vehicle at the address its packets come from (learnt by
 component 190 (MAV_COMP_ID_MISSIONPLANNER), with one sequence counter for the link.
 Send errors are counted, never raised. An optional ``tap`` sees every datagram received and
 every packet sent (e.g. :meth:`gcs.operator.tlog.TlogWriter.write_datagram`).
+
+With a signing key (``ground_signing``) every packet is signed (link id 0: the GCS; the
+operator uses 1 in ``formation gcs``/``demo`` and 2 + pid % 253 as a CLI process, so that
+concurrent senders never share a stream) and signed packets are verified; unsigned ones
+are accepted and counted, as MAVProxy's ``allow_unsigned`` does (docs/protocol.md,
+"Signing"). The FCs are the ones that refuse unsigned input.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import socket
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 from firmware_model.mavlink import Message, dialect, encode, make_mav
+from firmware_model.mavlink.signing import SigningKey, SigningState
 
 Address = tuple[str, int]
 Msg = Message
 
 MAX_DATAGRAM = 65_507
+GCS_LINK_ID = 0
+VIEW_OPERATOR_LINK_ID = 1
+
+
+def cli_link_id() -> int:
+    """The signing link id of an operator CLI process: 2 + pid % 253 (2-254)."""
+    return 2 + os.getpid() % 253
+
+
+def ground_signing(key: SigningKey | None, link_id: int) -> SigningState | None:
+    """The ground side's signing with ``key`` (None: none): the host clock, every unsigned
+    packet accepted and counted."""
+    if key is None:
+        return None
+    return SigningState(key, time.time, link_id=link_id, accept_unsigned=True)
+
+
 RCVBUF_BYTES = 4 * 1024 * 1024
 
 
@@ -59,9 +85,11 @@ class MavlinkLink:
         sysid: int = 255,
         compid: int = dialect.MAV_COMP_ID_MISSIONPLANNER,
         tap: Callable[[bytes], None] | None = None,
+        signing: SigningState | None = None,
     ) -> None:
         self.sock = bind_udp("GCS MAVLink", host, port)
         self.mav = make_mav(sysid, compid)
+        self.signing = signing
         self.counters = LinkCounters()
         self.tap = tap
 
@@ -94,7 +122,7 @@ class MavlinkLink:
 
     def encode(self, msg: Msg) -> bytes:
         """Pack one message as the GCS (advances the link's sequence number)."""
-        packet = encode(msg, self.mav)
+        packet = encode(msg, self.mav, self.signing)
         self.mav.seq = (self.mav.seq + 1) % 256
         return packet
 

@@ -77,6 +77,7 @@ def ground_station_status(gcs: GroundStation) -> dict:
             "malformed": rx_stats.malformed,
             "truncated": rx_stats.truncated,
             "unknown_ids": rx_stats.unknown_ids,
+            "signing": _signing(gcs),
             "before_heartbeat": rx_stats.before_heartbeat,
             "other_gcs": rx_stats.other_gcs,
             "wrong_source": rx_stats.wrong_source,
@@ -105,3 +106,11 @@ def _json_safe(value: Any) -> Any:
     if isinstance(value, (list, tuple)):
         return [_json_safe(v) for v in value]
     return value
+
+
+def _signing(gcs: GroundStation) -> dict:
+    """The GCS's signing: the key's id (never the key) and its counts by cause."""
+    state = gcs.registry.parsers.signing
+    if state is None or not state.keyed or state.key is None:
+        return {"key_id": None}
+    return {"key_id": state.key.key_id_hex, "streams": state.streams, **state.counts.as_dict()}

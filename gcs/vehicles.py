@@ -44,6 +44,7 @@ from firmware_model.mavlink import (
     ned_to_world,
     parse_datagram,
 )
+from firmware_model.mavlink.signing import SigningState
 from firmware_model.warn_once import WarnOnce
 
 log = logging.getLogger(__name__)
@@ -101,6 +102,9 @@ class ParserTable:
         self._keep = keep
         self._parsers: dict[Address, dialect.MAVLink] = {}
         self.evicted = 0
+        self.signing: SigningState | None = None
+        """Judges signed packets (one stream table for every address: a replay from a new
+        port is still a replay); None: no signing."""
 
     def __len__(self) -> int:
         return len(self._parsers)
@@ -118,8 +122,8 @@ class ParserTable:
         return mav
 
     def parse(self, data: bytes, addr: Address) -> tuple[list[Msg], DatagramFaults]:
-        """``parse_datagram`` with the address's parser."""
-        return parse_datagram(self.get(addr), data)
+        """``parse_datagram`` with the address's parser (and the table's signing)."""
+        return parse_datagram(self.get(addr), data, self.signing)
 
     def _evict_one(self) -> None:
         keep = self._keep()

@@ -455,6 +455,9 @@ class Scenario:
     metrics_after_s: float = bounded(0.0, MAX_DURATION_S, 30.0, unit="s")
     usde_after_s: float = bounded(0.0, MAX_DURATION_S, 5.0, unit="s")
     topology: TopologySpec = converted(_topology, default_factory=TopologySpec)
+    signed: bool = False
+    """``formation sitl`` signs with the user's key by default (created on first use;
+    ``--unsigned`` opts out). docs/protocol.md, section "Signing"."""
     control: dict[str, float] = field(default_factory=dict)
     vehicle: VehicleSpec = field(default_factory=VehicleSpec)
     wind: WindSpec = field(default_factory=WindSpec)

@@ -13,6 +13,11 @@ The fixtures below make them and always close them:
 * ``sitl_runner(*args, vehicles=5)``: a SITL subprocess, stopped (and checked to exit
   cleanly) when the test ends unless the test stopped it.
 
+The suite never sees the user's configuration: ``XDG_CONFIG_HOME`` is a temporary
+directory for the whole session (the signing key the lab creates on first use goes there)
+and ``FORMATION_SIGNING_KEY`` is unset. A SITL from ``sitl_runner``/``running_sitl`` runs
+``--unsigned`` unless the test passes a signing option.
+
 ``guard_global_state`` (autouse) fails a test that leaves the process changed for the tests
 after it: the environment, the working directory, the SIGINT/SIGTERM handlers, the default
 socket timeout, numpy's error handling, the root logger, the numba cache directory, the
@@ -27,6 +32,7 @@ import logging
 import os
 import signal
 import socket
+import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -41,6 +47,12 @@ from sitl_harness import SitlHandle, running_sitl
 
 from firmware_model.fc.endpoint import FlightControllerEndpoint
 from gcs.app import GcsConfig, GroundStation
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """The session's own config folder (before any test: the guard sees it as given)."""
+    os.environ["XDG_CONFIG_HOME"] = tempfile.mkdtemp(prefix="formation-test-config-")
+    os.environ.pop("FORMATION_SIGNING_KEY", None)
 
 
 def _global_state() -> dict[str, object]:

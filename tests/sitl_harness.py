@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 READY_TIMEOUT_S = 120.0
+SIGNING_OPTIONS = ("--signing-key", "--signing-passphrase", "--unsigned")
 
 
 def free_port_block(count: int) -> int:
@@ -80,6 +81,8 @@ def _start(tmp: Path, vehicles: int, args: list[str], flash_dir: Path | None) ->
         "--vicon-port", "0",  # off unless the test asks for it (a later --vicon-port wins)
         *args,
     ]  # fmt: skip
+    if not any(arg.split("=")[0] in SIGNING_OPTIONS for arg in args):
+        cmd.append("--unsigned")  # the lab signs by default; a test that wants it says so
     process = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     handle = SitlHandle(process, api_base, local_base, gcs_port, vehicles, flash, metrics)
     ready = threading.Event()

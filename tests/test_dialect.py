@@ -192,6 +192,23 @@ GOLDEN = {
         "fd3300000003f017cd00c09ee60500000000d0070000bc07000012000000010000000300000002"
         "00000000009040000040410000c0420000003c02ff03c039",
     ),
+    "FORMATION_SIGNING_STATUS": (
+        3,
+        1,
+        dict(
+            time_boot_ms=61_000,
+            key_id=0x1234ABCD,
+            flags=dialect.FORMATION_SIGNING_FLAGS_ON,
+            accepted=5000,
+            unsigned=7,
+            bad_signature=2,
+            replay=3,
+            wrong_link=1,
+            setup_refused=1,
+            streams=4,
+        ),
+        "fd20000000030118cd0048ee0000cdab341288130000070000000200000003000000010000000100010417ff",
+    ),
 }
 
 

@@ -26,7 +26,7 @@ from firmware_model import modes
 from firmware_model.fc import telemetry as tm
 from firmware_model.fc.command_service import CommandRequest, CommandService, FcCommands
 from firmware_model.fc.fc_params import all_params
-from firmware_model.fc.flash import Flash, MissionFlash, ParamFlash
+from firmware_model.fc.flash import Flash, MissionFlash, ParamFlash, SigningFlash
 from firmware_model.fc.interface import VehicleInterface, VehicleReply
 from firmware_model.fc.mavlink_port import EndpointStats, MavlinkPort
 from firmware_model.fc.messages import FcMessages
@@ -38,6 +38,7 @@ from firmware_model.fc.mode_driver import (
     ModeDriver,
 )
 from firmware_model.fc.param_service import ParamService
+from firmware_model.fc.signing_service import SIGNING_STATUS, LinkPath, SigningService
 from firmware_model.fc.telemetry import (
     BatteryState,
     FormationStatusData,
@@ -56,6 +57,7 @@ __all__ = [
     "EndpointStats",
     "FlightControllerEndpoint",
     "FormationStatusData",
+    "LinkPath",
     "SensorHealth",
     "VehicleInterface",
     "VehicleReply",
@@ -106,6 +108,7 @@ class FlightControllerEndpoint:
         geodetic_origin: tm.GeodeticOrigin | None = None,
         timesync_period_s: float = TIMESYNC_PERIOD_S,
         param_defaults: Mapping[str, float] | None = None,
+        rtc_s: Callable[[], float] | None = None,
     ) -> None:
         if not 1 <= sysid <= 254:
             raise ValueError(f"system id {sysid} must be 1-254")
@@ -130,11 +133,13 @@ class FlightControllerEndpoint:
             "SET_MODE": self._on_set_mode,
             "FORMATION_ELLIPSE": self._on_ellipse,
             "FORMATION_NEIGHBOUR_STATE": self._on_neighbour,
+            "SETUP_SIGNING": self._on_setup_signing,
             **dict.fromkeys(_VISION, self._on_vision),
             **dict.fromkeys(_PARAM, self._on_param),
             **dict.fromkeys(_MISSION, self._on_mission),
         }
         self.port = MavlinkPort(sysid, compid, dispatch)
+        self.signing = SigningService(sysid, compid, SigningFlash(flash, sysid), rtc_s)
         self.stats = self.port.stats
         self.messages = FcMessages(self)
         self.boot_count = 0
@@ -151,6 +156,9 @@ class FlightControllerEndpoint:
         self._default_takeoff_alt = 1.5
         self.telemetry = tm.TelemetryScheduler(self.messages.builders, tm.DEFAULT_RATES_HZ)
         self.telemetry.phase = (self.sysid * 0.618034) % 1.0  # FCs do not boot in lockstep
+        self.signing.boot()
+        self.port.signing = self.signing.state
+        self._signing_stream()
         self.params = ParamService(
             self._param_table,
             ParamFlash(self.flash, self.sysid, self._param_table),
@@ -182,6 +190,7 @@ class FlightControllerEndpoint:
     def reboot(self, now_s: float) -> None:
         """Reboot the FC: the vehicle resets, parameters and mission reload from flash."""
         log.info("FC %d rebooting", self.sysid)
+        self.signing.persist()
         self.vehicle.on_reboot(now_s)
         self.port.restart()
         self._boot(now_s)
@@ -191,10 +200,13 @@ class FlightControllerEndpoint:
 
     # ---------------------------------------------------------------- public I/O
 
-    def handle_datagram(self, data: bytes, now_s: float) -> list[bytes]:
-        """Parse one datagram, handle its messages, return the encoded replies."""
+    def handle_datagram(
+        self, data: bytes, now_s: float, path: LinkPath = LinkPath.UNICAST
+    ) -> list[bytes]:
+        """Parse one datagram that came by ``path``, handle its messages, return the encoded
+        replies."""
         self._now_s = now_s
-        out = self.port.receive(data, now_s)
+        out = self.port.receive(data, now_s, lambda msg: self.signing.admit(msg, path))
         packets = self.port.encode(out) if out else []
         if self._reboot_pending:
             self.reboot(now_s)
@@ -306,6 +318,17 @@ class FlightControllerEndpoint:
                     warn=reason not in _BENIGN,
                 )
         return []
+
+    def _on_setup_signing(self, msg: Msg, now_s: float) -> list[Msg]:
+        out = self.signing.on_setup(msg, self.modes.state.armed)
+        self.port.signing = self.signing.state
+        self._signing_stream()
+        return out
+
+    def _signing_stream(self) -> None:
+        """FORMATION_SIGNING_STATUS at 1 Hz while the FC has a key (or is locked)."""
+        on = self.signing.keyed or self.signing.locked
+        self.telemetry.set_default_rate(SIGNING_STATUS, 1.0 if on else 0.0)
 
     # ---------------------------------------------------------------- parameters
 

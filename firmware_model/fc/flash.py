@@ -1,4 +1,4 @@
-"""The FC's flash: parameter and mission documents (JSON) behind the :class:`Flash` protocol.
+"""The FC's flash: parameter, mission and signing documents (JSON) behind :class:`Flash`.
 
 The FC software sees its non-volatile storage only as named byte documents (``Flash``): the
 SITL's file-backed flash (``sitl.runtime.flash_files.FileFlash``, an atomic file per
@@ -20,6 +20,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+from firmware_model.mavlink.signing import MAX_TIMESTAMP, SigningKey
 from firmware_model.mission import MissionItem, validate_mission
 from firmware_model.params import ParamDef
 
@@ -27,6 +28,7 @@ log = logging.getLogger(__name__)
 
 PARAMS_FORMAT = "formation-fc-params"
 MISSION_FORMAT = "formation-fc-mission"
+SIGNING_FORMAT = "formation-fc-signing"
 FORMAT_VERSION = 1
 
 
@@ -38,6 +40,11 @@ def param_document(sysid: int) -> str:
 def mission_document(sysid: int) -> str:
     """Name of vehicle ``sysid``'s mission document."""
     return f"fc{sysid}_mission.json"
+
+
+def signing_document(sysid: int) -> str:
+    """Name of vehicle ``sysid``'s signing document (key and last timestamp)."""
+    return f"fc{sysid}_signing.json"
 
 
 class Flash(Protocol):
@@ -217,5 +224,56 @@ class MissionFlash:
             "format": MISSION_FORMAT,
             "version": FORMAT_VERSION,
             "items": [item.to_dict() for item in items],
+        }
+        self.flash.write(self.name, encode_document(document))
+
+
+@dataclass
+class SigningRecord:
+    """What the signing document holds: the key (None: signing off) and the last timestamp
+    the FC signed with (a floor for its clock at the next boot)."""
+
+    key: SigningKey | None = None
+    timestamp: int = 0
+    corrupt: bool = False
+    """The document existed but could not be read (it was moved aside)."""
+
+
+class SigningFlash:
+    """One vehicle's signing document (written atomically, like every flash document)."""
+
+    def __init__(self, flash: Flash, sysid: int) -> None:
+        self.flash = flash
+        self.name = signing_document(sysid)
+
+    def load(self) -> SigningRecord:
+        """The stored record; never raises for bad content (a corrupt one is moved aside and
+        reported as ``corrupt``, with no key)."""
+        existed, document = read_document(self.flash, self.name, SIGNING_FORMAT)
+        if document is None:
+            return SigningRecord(corrupt=existed)
+        raw_key, stamp = document.get("key"), document.get("timestamp")
+        try:
+            if isinstance(stamp, bool) or not isinstance(stamp, int):
+                raise ValueError("'timestamp' is not an integer")
+            if not 0 <= stamp <= MAX_TIMESTAMP:
+                raise ValueError(f"'timestamp' {stamp} is outside 0..2^48-1")
+            if raw_key is not None and not isinstance(raw_key, str):
+                raise ValueError("'key' is not a string")
+            key = None if raw_key is None else SigningKey.from_hex(raw_key)
+        except ValueError as exc:
+            self.flash.move_aside(self.name, str(exc))
+            return SigningRecord(corrupt=True)
+        return SigningRecord(key=key, timestamp=stamp)
+
+    def save(self, key: SigningKey | None, timestamp: int) -> None:
+        """Store the key and timestamp (atomic; OSError if the flash could not be written)."""
+        if not 0 <= timestamp <= MAX_TIMESTAMP:
+            raise ValueError(f"signing timestamp {timestamp} is outside 0..2^48-1")
+        document = {
+            "format": SIGNING_FORMAT,
+            "version": FORMAT_VERSION,
+            "key": None if key is None else key.hex(),
+            "timestamp": int(timestamp),
         }
         self.flash.write(self.name, encode_document(document))

@@ -10,6 +10,11 @@ this FC's own packets. A message with a field outside its envelope
 ``stats.dropped``, with one warning per cause; a handler that raises is counted and warned
 once per message type. Nothing the FC sends can raise: a message that cannot be encoded is
 counted there too and left out.
+
+Signing (``firmware_model.fc.signing_service``): before any of that, each packet passes the
+FC's link rule (``admit``) and its signature check (``signing``); a refused packet is
+counted in the signing counters by cause, warned about once per cause, and gets no answer.
+Once the FC has a key, everything it sends is signed.
 """
 
 from __future__ import annotations
@@ -21,12 +26,14 @@ from dataclasses import dataclass, field
 
 from firmware_model.mavlink import Message, encode, make_mav, parse_datagram
 from firmware_model.mavlink.envelope import check_message
+from firmware_model.mavlink.signing import SigningState
 from firmware_model.warn_once import WarnOnce
 
 log = logging.getLogger(__name__)
 
 Msg = Message
 Handler = Callable[[Msg, float], list[Msg]]
+Admit = Callable[[Msg], str]
 
 _NO_TARGET_CHECK = frozenset({"HEARTBEAT"})
 
@@ -83,27 +90,34 @@ class MavlinkPort:
         self._dispatch = dispatch
         self._warn = WarnOnce(log)
         self._mav = make_mav(sysid, compid)
+        self.signing: SigningState | None = None
+        """Signs what the port sends and judges what it receives (None: no signing)."""
 
     def restart(self) -> None:
         """A new parser and sequence counter (the FC rebooted)."""
         self._mav = make_mav(self.sysid, self.compid)
 
-    def receive(self, data: bytes, now_s: float) -> list[Msg]:
-        """Handle every message of one datagram; the handlers' replies."""
+    def receive(self, data: bytes, now_s: float, admit: Admit | None = None) -> list[Msg]:
+        """Handle every message of one datagram (``admit``: the link rule, "" admits a
+        message, else its cause); the handlers' replies."""
         self.stats.datagrams += 1
         self.stats.bytes_in += len(data)
         out: list[Msg] = []
-        for msg in self._parse(data):
+        for msg in self._parse(data, admit):
             out.extend(self._handle(msg, now_s))
         return out
 
-    def _parse(self, data: bytes) -> list[Msg]:
-        messages, faults = parse_datagram(self._mav, data)
+    def _parse(self, data: bytes, admit: Admit | None) -> list[Msg]:
+        messages, faults = parse_datagram(self._mav, data, self.signing, admit)
         stats = self.stats
         stats.crc_errors += faults.crc_errors
         stats.malformed += faults.malformed
         stats.truncated += faults.truncated
         stats.unknown_ids += faults.unknown_ids
+        for cause in faults.rejected:
+            self._warn.warn(
+                ("signing", cause), "FC %d: dropped packets (signing: %s)", self.sysid, cause
+            )
         return messages
 
     def _addressed_to_me(self, msg: Msg) -> bool:
@@ -155,7 +169,7 @@ class MavlinkPort:
         packets = []
         for msg in messages:
             try:
-                packet = encode(msg, self._mav)
+                packet = encode(msg, self._mav, self.signing)
             except Exception as exc:  # a value its field cannot hold: never out of the loop
                 self.drop(f"encode {msg.get_type()}", f"{msg.get_type()}, unencodable: {exc}")
                 continue

@@ -42,6 +42,9 @@ class FcMessages:
             tm.MISSION_CURRENT: lambda t: fc.missions.mission_current(),
             tm.AUTOPILOT_VERSION: lambda t: tm.autopilot_version(fc.sysid),
             tm.PROTOCOL_VERSION: lambda t: tm.ProtocolVersionMessage(),
+            dialect.MAVLINK_MSG_ID_FORMATION_SIGNING_STATUS: lambda t: fc.signing.status_message(
+                self.boot_ms(t)
+            ),
         }
 
     def build(self, msg_id: int, now_s: float) -> Msg | None:

@@ -80,6 +80,7 @@ MESSAGE_ENVELOPES: Mapping[str, Mapping[str, Range]] = {
     },
     "ATT_POS_MOCAP": {"x": _POSITION, "y": _POSITION, "z": _POSITION, "q": _QUATERNION},
     "REQUEST_DATA_STREAM": {"start_stop": _choices(0, 1)},
+    "SETUP_SIGNING": {"initial_timestamp": Range(0, 2**48 - 1, integer=True)},  # 48 bits
 }
 """Per message type the FC handles, the fields it reads (array fields: every element).
 Message types not listed carry no number the FC uses unchecked: integer fields whose wire

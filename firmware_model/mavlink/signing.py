@@ -12,7 +12,8 @@ stream it has accepted, a stream being (system id, component id, link id). Its r
 inbound packet, in this order (:meth:`SigningState.verify`):
 
 1. Not signed (MAVLink 1, or MAVLink 2 without the flag): accepted only if the message id is
-   in the state's exceptions, else ``unsigned``.
+   in the state's exceptions (or the state accepts every unsigned packet, as the ground
+   side does), else ``unsigned``.
 2. The signature does not match the key: ``bad_signature``. Nothing changes (so a forged
    packet with a huge timestamp can never block a genuine stream, unlike pymavlink, which
    records the timestamp before it checks the signature).
@@ -146,6 +147,7 @@ class SigningState:
         *,
         link_id: int = 0,
         allow_unsigned: Collection[int] = (),
+        accept_unsigned: bool = False,
         timestamp: int = 0,
         max_streams: int = MAX_STREAMS,
     ) -> None:
@@ -155,6 +157,9 @@ class SigningState:
         self.link_id = link_id
         self.allow_unsigned = frozenset(allow_unsigned)
         """Message ids accepted unsigned even with a key (the receiver's documented exceptions)."""
+        self.accept_unsigned = accept_unsigned
+        """Every unsigned packet is accepted (and counted as ``allowed_unsigned``): MAVProxy's
+        ``allow_unsigned`` (the ground side; an FC never does this)."""
         self.max_streams = max_streams
         self.counts = SigningCounts()
         self.timestamp = min(max(int(timestamp), 0), MAX_TIMESTAMP)
@@ -226,7 +231,7 @@ class SigningState:
             return ""
         counts = self.counts
         if not is_signed(frame):
-            if msg_id in self.allow_unsigned:
+            if self.accept_unsigned or msg_id in self.allow_unsigned:
                 counts.allowed_unsigned += 1
                 return ""
             counts.unsigned += 1

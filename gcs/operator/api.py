@@ -22,6 +22,7 @@ from collections.abc import Awaitable, Callable, Coroutine, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
+from firmware_model.mavlink.signing import SigningKey
 from firmware_model.mission import MissionItem
 from gcs.operator import command_client as cc
 from gcs.operator.command_client import CommandClient, CommandTiming
@@ -75,13 +76,16 @@ class Operator:
         param_timing: ParamTiming | None = None,
         command_timing: CommandTiming | None = None,
         mission_capacity: int = MISSION_CAPACITY,
+        signing_key: SigningKey | None = None,
+        link_id: int | None = None,
     ) -> Operator:
         """Open the operator's UDP socket towards ``vehicles`` (system id -> (host, port);
         default ``api_host:api_base + k - 1`` for k = 1..count) and start the 1 Hz GCS
         heartbeat. ``bind`` defaults to an ephemeral port on loopback (0.0.0.0 when a
         vehicle is not local). ``tlog_path``: record every packet to this .tlog.
         ``mission_capacity``: the vehicles' mission size limit (500: this project's FCs);
-        larger missions are refused before anything is sent."""
+        larger missions are refused before anything is sent. ``signing_key``: sign every
+        packet (MAVLink 2 signing) on ``link_id`` (default: this process's CLI link id)."""
         check_capacity(mission_capacity)
         table = (
             dict(vehicles) if vehicles is not None else default_vehicles(api_host, api_base, count)
@@ -89,7 +93,7 @@ class Operator:
         if not table:
             raise ValueError("no vehicles in the address map")
         tlog = TlogWriter(tlog_path) if tlog_path is not None else None
-        conn = OperatorConnection(table, tlog=tlog)
+        conn = OperatorConnection(table, tlog=tlog, signing_key=signing_key, link_id=link_id)
         try:
             await conn.open(bind)
         except BaseException:

@@ -20,6 +20,9 @@ SITL); against real ESP32 bridges pass their addresses.
   telemetry), the same state the ground station keeps.
 * An optional tap (a :class:`gcs.operator.tlog.TlogWriter`) records every packet sent and
   received.
+* With a ``signing_key`` every packet is signed (``link_id``; gcs.mavlink_link explains the
+  ids) and signed answers are verified before they answer a request (a bad signature or a
+  replay is dropped and counted in ``signing.counts``); unsigned ones are accepted.
 """
 
 from __future__ import annotations
@@ -32,8 +35,10 @@ import time
 from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 
-from firmware_model.mavlink import Message, dialect, make_mav
+from firmware_model.mavlink import Message, dialect, encode, make_mav
+from firmware_model.mavlink.signing import SigningKey
 from firmware_model.warn_once import WarnOnce
+from gcs.mavlink_link import cli_link_id, ground_signing
 from gcs.operator.tlog import TlogWriter
 from gcs.vehicles import ParserTable, VehicleRegistry
 
@@ -145,6 +150,8 @@ class OperatorConnection:
         compid: int = GCS_COMPID,
         tlog: TlogWriter | None = None,
         heartbeat_period_s: float = HEARTBEAT_PERIOD_S,
+        signing_key: SigningKey | None = None,
+        link_id: int | None = None,
     ) -> None:
         for k, addr in vehicles.items():
             if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= 254:
@@ -162,6 +169,11 @@ class OperatorConnection:
         )
         self.stats = ConnectionStats()
         self._parsers = ParserTable(sysid, keep=lambda: frozenset(self._sources.values()))
+        link = cli_link_id() if link_id is None else link_id
+        self.signing = ground_signing(signing_key, link)
+        """Signs what the operator sends, verifies what answers its requests."""
+        self._parsers.signing = self.signing
+        self.registry.parsers.signing = ground_signing(signing_key, link)  # (its own streams)
         self._subs: dict[int, list[Subscription]] = {}
         self._transport: asyncio.DatagramTransport | None = None
         self._heartbeat_task: asyncio.Task | None = None
@@ -234,7 +246,7 @@ class OperatorConnection:
             raise ValueError(f"vehicle {sysid} is not in the address map") from None
 
     def encode(self, msg: Msg) -> bytes:
-        packet = bytes(msg.pack(self.mav))
+        packet = bytes(encode(msg, self.mav, self.signing))
         self.mav.seq = (self.mav.seq + 1) % 256
         return packet
 

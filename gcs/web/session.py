@@ -14,6 +14,8 @@ import contextlib
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+from firmware_model.mavlink.signing import SigningKey
+from gcs.mavlink_link import VIEW_OPERATOR_LINK_ID
 from gcs.web.controls import OperatorControls
 from gcs.web.scene import SceneConfig
 from gcs.web.state import GcsSnapshotPublisher, SnapshotSlot
@@ -51,6 +53,7 @@ class GcsViewSession:
         sitl_control_port: int | None = None,
         sitl_client_port: int = 0,
         mission_defaults: dict[str, float] | None = None,
+        signing_key: SigningKey | None = None,
     ) -> GcsViewSession:
         slot = SnapshotSlot()
         gcs.after_poll = GcsSnapshotPublisher(slot, rate_hz=max(60.0, 2 * rate_hz))
@@ -67,8 +70,12 @@ class GcsViewSession:
             if operator is None:
                 from gcs.operator import OperatorThread
 
-                operator = OperatorThread.start(
-                    api_host="127.0.0.1", api_base=api_base, count=len(vehicles)
+                operator = OperatorThread.start(  # (its commands signed: link id 1)
+                    api_host="127.0.0.1",
+                    api_base=api_base,
+                    count=len(vehicles),
+                    signing_key=signing_key,
+                    link_id=VIEW_OPERATOR_LINK_ID,
                 )
                 session._owned.append(operator)
             session.operator = operator

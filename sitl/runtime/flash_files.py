@@ -18,7 +18,8 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from firmware_model.fc.fc_params import all_params
-from firmware_model.fc.flash import ParamFlash, mission_document, param_document
+from firmware_model.fc.flash import ParamFlash, SigningFlash, mission_document, param_document
+from firmware_model.mavlink.signing import SigningKey
 
 log = logging.getLogger(__name__)
 
@@ -105,3 +106,29 @@ def store_params(flash_dir: Path | str, sysid: int, values: Mapping[str, float])
     """Store ``values`` as vehicle ``sysid``'s parameters in ``flash_dir`` (what an earlier
     session would have left there); the rest keep their defaults."""
     ParamFlash(FileFlash(flash_dir), sysid, all_params()).save(values)
+
+
+def provision_signing(
+    flash_dir: Path | str, sysids: range, key: SigningKey | None, timestamp: int
+) -> list[str]:
+    """Put the signing key into each FC's flash before it boots, as one would flash an SD
+    card: an FC without a key gets ``key``; one with another key keeps it (the message says
+    so); ``key`` None turns signing off on every FC (``--unsigned``). The messages to show."""
+    flash = FileFlash(flash_dir)
+    notes = []
+    for sysid in sysids:
+        store = SigningFlash(flash, sysid)
+        record = store.load()
+        if key is None:
+            if record.key is not None or record.corrupt:
+                store.save(None, record.timestamp)
+                notes.append(f"FC {sysid}: signing key {record.key!r} removed (--unsigned)")
+        elif record.key is None:
+            store.save(key, max(timestamp, record.timestamp))
+        elif record.key != key:
+            notes.append(
+                f"FC {sysid} keeps its stored signing key {record.key.key_id_hex}, not "
+                f"{key.key_id_hex}: `formation keys install` changes it (signed with the old "
+                "key), --unsigned once removes it"
+            )
+    return notes

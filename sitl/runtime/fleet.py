@@ -8,6 +8,7 @@ group is the lab; more groups exist to load-test the SITL.
 from __future__ import annotations
 
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -176,7 +177,9 @@ def build_fleet(
         vision = InternalVision(body, child) if internal_vision else None
         flight = FormationFlight(sysid, guidance, Navigation(estimator, vision), body)
         defaults = guidance.param_values()
-        endpoint = FlightControllerEndpoint(sysid, flight, flash, param_defaults=defaults)
+        endpoint = FlightControllerEndpoint(
+            sysid, flight, flash, param_defaults=defaults, rtc_s=time.time
+        )
         units.append(FleetUnit(body, flight, endpoint))
     metrics = TruthMetrics(units, physics, truth_path, scenario.metrics_after_s)
     return Fleet(scenario, physics, units, truth_path, metrics)

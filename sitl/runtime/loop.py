@@ -44,6 +44,7 @@ from firmware_model.fc.endpoint import (
     TIMESYNC_PERIOD_S,
 )
 from firmware_model.fc.flight import GUIDANCE_PERIOD_S
+from firmware_model.fc.signing_service import LinkPath
 from firmware_model.fc.telemetry import DEFAULT_RATES_HZ
 from firmware_model.mavlink import dialect
 from firmware_model.schedule import ticks_per_period
@@ -293,7 +294,8 @@ class Sitl:
             gcs.send(delivery.data)
             return
         endpoint = self.fleet.units[index].endpoint
-        self._emit(index, endpoint.handle_datagram(delivery.data, now_s))
+        path = LinkPath.UNICAST if delivery.kind is DeliveryKind.TO_FC else LinkPath.NEIGHBOUR
+        self._emit(index, endpoint.handle_datagram(delivery.data, now_s, path))
 
     def _receive(self, timeout_s: float) -> None:
         now = self.clock.now_s

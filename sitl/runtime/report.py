@@ -114,6 +114,7 @@ def sitl_report(sitl: Sitl) -> dict:
                 "ellipse_packets": unit.endpoint.stats.ellipses,
                 "ellipse_rate_hz": unit.endpoint.stats.ellipse_rate_hz,
                 "dropped": dict(unit.endpoint.stats.dropped),
+                "signing": unit.endpoint.signing.report(),
             }
             for unit in sitl.fleet.units
         ],
