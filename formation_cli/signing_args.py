@@ -27,8 +27,10 @@ import stat
 import sys
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from firmware_model.mavlink.signing import BadKeyError, SigningKey
+if TYPE_CHECKING:  # (the CLI imports firmware_model only when a command runs)
+    from firmware_model.mavlink.signing import SigningKey
 
 KEY_ENV = "FORMATION_SIGNING_KEY"
 CONFIG_DIR_NAME = "formation-sitl"
@@ -66,6 +68,8 @@ def user_key_path() -> Path:
 
 def read_key_file(path: Path) -> SigningKey:
     """The key in ``path`` (ValueError naming the file and what is wrong)."""
+    from firmware_model.mavlink.signing import BadKeyError, SigningKey
+
     try:
         text = Path(path).read_text(encoding="ascii")
     except (OSError, UnicodeDecodeError) as exc:
@@ -112,6 +116,8 @@ def resolve_key(
     ``user_default`` False: only an explicit key (option or environment) counts.
     ValueError for a key file or passphrase that is not usable.
     """
+    from firmware_model.mavlink.signing import BadKeyError, SigningKey
+
     if getattr(args, "unsigned", False):
         return None
     path = getattr(args, "signing_key", None)
