@@ -194,3 +194,18 @@ def test_wrong_link_is_decided_before_the_signature(tmp_path) -> None:
     command = gcs.encode(_arm())
     assert fc.handle_datagram(command, gcs.now + 0.03, LinkPath.NEIGHBOUR) == []
     assert fc.signing.state.counts.wrong_link == 2 and not fc.mode_state.armed
+
+
+def test_the_edge_spots_an_unsigned_setup_signing(tmp_path) -> None:
+    """What a SITL bound beyond loopback drops from sources off the host."""
+    from sitl.runtime.udp import holds_unsigned_setup_signing
+
+    mav = make_mav(255, 190)
+    setup = _setup(KEY).pack(mav)
+    heartbeat = dialect.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(mav)
+    signed = encode(_setup(KEY), mav, SigningState(KEY, FakeRtc()))
+    assert holds_unsigned_setup_signing(setup)
+    assert holds_unsigned_setup_signing(heartbeat + setup)
+    assert not holds_unsigned_setup_signing(heartbeat)
+    assert not holds_unsigned_setup_signing(signed)  # (a key holder's: the FC judges it)
+    assert not holds_unsigned_setup_signing(b"\xfd")

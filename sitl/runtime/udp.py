@@ -12,6 +12,11 @@ only with a datagram that holds a valid MAVLink packet (a known message id with 
 a peer without a valid packet for ``peer_idle_s`` (30 s of wall time) is dropped. Datagrams
 that are not MAVLink still go on to the FC (which counts and drops them) but never make or
 keep a peer, so one-byte datagrams from other ports cannot push a client out.
+
+Signing (docs/protocol.md section 9): a datagram from a source off this host (not
+127.0.0.0/8) that holds an *unsigned* SETUP_SIGNING is dropped here and counted
+(``remote_setup_refused``): an FC takes its first key over loopback only (a SITL bound
+beyond loopback with ``--host``); a later key must be signed with the current one anyway.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from firmware_model.mavlink import dialect
+from sitl.links.medium import split_frames
 
 Address = tuple[str, int]
 
@@ -32,6 +38,23 @@ MAX_MAGIC_PROBES = 64
 """Start bytes :func:`carries_mavlink` tries per datagram (a datagram of 0xFD is cheap)."""
 _V1_MAGIC, _V2_MAGIC = 0xFE, 0xFD
 _SIGNATURE_LEN = 13
+_SETUP_SIGNING = dialect.MAVLINK_MSG_ID_SETUP_SIGNING
+
+
+def holds_unsigned_setup_signing(data: bytes) -> bool:
+    """A MAVLink 2 frame of the datagram is an unsigned SETUP_SIGNING (MAVLink 1 cannot
+    carry it: its ids end at 255)."""
+    return any(
+        len(frame) >= 10
+        and frame[0] == _V2_MAGIC
+        and not frame[2] & dialect.MAVLINK_IFLAG_SIGNED
+        and frame[7] | frame[8] << 8 | frame[9] << 16 == _SETUP_SIGNING
+        for frame in split_frames(data)
+    )
+
+
+def _loopback(addr: Address) -> bool:
+    return str(addr[0]).startswith("127.")
 
 
 def _frame_ok(data: bytes, pos: int) -> bool:
@@ -83,6 +106,8 @@ class LinkCounters:
     bytes_out: int = 0
     send_errors: int = 0
     not_mavlink: int = 0
+    remote_setup_refused: int = 0
+    """Unsigned SETUP_SIGNING from a source off this host: dropped (module docstring)."""
     """Datagrams (on a ``learn`` link) without a valid MAVLink packet: no peer learnt."""
     peers_replaced: int = 0
     peers_expired: int = 0
@@ -137,6 +162,9 @@ class UdpLink:
                 continue
             self.counters.datagrams_in += 1
             self.counters.bytes_in += len(data)
+            if not _loopback(addr) and holds_unsigned_setup_signing(data):
+                self.counters.remote_setup_refused += 1
+                continue
             if self.fixed_peer is None:
                 self._learn(addr, data)
             out.append(data)
