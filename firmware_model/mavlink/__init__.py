@@ -346,11 +346,12 @@ def encode(msg: Message, mav: dialect.MAVLink, signing: SigningState | None = No
     ``pack``-ed).
     """
     msg_id = msg.get_msgId()  # (not msg.id: some messages have a field of that name)
-    keyed = signing is not None and signing.keyed
+    signer = signing if signing is not None and signing.keyed else None
+    keyed = signer is not None
     if _crc16 is None or not _PLAIN.get(msg_id, False) or mav.signing.sign_outgoing:
         packet = msg.pack(mav)
-        if keyed and msg_id in _CRC_EXTRA:
-            return signing.sign_frame(packet, _CRC_EXTRA[msg_id][0], _crc_from_start)
+        if signer is not None and msg_id in _CRC_EXTRA:
+            return signer.sign_frame(packet, _CRC_EXTRA[msg_id][0], _crc_from_start)
         return packet
     full = msg.unpacker.pack(*_WIRE_VALUES[msg_id](msg))
     payload = full.rstrip(b"\0") or full[:1]  # MAVLink 2 trims trailing zeros (keeps one)
@@ -361,8 +362,8 @@ def encode(msg: Message, mav: dialect.MAVLink, signing: SigningState | None = No
     body = header + payload
     crc = _crc16(body[1:] + _CRC_EXTRA[msg_id], 0xFFFF)
     packet = body + crc.to_bytes(2, "little")
-    if keyed:
-        return packet + signing.signature_block(packet)
+    if signer is not None:
+        return packet + signer.signature_block(packet)
     return packet
 
 
