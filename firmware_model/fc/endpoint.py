@@ -206,7 +206,9 @@ class FlightControllerEndpoint:
         """Parse one datagram that came by ``path``, handle its messages, return the encoded
         replies."""
         self._now_s = now_s
-        out = self.port.receive(data, now_s, lambda msg: self.signing.admit(msg, path))
+        signing = self.signing
+        admit = (lambda msg: signing.admit(msg, path)) if signing.keyed or signing.locked else None
+        out = self.port.receive(data, now_s, admit)
         packets = self.port.encode(out) if out else []
         if self._reboot_pending:
             self.reboot(now_s)
