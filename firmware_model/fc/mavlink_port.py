@@ -116,7 +116,13 @@ class MavlinkPort:
         stats.unknown_ids += faults.unknown_ids
         for cause in faults.rejected:
             self._warn.warn(
-                ("signing", cause), "FC %d: dropped packets (signing: %s)", self.sysid, cause
+                ("signing", cause),
+                "FC %d: dropped packets (signing: %s%s)",
+                self.sysid,
+                cause,
+                ": a link's duplicate or reordered packet, or a replay"
+                if cause == "replay"
+                else "",
             )
         return messages
 
