@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -19,8 +20,10 @@ from formation_cli.arg_types import (
     integer,
 )
 from formation_cli.ports import port_help, resolve
+from formation_cli.signing_args import add_signing_args, describe, explicit, resolve_key
 
 if TYPE_CHECKING:
+    from firmware_model.mavlink.signing import SigningKey
     from sitl.runtime.loop import SitlConfig
 
 MAX_VEHICLES = MAX_SYSID // 5 * 5
@@ -157,6 +160,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="T",
         help="also report truth metrics accumulated from simulated time T (e.g. a recovery)",
     )
+    add_signing_args(
+        p,
+        "; with a scenario signed by default (lab) the user's key is created on first use. "
+        "The key goes into the flash of every FC that has none",
+    )
     p.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     p.set_defaults(func=run)
 
@@ -194,6 +202,7 @@ def run(args: argparse.Namespace) -> int:
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
     config = sitl_config(args)
+    signed, key = provision_flash_keys(args, config)
     sitl: Sitl | SitlWorkers
     if args.workers == 1:
         sitl = Sitl(config)
@@ -208,7 +217,8 @@ def run(args: argparse.Namespace) -> int:
         f"SITL ready: {args.vehicles} vehicles{workers}, scenario {config.scenario.name}, "
         f"speed {args.speed:g}x, API {args.host}:{args.api_base}-{last}, "
         f"telemetry to {args.gcs_host}:{args.gcs_port}, links {_links_text(config)}, "
-        f"Vicon {_vicon_text(config)}",
+        f"Vicon {_vicon_text(config)}, "
+        f"{describe(key) if signed else 'signing as stored in the flash'}",
         flush=True,
     )
     try:
@@ -265,6 +275,25 @@ def sitl_config(args: argparse.Namespace) -> SitlConfig:
         vicon_source_port=args.vicon_source_port,
     )
     return config
+
+
+def provision_flash_keys(
+    args: argparse.Namespace, config: SitlConfig
+) -> tuple[bool, SigningKey | None]:
+    """Install the signing key the options (or a signed scenario) ask for in the flash of
+    every FC that has none, saying so on stderr; ``(signed, key)``. Not signed: the FCs
+    keep what their flash holds."""
+    from firmware_model.mavlink.signing import signing_timestamp
+    from sitl.runtime.flash_files import provision_signing
+
+    signed = explicit(args) or config.scenario.signed
+    key = resolve_key(args, create_default=signed, user_default=signed)
+    if signed:
+        for note in provision_signing(
+            args.flash_dir, range(1, args.vehicles + 1), key, signing_timestamp(time.time())
+        ):
+            print(f"signing: {note}", file=sys.stderr, flush=True)
+    return signed, key
 
 
 def _toml_string(text: str) -> str:

@@ -9,6 +9,6 @@ bash "$root/scripts/need_chromium.sh"
 . "$root/scripts/setup.sh"
 cd "$root"
 ruff check .
-ruff format --check firmware_model sitl gcs formation_cli tests benchmarks scripts
+ruff format --check firmware_model sitl gcs formation_cli formation_sitl tests benchmarks scripts
 mypy
 python -m pytest "$@"

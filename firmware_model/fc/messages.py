@@ -45,6 +45,9 @@ class FcMessages:
             tm.PROTOCOL_VERSION: lambda t: tm.ProtocolVersionMessage(),
             tm.CURRENT_MODE: lambda t: vehicle_modes.current_mode(fc.modes.state),
             tm.AVAILABLE_MODES_MONITOR: lambda t: vehicle_modes.available_modes_monitor(),
+            dialect.MAVLINK_MSG_ID_FORMATION_SIGNING_STATUS: lambda t: fc.signing.status_message(
+                self.boot_ms(t)
+            ),
         }
 
     def build(self, msg_id: int, now_s: float) -> Msg | None:

@@ -43,6 +43,8 @@ HOST = "127.0.0.1"
 GROUP = 5
 MAX_FLEET = 100
 READY_TIMEOUT_S = 300.0
+SIGNING_OPTIONS = ("--signing-key", "--signing-passphrase", "--unsigned")
+"""The `formation sitl` options that choose signing (a fleet adds --unsigned without one)."""
 """Start-up limit: a first run on a machine compiles the numba kernels (15-50 s, several
 times that on a loaded machine or with every xdist worker compiling at once)."""
 STOP_TIMEOUT_S = 20.0
@@ -91,6 +93,10 @@ class FleetOptions:
     control: bool = True
     """The SITL control channel on ``control_port`` (``fleet.control``); ``formation sitl
     --workers`` > 1 runs without one."""
+    signing_key: Path | None = None
+    """Sign with this key file (``formation keys create``): installed in every FC's flash,
+    used by the GCS. None: an unsigned fleet (``formation sitl`` signs the lab by default;
+    a test fixture does not, so any client can talk to it)."""
     extra_args: tuple[str, ...] = ()
     """Any other ``formation sitl`` options, appended last (a later option wins)."""
     ready_timeout_s: float = READY_TIMEOUT_S
@@ -266,14 +272,16 @@ class _Thread:
 
     def __init__(self, argv: list[str]) -> None:
         from formation_cli.main import build_parser
-        from formation_cli.sitl_cmd import sitl_config
+        from formation_cli.sitl_cmd import provision_flash_keys, sitl_config
         from sitl.runtime.loop import Sitl
 
         try:
             args = build_parser().parse_args(argv)
         except SystemExit:  # (argparse printed what was wrong)
             raise SitlStartError(f"formation sitl refused the options {argv[1:]}") from None
-        self.sitl = Sitl(sitl_config(args))  # (binds every socket: ready when it returns)
+        config = sitl_config(args)
+        provision_flash_keys(args, config)
+        self.sitl = Sitl(config)  # (binds every socket: ready when it returns)
         self.lines: list[str] = []
         self.error: BaseException | None = None
         self.sitl.restart_clock()
@@ -475,7 +483,14 @@ class SitlFleet:
             argv.append("--api-bypass")
         for item in o.overrides:
             argv += ["--set", item]
-        return argv + list(o.extra_args)
+        return argv + self._signing_argv() + list(o.extra_args)
+
+    def _signing_argv(self) -> list[str]:
+        """The fleet's signing options, unless ``extra_args`` already holds one."""
+        if any(arg.split("=")[0] in SIGNING_OPTIONS for arg in self.options.extra_args):
+            return []
+        key = self.options.signing_key
+        return ["--unsigned"] if key is None else ["--signing-key", str(key)]
 
     def _gcs_argv(self) -> list[str]:
         p = self.ports
@@ -484,6 +499,7 @@ class SitlFleet:
             "--port", str(p.gcs_port),
             "--vicon-port", str(p.vicon_port),
             "--api-base", str(p.api_base),
+            *self._signing_argv(),
         ]  # fmt: skip
 
     def close(self) -> None:
