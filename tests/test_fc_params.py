@@ -259,3 +259,26 @@ def test_memory_flash_keeps_documents_and_moves_corrupt_ones_aside(caplog) -> No
     assert report.corrupt and report.values["FORM_K3"] == 0.06
     assert memory.documents == {"fc4_params.json.corrupt": b"{not json"}
     assert "corrupt" in caplog.text
+
+
+def test_boot_removes_leftovers_of_interrupted_writes_of_its_own_documents(
+    tmp_path: Path, caplog
+) -> None:
+    """A write killed before os.replace leaves `.<name>.<random>.tmp`; the FC's boot
+    deletes those of its own documents and no other vehicle's (workers share the folder)."""
+    store_params = flash_files.store_params
+    store_params(tmp_path, 1, {"FORM_K1": 0.05})
+    own = [tmp_path / ".fc1_params.json.abc123.tmp", tmp_path / ".fc1_mission.json.x_9.tmp"]
+    foreign = [tmp_path / ".fc2_params.json.abc123.tmp", tmp_path / ".fc11_params.json.q.tmp"]
+    for leftover in own + foreign:
+        leftover.write_bytes(b'{"format": "formation-fc-par')  # a write cut short
+    with caplog.at_level(logging.WARNING):
+        fc, _, _ = make_fc(tmp_path)
+    assert fc.params.get("FORM_K1") == 0.05  # the document itself is untouched
+    assert not any(p.exists() for p in own)
+    assert all(p.exists() for p in foreign)
+    assert "leftover" in caplog.text
+    assert FileFlash(tmp_path).remove_stale("fc2_params.json") == 1
+    assert sorted(p.name for p in tmp_path.iterdir() if p.suffix == ".tmp") == [
+        ".fc11_params.json.q.tmp"
+    ]

@@ -5,7 +5,10 @@ SITL's file-backed flash (``sitl.runtime.flash_files.FileFlash``, an atomic file
 document) or :class:`MemoryFlash` (tests). A store writes a document atomically (a crash
 leaves the old or the new bytes, never a mix) and can move a corrupt one aside.
 
-Loading is forgiving: a missing document means defaults; a corrupt one (unreadable, not
+Loading first removes what an interrupted write of the document left behind
+(``Flash.remove_stale``: a write killed between creating its temporary file and replacing
+the document leaves that file; the document itself is the old or the new one). Loading is
+forgiving: a missing document means defaults; a corrupt one (unreadable, not
 JSON, wrong shape) is moved aside and defaults are used; unknown parameter names and invalid
 values are ignored one by one. Every such event is logged and counted in the returned
 report.
@@ -59,6 +62,11 @@ class Flash(Protocol):
         """Where the document lives, for log messages."""
         ...
 
+    def remove_stale(self, name: str) -> int:
+        """Delete what interrupted writes of this document (only this one) left behind;
+        the number of leftovers removed."""
+        ...
+
 
 class MemoryFlash:
     """A :class:`Flash` in memory (tests, or an FC without persistence)."""
@@ -83,6 +91,9 @@ class MemoryFlash:
     def describe(self, name: str) -> str:
         return f"memory:{name}"
 
+    def remove_stale(self, name: str) -> int:
+        return 0  # a write to memory cannot be interrupted half-way
+
 
 def encode_document(data: object) -> bytes:
     """A document's stored bytes: indented, sorted JSON (strict: no NaN), one newline."""
@@ -91,7 +102,17 @@ def encode_document(data: object) -> bytes:
 
 def read_document(flash: Flash, name: str, fmt: str) -> tuple[bool, dict[str, Any] | None]:
     """(stored, payload): whether the document exists, and its payload dict (None if missing
-    or corrupt; a corrupt one is moved aside)."""
+    or corrupt; a corrupt one is moved aside). Leftovers of interrupted writes of the
+    document are removed first (logged)."""
+    try:
+        stale = flash.remove_stale(name)
+    except OSError as exc:
+        log.warning("cannot remove leftovers of interrupted writes of %s: %s", name, exc)
+    else:
+        if stale:
+            log.warning(
+                "%s: removed %d leftover(s) of interrupted writes", flash.describe(name), stale
+            )
     try:
         raw = flash.read(name)
         if raw is None:

@@ -4,7 +4,10 @@
 temporary file in the same directory, is flushed and fsynced, replaces the old file with
 ``os.replace`` (atomic on POSIX and Windows) and the directory is fsynced, so a crash at any
 point leaves either the old or the new file, never a mix. A corrupt document is renamed to
-``<name>.corrupt``.
+``<name>.corrupt``. A write killed before its ``os.replace`` leaves its temporary file
+``.<name>.<random>.tmp``; :meth:`FileFlash.remove_stale` (called when the FC loads the
+document at boot) deletes those of one document only, since the SITL's worker processes
+share the directory and another FC may be writing its own at that moment.
 """
 
 from __future__ import annotations
@@ -46,11 +49,33 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
+TMP_SUFFIX = ".tmp"
+
+
+def temp_prefix(path: Path) -> str:
+    """The name prefix of ``path``'s temporary files (``.<name>.``)."""
+    return f".{path.name}."
+
+
+def stale_temp_files(path: Path) -> list[Path]:
+    """Temporary files of interrupted writes of ``path`` (none of another document)."""
+    prefix = temp_prefix(path)
+    try:
+        entries = list(os.scandir(path.parent))
+    except FileNotFoundError:
+        return []
+    return sorted(
+        path.parent / e.name
+        for e in entries
+        if e.name.startswith(prefix) and e.name.endswith(TMP_SUFFIX) and e.is_file()
+    )
+
+
 def atomic_write(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically (temp file, fsync, replace, fsync dir)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp_name = tempfile.mkstemp(prefix=temp_prefix(path), suffix=TMP_SUFFIX, dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
@@ -99,6 +124,14 @@ class FileFlash:
 
     def describe(self, name: str) -> str:
         return str(self.path(name))
+
+    def remove_stale(self, name: str) -> int:
+        removed = 0
+        for leftover in stale_temp_files(self.path(name)):
+            with contextlib.suppress(FileNotFoundError):
+                leftover.unlink()
+                removed += 1
+        return removed
 
 
 def store_params(flash_dir: Path | str, sysid: int, values: Mapping[str, float]) -> None:
