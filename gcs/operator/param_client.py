@@ -3,8 +3,13 @@
 Full download (the way QGroundControl and MAVProxy recover): PARAM_REQUEST_LIST, collect
 the PARAM_VALUE stream by ``param_index`` until every index of ``param_count`` is in or the
 stream pauses (``idle_timeout_s``), then request each missing index with
-PARAM_REQUEST_READ, ``batch`` at a time, each up to ``read_retries`` times. No answer to the
-list request at all: it is sent again (``list_retries``, QGC's 4).
+PARAM_REQUEST_READ, ``batch`` at a time, each up to ``read_retries`` times. Each list
+attempt also sends PARAM_REQUEST_READ of index 0: either answer carries ``param_count``, and
+the by-index path fetches the rest. No answer to either: both are sent again
+(``list_retries``, every ``list_timeout_s``). A lossy link loses in bursts counted in
+datagrams (the SITL's Gilbert-Elliott chain steps per datagram), and an idle uplink carries
+only the 1 Hz HEARTBEAT and these requests, so one burst can last seconds: two requests
+every 0.5 s for 15 s outlast it where one every 1 s for 11 s did not (docs/operator.md).
 
 Set: the value is checked first (:func:`wire_value`: finite, within float32, and for an
 integer type a whole number in the type's range: never rounded); then PARAM_SET with the
@@ -31,10 +36,11 @@ from gcs.operator.results import OperatorError, ParamSetResult, VehicleTimeoutEr
 class ParamTiming:
     """Timeouts [s] and retry counts of the parameter client."""
 
-    list_timeout_s: float = 1.0
-    """Wait for the first PARAM_VALUE after PARAM_REQUEST_LIST."""
-    list_retries: int = 10
-    """QGC: 4; more, because a 30 % bursty link can lose ten round trips in a row."""
+    list_timeout_s: float = 0.5
+    """Wait for the first PARAM_VALUE after PARAM_REQUEST_LIST + PARAM_REQUEST_READ(0)."""
+    list_retries: int = 30
+    """QGC: 4; more (15 s in all), because a 30 % bursty link loses whole seconds of a
+    sparse uplink: 11 lists in 11 s were all lost about once per 900 downloads."""
     idle_timeout_s: float = 0.15
     """A pause this long ends the stream phase of a download."""
     read_timeout_s: float = 0.3
@@ -168,9 +174,13 @@ class ParamClient:
             if msg.param_count == count and 0 <= msg.param_index < count:
                 by_index[int(msg.param_index)] = (name, float(msg.param_value))
 
+        requests = (
+            dialect.MAVLink_param_request_list_message(sysid, self.compid),
+            dialect.MAVLink_param_request_read_message(sysid, self.compid, b"", 0),
+        )
         with self._sub(sysid) as sub:
-            request = dialect.MAVLink_param_request_list_message(sysid, self.compid)
-            self.conn.send(sysid, request)
+            for request in requests:
+                self.conn.send(sysid, request)
             lists_sent = 1
             while count is None or len(by_index) < count:
                 msg = await sub.get(t.list_timeout_s if count is None else t.idle_timeout_s)
@@ -181,9 +191,11 @@ class ParamClient:
                     break
                 if lists_sent > t.list_retries:
                     raise VehicleTimeoutError(
-                        f"vehicle {sysid}: no PARAM_VALUE after {lists_sent} PARAM_REQUEST_LIST"
+                        f"vehicle {sysid}: no PARAM_VALUE after {lists_sent} PARAM_REQUEST_LIST "
+                        "and PARAM_REQUEST_READ(0)"
                     )
-                self.conn.send(sysid, request)
+                for request in requests:
+                    self.conn.send(sysid, request)
                 lists_sent += 1
             tries: dict[int, int] = {}
             while len(by_index) < count:
