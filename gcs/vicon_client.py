@@ -50,6 +50,10 @@ NAME_FIELD_BYTES = 24
 _HEADER = struct.Struct("<IB")
 _ITEM_HEADER = struct.Struct("<BH")
 _OBJECT = struct.Struct("<24s6d")
+MAX_TRANSLATION_MM = 1e6
+"""A translation beyond 1 km is no body in a capture volume (a forged or corrupt item)."""
+MAX_ROTATION_RAD = 2 * math.pi
+"""Tracker's Euler angles lie in [-pi, pi]; beyond 2 pi an item is corrupt."""
 
 
 class ViconDecodeError(ValueError):
@@ -129,6 +133,14 @@ def decode_object_stream(data: bytes | bytearray | memoryview) -> ViconPacket:
         if not all(math.isfinite(v) for v in values):
             raise ViconDecodeError(
                 "non_finite", f"frame {frame_number}: body {name!r} has non-finite pose {values}"
+            )
+        if any(abs(v) > MAX_TRANSLATION_MM for v in values[:3]) or any(
+            abs(v) > MAX_ROTATION_RAD for v in values[3:]
+        ):
+            raise ViconDecodeError(
+                "out_of_range",
+                f"frame {frame_number}: body {name!r} has a pose beyond +-{MAX_TRANSLATION_MM:g} "
+                f"mm / +-2 pi rad: {values}",
             )
         seen.add(name)
         objects.append(ViconObject(name, tuple(values[:3]), tuple(values[3:])))

@@ -15,6 +15,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs.vicon_client import (
+    MAX_ROTATION_RAD,
+    MAX_TRANSLATION_MM,
     ViconDecodeError,
     ViconReceiver,
     ViconReceiverConfig,
@@ -88,7 +90,8 @@ def test_decode_golden_and_roundtrip() -> None:
 _names = st.text(
     alphabet=st.characters(min_codepoint=33, max_codepoint=126), min_size=1, max_size=23
 )
-_floats = st.floats(allow_nan=False, allow_infinity=False, width=64)
+_mm = st.floats(-MAX_TRANSLATION_MM, MAX_TRANSLATION_MM, width=64)
+_rad = st.floats(-MAX_ROTATION_RAD, MAX_ROTATION_RAD, width=64)
 
 
 @settings(max_examples=60, deadline=None)
@@ -96,7 +99,7 @@ _floats = st.floats(allow_nan=False, allow_infinity=False, width=64)
     frame=st.integers(0, 2**32 - 1),
     bodies=st.dictionaries(
         _names,
-        st.tuples(st.tuples(_floats, _floats, _floats), st.tuples(_floats, _floats, _floats)),
+        st.tuples(st.tuples(_mm, _mm, _mm), st.tuples(_rad, _rad, _rad)),
         max_size=13,
     ),
 )
@@ -167,6 +170,7 @@ def test_decoder_rejects_bad_payloads() -> None:
     item = encode_object_stream(1, [LEADER])[5:]
     reasons = {
         "non_finite": one(b"leader", (math.nan, 0, 0, 0, 0, 0)),
+        "out_of_range": one(b"leader", (1e308, 0, 0, 0, 0, 0)),
         "bad_name": one(b"\xff\xfe", (0,) * 6),
         "duplicate_name": struct.pack("<IB", 1, 2) + item + item,
     }
@@ -176,6 +180,23 @@ def test_decoder_rejects_bad_payloads() -> None:
         assert info.value.reason == reason
     with pytest.raises(ViconDecodeError, match="no name"):
         decode_object_stream(one(b"", (0,) * 6))
+
+
+@pytest.mark.parametrize(
+    "values",
+    [(1e308, 0, 0, 0, 0, 0), (0, -1.0000001e6, 0, 0, 0, 0), (0, 0, 3e38, 0, 0, 0),
+     (0, 0, 0, 0, 0, 1e300), (0, 0, 0, -7.0, 0, 0)],
+)  # fmt: skip
+def test_one_absurd_finite_pose_cannot_start_a_track(values) -> None:
+    """Found by the fuzz campaign: a first item at 1e308 mm initialised the track at
+    1e305 m, and the genuine poses after it were gated out for 10 frames."""
+    rx = ViconReceiver({"leader": 1})
+    forged = struct.pack("<IBBH24s6d", 1, 1, 0, 72, b"leader", *values)
+    assert rx.feed(forged, 0.0) == []
+    assert rx.stats.malformed == {"out_of_range": 1}
+    out = rx.feed(encode_object_stream(2, [LEADER]), 1 / 120)
+    assert [s.accepted for s in out] == [True]
+    np.testing.assert_allclose(rx.trackers[1].position_at(1 / 120)[0], np.array(LEADER[1]) / 1e3)
 
 
 @settings(max_examples=300, deadline=None)

@@ -84,6 +84,11 @@ class MavlinkPort:
         self._warn = WarnOnce(log)
         self._mav = make_mav(sysid, compid)
 
+    @property
+    def handled(self) -> frozenset[str]:
+        """The message types this port dispatches to a handler."""
+        return frozenset(self._dispatch)
+
     def restart(self) -> None:
         """A new parser and sequence counter (the FC rebooted)."""
         self._mav = make_mav(self.sysid, self.compid)
