@@ -79,6 +79,9 @@ def test_status_reports_wind_links_and_cameras(sitl) -> None:
     )
     assert not any(v["down"] for v in status["vehicles"].values())
     assert status["cameras"] == {f"cam{k}": False for k in range(1, 7)}
+    for v in status["vehicles"].values():  # truth, the FC's estimate, its command
+        assert v["finite"] and len(v["position_m"]) == len(v["estimate_m"]) == 3
+        assert len(v["command"]) == 2 and -5 <= v["position_m"][0] <= 5
 
 
 def test_wind_scale_is_set_and_bad_values_are_refused(sitl) -> None:

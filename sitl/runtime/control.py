@@ -47,6 +47,7 @@ import numpy as np
 
 from firmware_model.warn_once import WarnOnce
 from sitl.links.profile import load_profile
+from sitl.world.dynamics import V_X, V_Y
 
 log = logging.getLogger(__name__)
 
@@ -199,13 +200,16 @@ class SitlControl:
     def _status(self, req: dict) -> dict:
         medium = self.sitl.medium
         vicon = self.sitl.vicon
+        now_s = self.sitl.clock.now_s
+        units = self.sitl.fleet.units
         return {
-            "t_s": self.sitl.clock.now_s,
+            "t_s": now_s,
             "wind_scale": self.sitl.fleet.physics.wind_scale,
             "vehicles": {
                 str(i + 1): {
                     "profile": "bypass" if p is None else p.name,
                     "down": i in medium.down,
+                    **(_motion(units[i], now_s) if i < len(units) else {}),
                 }
                 for i, p in enumerate(medium.profiles)
             },
@@ -264,3 +268,24 @@ class SitlControl:
     def close(self) -> None:
         with contextlib.suppress(OSError):
             self.sock.close()
+
+
+def _finite_or_none(values) -> list[float | None]:
+    """JSON numbers; a non-finite value (which JSON cannot hold) as null."""
+    return [float(v) if math.isfinite(v) else None for v in values]
+
+
+def _motion(unit, now_s: float) -> dict:
+    """Where a vehicle truly is, where its FC believes it is and what it commands (x east,
+    y north, z up; m, m/s, rad/s); ``finite`` is False if any of them is not finite."""
+    truth = (unit.body.state[V_X], unit.body.state[V_Y], unit.body.z_m)
+    est = unit.flight.navigation.estimate(now_s)
+    estimate = (est.x_m, est.y_m, est.z_m)
+    command = tuple(unit.body.physics.commands[unit.body.index])
+    values = (*truth, *estimate, *command)
+    return {
+        "position_m": _finite_or_none(truth),
+        "estimate_m": _finite_or_none(estimate),
+        "command": _finite_or_none(command),
+        "finite": all(math.isfinite(v) for v in values),
+    }
