@@ -345,7 +345,7 @@ class MissionUpload:
 
     def drive(self, sitl: Sitl, rng: random.Random) -> dict[str, Any]:
         self.count += 1
-        variant = self.count % 2
+        variant = (self.count // 2) % 2  # both variants in both kill modes
         items = upload_mission(variant)
         at_commit = self.count % 2 == 0
         kill_after_s = rng.uniform(0.0, self.expected_s)
