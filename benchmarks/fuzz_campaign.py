@@ -474,10 +474,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     try:
         if op.call(lambda o: o.wait_heartbeats("all", 30.0), 60.0):
             raise RuntimeError("the vehicles do not heartbeat")
-        op.call(lambda o: wait_until_ready(o, 60.0), 90.0)
         mission_result = op.call(lambda o: o.upload_mission(formation_mission(scenario)), 120)
-        op.call(lambda o: o.arm("all"), 60)
-        op.call(lambda o: o.start_formation("all"), 60)
+        summary["start"] = start_formation(op, wait_until_ready)
         time.sleep(args.settle_s)  # into formation before the fuzzing starts
 
         def params() -> dict[int, dict[str, float]]:
@@ -548,8 +546,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     finally:
         op.close()
         monitor.stop()
+        sitl_code = sitl.stop()  # first: it writes the metrics while the GCS still feeds it
         gcs_code = gcs.stop()
-        sitl_code = sitl.stop()
     metrics = json.loads(metrics_path.read_text()) if metrics_path.exists() else {}
     from sitl.batch.metrics import check_sitl_rows
 
@@ -578,9 +576,29 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         api_ports=metrics.get("api_ports"),
         gcs_status={k: gcs_report.get(k) for k in ("rx", "vicon", "vehicles") if k in gcs_report},
         wall_s=round(time.monotonic() - started, 1),
+        output={"sitl": sitl.lines[-60:], "gcs": gcs.lines[-60:]},
     )
     summary["problems"] = campaign_problems(summary)
     return summary
+
+
+def start_formation(op: Any, wait_until_ready: Callable) -> dict[str, str]:
+    """Arm and start every vehicle as an operator would: wait for healthy estimators, and
+    retry the ones that refuse (a loaded machine can delay a vision fix)."""
+    pending = list(range(1, VEHICLES + 1))
+    results: dict[str, str] = {}
+    for _ in range(10):
+        op.call(lambda o: wait_until_ready(o, 30.0), 60.0)
+        armed = op.call(lambda o, sel=pending: o.arm(sel), 60)
+        ready = [k for k in pending if armed[k].ok]
+        started = op.call(lambda o, sel=ready: o.start_formation(sel), 60) if ready else {}
+        for k, result in started.items():
+            results[str(k)] = result.detail
+        pending = [k for k in pending if not (armed[k].ok and started.get(k) and started[k].ok)]
+        if not pending:
+            return results
+        time.sleep(2.0)
+    raise RuntimeError(f"vehicles {pending} cannot be armed and started: {results}")
 
 
 def gcs_registry_types() -> list[str]:

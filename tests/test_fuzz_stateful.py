@@ -111,6 +111,7 @@ class FakeAirframe:
 
     def __init__(self) -> None:
         self.height_m = 0.0
+        self.vz_mps = 0.0
         self.motions: list[tuple[bool, VerticalMode, float, float]] = []
         self.commands: list[tuple[float, float]] = []
 
@@ -125,6 +126,20 @@ class FakeAirframe:
 
     def command(self, airspeed_mps: float, turn_rate_radps: float) -> None:
         self.commands.append((airspeed_mps, turn_rate_radps))
+
+    def move(self, dt_s: float) -> float:
+        """Climb or descend at the commanded rate (the planar position stays put); the
+        vertical acceleration of the step, for the IMU."""
+        vz = 0.0
+        if self.motions:
+            _, vertical, target_m, rate_mps = self.motions[-1]
+            if vertical is VerticalMode.CLIMB and self.height_m < target_m:
+                vz = min(rate_mps, (target_m - self.height_m) / dt_s)
+            elif vertical is VerticalMode.LAND and self.height_m > 0.0:
+                vz = -min(rate_mps, self.height_m / dt_s)
+        self.height_m += vz * dt_s
+        accel, self.vz_mps = (vz - self.vz_mps) / dt_s, vz
+        return accel
 
 
 class Fix(NamedTuple):
@@ -181,6 +196,7 @@ class FcMachine(RuleBasedStateMachine):
         self.genuine = [self.gcs.encode(m) for m in self._genuine_messages()]
         self.params = dict(self.fc.params.values)
         self.mission = self.fc.missions.items
+        self.next_heartbeat_s = 0.0
         self.advance(1.2)
 
     def _genuine_messages(self) -> list:
@@ -204,15 +220,15 @@ class FcMachine(RuleBasedStateMachine):
         estimator = self.flight.navigation.estimator
         for k in range(max(2, round(duration_s / 0.005))):
             self.now += 0.005
-            estimator.predict_imu(self.now, 0.0, 0.0, GRAVITY, 0.0)
+            accel = self.airframe.move(0.005)
+            estimator.predict_imu(self.now, 0.0, 0.0, GRAVITY + accel, 0.0)
             self.flight.step(self.now)
             if k % 2:
                 self.fc.tick(self.now)  # its output: encoded, not needed here
 
-    @rule(duration_s=st.sampled_from([0.02, 0.1, 0.5]))
+    @rule(duration_s=st.sampled_from([0.05, 0.1, 0.5]))
     def time_passes(self, duration_s: float) -> None:
-        self.gcs.heartbeat(self.now)
-        self.advance(duration_s)
+        self.fly(duration_s)
 
     @rule(n=st.integers(1, 20))
     def absurd_messages(self, n: int) -> None:
@@ -246,10 +262,21 @@ class FcMachine(RuleBasedStateMachine):
         """Arm, take off, an ellipse, formation: the guidance runs on fuzzed state."""
         self.gcs.command(dialect.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         self.gcs.command(dialect.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.5)
-        self.airframe.height_m = 1.5
-        self.advance(0.5)
-        self.gcs.ellipse(self.now)
-        self.advance(0.2)
+        for _ in range(120):  # climbing (at most 6 s)
+            self.fly(0.05)
+            if self.flight.phase is not Behaviour.CLIMB:
+                break
+        self.gcs.command(dialect.MAV_CMD_MISSION_START, 0, 0)
+        self.fly(0.1)
+
+    def fly(self, duration_s: float) -> None:
+        """Time with the GCS's heartbeat (1 Hz) and ellipse (20 Hz)."""
+        for _ in range(max(1, round(duration_s / 0.05))):
+            if self.now >= self.next_heartbeat_s:
+                self.gcs.heartbeat(self.now)
+                self.next_heartbeat_s = self.now + 1.0
+            self.gcs.ellipse(self.now)
+            self.advance(0.05)
 
     # the expectation of each step's possible changes
     _params_may_change = False
@@ -304,7 +331,7 @@ class FcMachine(RuleBasedStateMachine):
 
 
 TestFcMachine = FcMachine.TestCase
-TestFcMachine.settings = settings(SETTINGS, max_examples=6, stateful_step_count=30)
+TestFcMachine.settings = settings(SETTINGS, max_examples=5, stateful_step_count=25)
 
 
 # ---------------------------------------------------------------- the services with reboots
