@@ -30,7 +30,13 @@ import numpy as np
 from fc_harness import GCS_COMPID, GCS_SYSID, Gcs, booted
 from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
-from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, rule
+from hypothesis.stateful import (
+    RuleBasedStateMachine,
+    initialize,
+    invariant,
+    precondition,
+    rule,
+)
 
 from firmware_model.estimator import OnboardEstimator
 from firmware_model.fc.endpoint import FlightControllerEndpoint
@@ -197,6 +203,8 @@ class FcMachine(RuleBasedStateMachine):
         self.params = dict(self.fc.params.values)
         self.mission = self.fc.missions.items
         self.next_heartbeat_s = 0.0
+        self.gcs.send(dialect.MAVLink_param_set_message(2, 1, b"TKO_SPEED", 5.0, 9))
+        self.params["TKO_SPEED"] = 5.0  # a quick climb keeps the machine fast
         self.advance(1.2)
 
     def _genuine_messages(self) -> list:
@@ -257,6 +265,7 @@ class FcMachine(RuleBasedStateMachine):
         self.params = after_set(self.params, definition.name, value)
         assert self.fc.params.values == self.params
 
+    @precondition(lambda self: self.flight.phase is Behaviour.IDLE)
     @rule()
     def fly_into_formation(self) -> None:
         """Arm, take off, an ellipse, formation: the guidance runs on fuzzed state."""
