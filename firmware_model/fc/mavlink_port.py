@@ -93,6 +93,11 @@ class MavlinkPort:
         self.signing: SigningState | None = None
         """Signs what the port sends and judges what it receives (None: no signing)."""
 
+    @property
+    def handled(self) -> frozenset[str]:
+        """The message types this port dispatches to a handler."""
+        return frozenset(self._dispatch)
+
     def restart(self) -> None:
         """A new parser and sequence counter (the FC rebooted)."""
         self._mav = make_mav(self.sysid, self.compid)
