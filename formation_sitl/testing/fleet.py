@@ -35,6 +35,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from firmware_model.mavlink import dialect
 from formation_sitl.testing.control import FleetControl
 from formation_sitl.testing.ports import PortBlock, PortsStillBoundError, reserve_ports
 from formation_sitl.testing.probe import ApiProbe
@@ -49,7 +50,11 @@ SIGNING_OPTIONS = ("--signing-key", "--signing-passphrase", "--unsigned")
 times that on a loaded machine or with every xdist worker compiling at once)."""
 STOP_TIMEOUT_S = 20.0
 PORTS_FREE_TIMEOUT_S = 5.0
-FORMATION_MODE = 4  # HEARTBEAT.custom_mode of the FORMATION mode (docs/protocol.md)
+FORMATION_FLIGHT_MODES = (
+    dialect.FORMATION_CUSTOM_MODE_MISSION,
+    dialect.FORMATION_CUSTOM_MODE_FORMATION,
+)
+"""HEARTBEAT.custom_mode of the two modes that fly the formation (docs/protocol.md 6.1)."""
 _PR_SET_PDEATHSIG = 1
 
 
@@ -396,7 +401,8 @@ class SitlFleet:
     def wait_in_formation(
         self, sysid: int, timeout_s: float = 60.0, max_path_error_m: float | None = None
     ) -> None:
-        """Wait until vehicle ``sysid`` reports the FORMATION mode (its HEARTBEAT), and with
+        """Wait until vehicle ``sysid`` flies the formation (its HEARTBEAT shows MISSION or
+        FORMATION), and with
         ``max_path_error_m`` also a FORMATION_STATUS within that distance of its lane."""
         in_mode = False
 
@@ -406,7 +412,7 @@ class SitlFleet:
                 return False
             kind = msg.get_type()
             if kind == "HEARTBEAT":
-                in_mode = msg.custom_mode == FORMATION_MODE
+                in_mode = msg.custom_mode in FORMATION_FLIGHT_MODES
             if not in_mode:
                 return False
             if max_path_error_m is None:
