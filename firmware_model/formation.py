@@ -155,7 +155,7 @@ def guidance_kernel(
     """
     jump = extra_jump_m + predict_neighbours(
         path, t_s, records[0], records[1], nb[NB_FRESH], nb[NB_PRED], nb[NB_WEIGHT],
-        nb[NB_ARC], nb[NB_RATE], nb[NB_W], params[P_ETM_HORIZON],
+        nb[NB_ARC], nb[NB_RATE], nb[NB_W], params[P_ETM_HORIZON], params[P_U0],
     )  # fmt: skip
     u_prev = state[S_U]
     follower_control(
@@ -372,6 +372,7 @@ class FormationGuidance:
         predict_neighbours(
             path, t_s, self._nb_bc, self._nb_prev, no_jumps, self._nb_pred, self._nb_weight,
             arcs, np.zeros(len(self._order)), weights, self.params[P_ETM_HORIZON],
+            self.params[P_U0],
         )  # fmt: skip
         return cooperative_arc_error(
             self.params, path, own_arc, leader_arc, leader_w, arcs, weights, self._nb_slot

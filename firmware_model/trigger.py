@@ -12,8 +12,11 @@ Predictors:
 
 A receiver whose neighbour's broadcast is older than the horizon ``ETM_HORIZON`` (> 0;
 broadcasts were lost: the sender promises one every ``ETM_TMAX``) stops dead-reckoning in
-the plane and advances the neighbour along the path at its arc rate at the horizon: an
-agent in formation follows the ellipse, a stale velocity vector does not.
+the plane and advances the neighbour along the path from its prediction at the horizon at
+the formation's arc rate u0 (the rate of the leader's reference, which every member
+tracks): an agent in formation follows the ellipse, a stale velocity vector does not, and
+the sampled arc rate of a vehicle whose speed swings by +-0.07 m/s (the lab) would carry
+that swing on for seconds.
 """
 
 from __future__ import annotations
@@ -72,17 +75,22 @@ def predict(broadcast: np.ndarray, t_s: float, predictor: int) -> tuple[float, f
 
 @njit(cache=True)
 def predict_arc(
-    path: np.ndarray, broadcast: np.ndarray, t_s: float, predictor: int, horizon_s: float
+    path: np.ndarray,
+    broadcast: np.ndarray,
+    t_s: float,
+    predictor: int,
+    horizon_s: float,
+    late_rate_mps: float,
 ) -> tuple[float, float]:
-    """Predicted arc coordinate and arc rate of a neighbour at ``t_s`` (module docstring)."""
+    """Predicted arc coordinate and arc rate of a neighbour at ``t_s``; past the horizon
+    it moves on at ``late_rate_mps`` (u0, module docstring)."""
     late_s = t_s - broadcast[B_T] - horizon_s
     t_pred = t_s - late_s if horizon_s > 0.0 and late_s > 0.0 else t_s
     xh, yh, vxh, vyh = predict(broadcast, t_pred, predictor)
     arc, ex, ey = arc_coordinate(path, xh, yh)
-    rate = ex * vxh + ey * vyh
     if t_pred < t_s:
-        arc += rate * (t_s - t_pred)
-    return arc, rate
+        return arc + late_rate_mps * (t_s - t_pred), late_rate_mps
+    return arc, ex * vxh + ey * vyh
 
 
 @njit(cache=True)
@@ -178,8 +186,10 @@ def predict_neighbours(
     rate_out: np.ndarray,
     weight_out: np.ndarray,
     horizon_s: float,
+    late_rate_mps: float,
 ) -> float:
-    """Predicted arc and arc rate of every neighbour at ``t_s`` (rows of ``broadcasts``).
+    """Predicted arc and arc rate of every neighbour at ``t_s`` (rows of ``broadcasts``;
+    past ``horizon_s`` along the path at ``late_rate_mps``).
 
     Neighbours never heard from get weight 0. Returns the step of e_h_bar caused by the
     broadcasts that replaced an earlier one since the last call (and clears ``fresh``).
@@ -193,12 +203,12 @@ def predict_neighbours(
             weight_out[k] = 0.0
             continue
         predictor = int(predictors[k])
-        arc, rate = predict_arc(path, bc, t_s, predictor, horizon_s)
+        arc, rate = predict_arc(path, bc, t_s, predictor, horizon_s, late_rate_mps)
         arc_out[k] = arc
         rate_out[k] = rate
         weight_out[k] = weights[k]
         if fresh[k] != 0.0:
-            old_arc = predict_arc(path, previous[k], t_s, predictor, horizon_s)[0]
+            old_arc = predict_arc(path, previous[k], t_s, predictor, horizon_s, late_rate_mps)[0]
             jump += estimate_jump(path, weights[k], old_arc, arc)
             fresh[k] = 0.0
     return jump

@@ -277,12 +277,13 @@ def run_steps(
             for j in range(n_followers):
                 pred_j = int(params[j, P_ETM_PRED])
                 horizon_j = params[j, P_ETM_HORIZON]
-                arc_h, rate_h = predict_arc(path, broadcasts[r, j], t, pred_j, horizon_j)
+                u0_j = params[j, P_U0]
+                arc_h, rate_h = predict_arc(path, broadcasts[r, j], t, pred_j, horizon_j, u0_j)
                 nb_arc[j] = arc_h
                 nb_rate[j] = rate_h
                 nb_jump[j] = 0.0
                 if fresh[r, j] != 0.0:
-                    nb_jump[j] = predict_arc(path, previous[r, j], t, pred_j, horizon_j)[0]
+                    nb_jump[j] = predict_arc(path, previous[r, j], t, pred_j, horizon_j, u0_j)[0]
                     fresh[r, j] = 0.0
                 xh, yh, _, _ = predict(broadcasts[r, j], t, pred_j)
                 err = math.hypot(xh - vehicles[r, j, V_X], yh - vehicles[r, j, V_Y])

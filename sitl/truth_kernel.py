@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from firmware_model.geometry import PATH_PERIMETER, gap_error, path_function, wrap_arc
-from firmware_model.slots import B_VALID, P_ETM_HORIZON, P_ETM_PRED, P_LANE, P_SLOT
+from firmware_model.slots import B_VALID, P_ETM_HORIZON, P_ETM_PRED, P_LANE, P_SLOT, P_U0
 from firmware_model.trigger import predict, predict_arc
 
 
@@ -59,7 +59,7 @@ def follower_truth_sample(
         row = nb_rows[n]
         if nb_bc[row, B_VALID]:
             held_arc = predict_arc(
-                path, nb_bc[row], now_s, int(nb_pred[row]), params[P_ETM_HORIZON]
+                path, nb_bc[row], now_s, int(nb_pred[row]), params[P_ETM_HORIZON], params[P_U0]
             )[0]
             held = abs(wrap_arc(held_arc - arcs[nb_members[n]], perimeter))
             held_max = max(held_max, held)

@@ -142,14 +142,31 @@ def test_prediction_past_the_horizon_follows_the_path() -> None:
     bc = new_broadcast()
     write_broadcast(bc, x, y, speed * tx, speed * ty, 0.0, 0.0)
     truth_arc = arc0 + speed * 3.0  # it flew on along the ellipse
-    along = predict_arc(path, bc, 3.0, PREDICTOR_STRAIGHT, 1.0)[0]
-    straight = predict_arc(path, bc, 3.0, PREDICTOR_STRAIGHT, 0.0)[0]
+    along = predict_arc(path, bc, 3.0, PREDICTOR_STRAIGHT, 1.0, speed)[0]
+    straight = predict_arc(path, bc, 3.0, PREDICTOR_STRAIGHT, 0.0, speed)[0]
     assert abs(along - truth_arc) < 0.5 * abs(straight - truth_arc)
     assert abs(along - truth_arc) < 0.05
     # inside the horizon both are the plain prediction
-    assert predict_arc(path, bc, 0.5, PREDICTOR_STRAIGHT, 1.0) == predict_arc(
-        path, bc, 0.5, PREDICTOR_STRAIGHT, 0.0
+    assert predict_arc(path, bc, 0.5, PREDICTOR_STRAIGHT, 1.0, speed) == predict_arc(
+        path, bc, 0.5, PREDICTOR_STRAIGHT, 0.0, speed
     )
+
+
+def test_past_the_horizon_a_neighbour_moves_at_the_formations_rate_not_its_sampled_one() -> None:
+    """A broadcast taken at the top of a speed swing (0.6 m/s where the formation flies
+    0.5): past the horizon the neighbour is advanced at u0, so the swing is not carried on."""
+    path = make_path(0.0, 0.0, 3.0, 2.0, 0.0, -1)
+    u0, horizon = 0.5, 0.8
+    x, y = 0.0, 2.0  # the top of the ellipse: arcs grow along -x (direction -1)
+    arc0 = arc_coordinate(path, x, y)[0]
+    sign = 1.0 if arc_coordinate(path, x - 0.01, y)[0] > arc0 else -1.0
+    bc = new_broadcast()
+    write_broadcast(bc, x, y, -sign * 0.6, 0.0, 0.0, 0.0)
+    at_horizon, rate_in = predict_arc(path, bc, horizon, PREDICTOR_STRAIGHT, horizon, u0)
+    later, rate_late = predict_arc(path, bc, horizon + 2.0, PREDICTOR_STRAIGHT, horizon, u0)
+    assert rate_in == pytest.approx(0.6, abs=0.05)  # inside: the broadcast's own rate
+    assert rate_late == u0
+    assert later - at_horizon == pytest.approx(2.0 * u0)
 
 
 def test_dynamic_trigger_keeps_eta_non_negative_and_fires_less_often() -> None:

@@ -26,6 +26,7 @@ from firmware_model.slots import (
     P_ETM_HORIZON,
     P_LANE,
     P_SLOT,
+    P_U0,
     param_vector,
 )
 from firmware_model.trigger import predict, predict_arc
@@ -72,7 +73,7 @@ def test_sample_matches_the_definitions() -> None:
     assert e_h == pytest.approx(expected)
     xh, yh, _, _ = predict(own, now, 0)
     assert own_error == pytest.approx(math.hypot(xh - x, yh - y))
-    held_arc = predict_arc(PATH, nb_bc[0], now, 0, params[P_ETM_HORIZON])[0]
+    held_arc = predict_arc(PATH, nb_bc[0], now, 0, params[P_ETM_HORIZON], params[P_U0])[0]
     assert held == pytest.approx(abs(wrap_arc(held_arc - arcs[2], perimeter)))
     assert held > 0.01  # the neighbour moved off its broadcast's prediction
 
