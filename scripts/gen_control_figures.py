@@ -137,7 +137,7 @@ def trigger_rates() -> str:
         ("paper", "paper law, constant turn, mu = 2e-3", (*PAPER, "ETM_PRED=1", "ETM_MU=2e-3")),
         ("paper", "this project: constant turn, mu = 1e-3", ()),
         ("paper", "this project, straight line, mu = 1e-3", ("ETM_PRED=0",)),
-        ("lab", "lab: constant turn, mu = 4e-4, ETM_TMAX = 0.7 s", ()),
+        ("lab", "lab: constant turn, mu = 4e-4, ETM_TMAX = 0.7 s, ETM_HORIZON = 0.8 s", ()),
         ("lab", "lab, ETM_TMAX = 0.5 s (lossy links)", ("ETM_TMAX=0.5", "ETM_HORIZON=1")),
         ("lab", "lab, no refresh (ETM_TMAX = 0)", ("ETM_TMAX=0",)),
     ]

@@ -216,7 +216,7 @@ def test_esp32_formation_holds_the_path_threshold_and_the_issue_arc_bound(esp32_
 
 def test_esp32_formation_meets_the_lab_arc_threshold_with_the_turn_predictor(esp32_run) -> None:
     """The shipped lab controller (constant-turn predictor, a broadcast at least every
-    ETM_TMAX = 0.7 s, along-path prediction past ETM_HORIZON = 1.4 s) repairs what a lost
+    ETM_TMAX = 0.7 s, along-path prediction at u0 past ETM_HORIZON = 0.8 s) repairs what a lost
     broadcast leaves stale: the lab's arc threshold holds over esp32 links."""
     rows = esp32_run[0]["followers"]
     _arc_within_threshold(rows)
