@@ -288,12 +288,15 @@ def test_partitioned_follower_recovers_within_the_lab_thresholds_on_esp32(
     esp32_partition_run,
 ) -> None:
     """A 5 s partition of follower F2 (sysid 3): it flies on by itself (failsafe CONTINUE),
-    its arc error grows (seed 0: 1.1 m), and from 10 s after the partition it is back
-    within the lab thresholds (seed 0: 0.11 m)."""
+    and from 10 s after the partition it is back within the lab thresholds (seed 0:
+    0.11 m). Since its listeners advance it at u0 once a refresh
+    is missing (ETM_HORIZON 0.8 s) the partition costs little (seed 0: 0.14 m over the
+    whole run; 1.1 m when they moved it on at its sampled arc rate after 1.4 s)."""
     metrics, gcs = esp32_partition_run
     whole = {r["id"]: r for r in metrics["followers"]}
     recovery = {r["id"]: r for r in metrics["followers_from"]["followers"]}
-    assert whole[PARTITIONED]["max_arc_error_m"] > 2 * THRESHOLDS.arc_error_m  # it mattered
+    # (that a partition drops everything of that FC is tests/test_medium.py's)
+    assert whole[PARTITIONED]["max_arc_error_m"] <= 0.5
     _path_within_threshold([whole[PARTITIONED], recovery[PARTITIONED]])
     _arc_within_threshold([recovery[PARTITIONED]])
     for r in recovery.values():
