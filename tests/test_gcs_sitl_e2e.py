@@ -9,14 +9,15 @@ ellipse the followers end up flying can only have come from the fit.
 
 The arc error of this run is not reproducible: which broadcasts the esp32 link model loses,
 and when the ground station's streams arrive between the SITL's ticks, follow the wall
-clock. Its bound (``E2E_ARC_M``) is therefore set from the measured spread, not from one
-run: 20 runs of this flight with the lab defaults (ETM_TMAX 0.7 s, ETM_HORIZON 1.4 s) gave
-a worst follower's max e_h of 0.100-0.226 m, mean 0.168 m, standard deviation 0.035 m, with
-no relation to the SITL's late ticks (the highest came from a run with 32 of 16,000 late);
-the bound is the mean plus 4 standard deviations. The in-process lab over esp32 links
-spans 0.097-0.184 m over 16 link seeds (docs/links.md); before issue 17 (the paper's law,
-ETM_TMAX 0.5 s, ETM_HORIZON 1 s) five runs of this flight gave 0.110-0.115 m, and this
-project's law with that setting 0.108-0.129 m in three (docs/gcs.md, section 8).
+clock. Its bound is the lab's own threshold (0.15 m), which the measured spread supports:
+10 runs of this flight with the lab defaults of issue 17 (k3 1.6 1/m; a neighbour whose
+0.7 s refresh is missing advanced at u0 from ETM_HORIZON = 0.8 s) gave a worst follower's
+max e_h of 0.097-0.135 m, mean 0.116 m, standard deviation 0.016 m, every follower at
+1.44-1.51 Hz. Before (k3 2.4, ETM_HORIZON 1.4 s at the neighbour's sampled arc rate) 20
+runs gave 0.100-0.226 m, 13 of them above 0.15 m, and the bound had to be 0.31 m; the
+error came from missed refreshes, predicted on at the arc rate of the moment, in F2's
+seven-term e_h (docs/gcs.md, section 8). A run that falls behind real time on an
+overloaded machine is cut short by the timeout and fails the sample count, not the bound.
 """
 
 from __future__ import annotations
@@ -38,7 +39,8 @@ from sitl.scenario import load_scenario
 MISSION = (0.3, -0.2, 3.0, 2.0, 0.1, 1.5)  # cx, cy, a, b, rotation, altitude
 SPEED = 2.0
 DURATION_S = 80.0
-E2E_ARC_M = 0.31  # bound on every follower's max e_h: mean + 4 sd of 20 runs (module doc)
+LAB = load_scenario("lab").thresholds
+MAX_RATE_HZ = 2.0  # broadcasts per follower (issue 17)
 
 
 @contextmanager
@@ -91,9 +93,6 @@ def batch_lab() -> list[dict]:
 def test_followers_fly_the_gcs_fitted_ellipse_within_the_batch_accuracy(gcs_run, batch_lab) -> None:
     metrics, status = gcs_run
     worst_path = max(m["max_path_error_after_30s_m"] for m in batch_lab)
-    # The batch run has a perfect network; over esp32 links lost broadcasts add arc error,
-    # which varies from run to run (module doc): E2E_ARC_M is the bound from its spread.
-    worst_arc = max(E2E_ARC_M, *(m["max_arc_error_after_30s_m"] for m in batch_lab))
     rows = metrics["followers"]
     assert [r["id"] for r in rows] == [2, 3, 4, 5]
     sent = status["ellipse"]["last_sent"]
@@ -101,7 +100,9 @@ def test_followers_fly_the_gcs_fitted_ellipse_within_the_batch_accuracy(gcs_run,
     for r in rows:
         assert r["samples"] > 3000, r  # > 30 s in formation after the first 30 s
         assert r["max_path_error_m"] <= 1.2 * worst_path, (r, worst_path)
-        assert r["max_arc_error_m"] <= worst_arc, (r, worst_arc)
+        # over esp32 links, varying from run to run (module doc): the lab's threshold
+        assert r["max_arc_error_m"] <= LAB.arc_error_m, r
+        assert r["trigger_rate_hz"] <= MAX_RATE_HZ, r
         flown = r["commanded_ellipse"]
         # the ellipse the follower flew is the ground station's fit ...
         assert flown["center_x_m"] == pytest.approx(sent["center_x"], abs=0.005)
