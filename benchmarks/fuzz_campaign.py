@@ -1,7 +1,9 @@
 """Fuzz campaign (issue 12, part 4): mutated and absurd datagrams into a flying lab.
 
 Starts ``formation sitl --scenario lab --links esp32 --api-bypass --vision mavlink`` and
-``formation gcs`` (subprocesses, loopback ports only), flies the lab formation with the
+``formation gcs`` (subprocesses, loopback ports only; both ``--unsigned``: a signed FC
+drops every forged datagram at the signature check, tests/test_fc_signing.py, so the
+campaign fuzzes what lies behind it), flies the lab formation with the
 operator API (mission upload, arm, start), then sends ``--datagrams`` datagrams into each
 of three targets, one after the other:
 
@@ -452,11 +454,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "--gcs-port", str(gcs_port), "--vicon-port", str(vicon_port),
         "--control-port", str(control_port), "--flash-dir", str(tmp / "flash"),
         "--metrics-json", str(metrics_path),
+        "--unsigned",  # (fuzz the parsers and services, not only the signature check)
     ]  # fmt: skip
     gcs_cmd = [
         sys.executable, "-m", "formation_cli.main", "gcs", "--port", str(gcs_port),
         "--vicon-port", str(vicon_port), "--mission", "0,0,3,2,0,1.5",
-        "--status-json", str(gcs_status),
+        "--status-json", str(gcs_status), "--unsigned",
     ]  # fmt: skip
     summary: dict[str, Any] = {"seed": args.seed, "datagrams_per_target": args.datagrams}
     started = time.monotonic()

@@ -219,10 +219,16 @@ def test_mavproxy_with_the_mode_map_names_and_flies_the_modes(
         proxy.expect(r"Mode HOLD")
         proxy.send("arm throttle")
         proxy.expect(r"COMPONENT_ARM_DISARM: ACCEPTED", 20.0)
+        side.heartbeat()  # (a peer of the vehicle from now on: it hears every CURRENT_MODE)
+        side.wait("HEARTBEAT", 5.0)
         proxy.send("mode TAKEOFF")  # (1, 33816576, 0)
         proxy.expect(r"DO_SET_MODE: ACCEPTED")
-        proxy.expect(r"Mode TAKEOFF")
-        proxy.expect(r"Mode HOLD", 20.0)
+        # MAVProxy names a mode at most every 2 s (its last_mode_announce), so the short
+        # take-off may pass unnamed: the vehicle's CURRENT_MODE on each change shows it
+        for mode in (dialect.FORMATION_CUSTOM_MODE_TAKEOFF, dialect.FORMATION_CUSTOM_MODE_HOLD):
+            side.wait(
+                "CURRENT_MODE", 20.0, lambda m, mode=mode: m.custom_mode == mode, side.heartbeat
+            )
         proxy.send("mode RTL")  # (1, 84148224, 0)
         proxy.expect(r"DO_SET_MODE: ACCEPTED")
         proxy.expect(r"Mode RTL")

@@ -206,6 +206,9 @@ def test_partition_and_loss_silence_a_vehicle_until_healed(tmp_path: Path) -> No
 
 
 def test_the_async_fleet_waits_without_blocking_the_event_loop(tmp_path: Path) -> None:
+    """The loop keeps running while the fleet starts (a start that blocked it would let
+    the 10 ms ticker run at most once in the ~0.2 s an in-process start takes)."""
+
     async def main() -> tuple[float, int]:
         ticks = 0
 
@@ -216,13 +219,16 @@ def test_the_async_fleet_waits_without_blocking_the_event_loop(tmp_path: Path) -
                 await asyncio.sleep(0.01)
 
         task = asyncio.create_task(ticker())
+        await asyncio.sleep(0)  # (the ticker's first tick)
+        before = ticks
         async with async_sitl_fleet(in_process=True, flash_dir=tmp_path) as fleet:
+            during_start = ticks - before
             took = await asyncio.to_thread(fleet.wait_heartbeats)
         task.cancel()
-        return took, ticks
+        return took, during_start
 
-    took, ticks = asyncio.run(main())
-    assert took < 10 and ticks > 5
+    took, ticks_during_start = asyncio.run(main())
+    assert took < 10 and ticks_during_start >= 2
 
 
 USER_TEST = """
