@@ -52,12 +52,17 @@ def pytest_configure(config: pytest.Config) -> None:
     os.environ.pop("FORMATION_SIGNING_KEY", None)
 
 
+NOT_THE_TESTS = ("PYTEST_CURRENT_TEST", "MAVLINK20")
+"""Variables other code sets: pytest per phase, and pymavlink's mavutil on the first
+MAVLink 2 byte a connection receives (its process-wide switch to the v2 dialects)."""
+
+
 def _global_state() -> dict[str, object]:
     from numba.core import config as numba_config
 
     root = logging.getLogger()
     return {
-        "environment": {k: v for k, v in os.environ.items() if k != "PYTEST_CURRENT_TEST"},
+        "environment": {k: v for k, v in os.environ.items() if k not in NOT_THE_TESTS},
         "working directory": os.getcwd(),
         "SIGINT handler": signal.getsignal(signal.SIGINT),
         "SIGTERM handler": signal.getsignal(signal.SIGTERM),
@@ -77,11 +82,10 @@ def guard_global_state() -> Iterator[None]:
     after = _global_state()
     changed = [key for key in before if after[key] != before[key]]
     if changed:
-        current = os.environ.get("PYTEST_CURRENT_TEST")
+        kept = {k: os.environ[k] for k in NOT_THE_TESTS if k in os.environ}
         os.environ.clear()
         os.environ.update(before["environment"])  # type: ignore[arg-type]
-        if current is not None:  # (pytest's own, set per phase)
-            os.environ["PYTEST_CURRENT_TEST"] = current
+        os.environ.update(kept)
         os.chdir(before["working directory"])  # type: ignore[arg-type]
         signal.signal(signal.SIGINT, before["SIGINT handler"])  # type: ignore[arg-type]
         signal.signal(signal.SIGTERM, before["SIGTERM handler"])  # type: ignore[arg-type]
