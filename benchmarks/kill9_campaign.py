@@ -2,8 +2,12 @@
 
 Each iteration starts ``formation sitl --scenario lab --links none --api-bypass`` on one
 flash folder (kept across iterations), runs one *action* against vehicle 1's API port and
-SIGKILLs the SITL's process group at a seeded random moment inside it. Before the next
-boot it checks the folder with the FC's own loaders, read-only (on an in-memory copy):
+SIGKILLs the SITL's process group at a seeded random moment inside it. The lab is signed:
+the campaign makes two keys A and B from its seed (files in the run's folder, never the
+user's key), starts the SITL with ``--signing-key A`` (which goes into the flash of an FC
+that has no key yet; an FC keeps the key it stores) and signs everything it sends with the
+key vehicle 1's flash holds. Before the next boot it checks the folder with the FC's own
+loaders, read-only (on an in-memory copy):
 
 * no document corrupt, no stored value or mission invalid;
 * every stored item old or new: each parameter holds its value from before the iteration
@@ -12,17 +16,23 @@ boot it checks the folder with the FC's own loaders, read-only (on an in-memory 
 * leftover ``.tmp`` files are counted (evidence of a kill inside a write).
 
 After the next "SITL ready" no ``.tmp`` file may remain (the boot removes them) and the
-FC answers a PARAM_REQUEST_READ. The actions cycle; each is a class with ``drive`` (run
-the workload, kill at the chosen moment, return what was sent) and ``check``:
+FC answers a PARAM_REQUEST_READ signed with the stored key (after a key change also: it
+does not answer one signed with the other key). The actions cycle; each is a class with
+``drive`` (run the workload, kill at the chosen moment, return what was sent) and ``check``:
 
 * ``params``: a burst of 300 PARAM_SETs over 10 float parameters, each alternating two
   valid values (every accepted set is a 12 ms fsynced flash write, so the burst keeps the
   FC writing for seconds); killed uniformly within the expected processing time;
 * ``mission``: a 401-item mission upload (two missions alternating) answered item by item;
   killed uniformly within the upload, or (every other time) 0-100 ms after the last item,
-  when the FC commits the mission to flash.
-
-A third action (a signing-key change, once signing lands) is one more class in ``ACTIONS``.
+  when the FC commits the mission to flash;
+* ``key``: a signing-key change A -> B or B -> A with ``gcs.operator.key_install.install_key``
+  (what ``formation keys install`` runs: SETUP_SIGNING signed with the current key, then a
+  status request signed with the new one). Killed uniformly within 1.5 times the last
+  confirmed install's duration (a few ms over loopback), or (every other time) 0-15 ms
+  after the signing document's ``.tmp`` file appears, i.e. inside the fsynced write or just
+  after its rename. The stored key must be the old one
+  (with the document byte-identical) or the new one, and every other document unchanged.
 
     nice -n 10 python benchmarks/kill9_campaign.py --iterations 100 --seed 1 --json out.json
 """
@@ -52,10 +62,14 @@ from firmware_model.fc.flash import (  # noqa: E402
     MemoryFlash,
     MissionFlash,
     ParamFlash,
+    SigningFlash,
+    SigningRecord,
     mission_document,
     param_document,
+    signing_document,
 )
-from firmware_model.mavlink import dialect, make_mav  # noqa: E402
+from firmware_model.mavlink import dialect, encode, make_mav, parse_datagram  # noqa: E402
+from firmware_model.mavlink.signing import SigningKey, SigningState  # noqa: E402
 from firmware_model.mission import (  # noqa: E402
     MissionItem,
     land_item,
@@ -65,11 +79,14 @@ from firmware_model.mission import (  # noqa: E402
     validate_mission,
 )
 from firmware_model.params import ParamDef  # noqa: E402
+from formation_cli.signing_args import write_key_file  # noqa: E402
+from gcs.operator.key_install import install_key  # noqa: E402
 
 VEHICLES = 5
 TARGET = 1
 MISSION_CAPACITY = 500
 READY_TIMEOUT_S = 120.0
+CLIENT_LINK_ID = 1
 
 
 def free_port_block(count: int) -> int:
@@ -97,18 +114,20 @@ def free_port_block(count: int) -> int:
 
 
 class Sitl:
-    """A ``formation sitl`` process group on free loopback ports."""
+    """A ``formation sitl`` process group on free loopback ports; ``key`` is the one vehicle
+    ``TARGET`` stores (what the campaign signs with)."""
 
-    def __init__(self, flash_dir: Path, log_dir: Path) -> None:
+    def __init__(self, flash_dir: Path, log_dir: Path, key_file: Path, key: SigningKey) -> None:
         base = free_port_block(2 * VEHICLES + 1)
         self.api_base = base
+        self.key = key
         cmd = [
             sys.executable, "-m", "formation_cli.main", "sitl",
             "--scenario", "lab", "--links", "none", "--api-bypass",
             "--vehicles", str(VEHICLES),
             "--api-base", str(base), "--local-base", str(base + VEHICLES),
             "--gcs-port", str(base + 2 * VEHICLES), "--vicon-port", "0",
-            "--flash-dir", str(flash_dir), "--no-truth-metrics",
+            "--flash-dir", str(flash_dir), "--no-truth-metrics", "--signing-key", str(key_file),
         ]  # fmt: skip
         self.log_path = log_dir / "sitl-last.log"
         self.lines: list[str] = []
@@ -141,25 +160,39 @@ class Sitl:
         self.log_path.write_text("\n".join(self.lines) + "\n")
 
 
-class Client:
-    """A raw MAVLink peer of vehicle ``TARGET``'s API port (system 255)."""
+_SIGNERS: dict[SigningKey, SigningState] = {}
 
-    def __init__(self, sitl: Sitl) -> None:
+
+def signer(key: SigningKey) -> SigningState:
+    """One signing state per key for the whole run (its timestamps only grow, so no client
+    of a later iteration looks like a replay of an earlier one)."""
+    if key not in _SIGNERS:
+        _SIGNERS[key] = SigningState(key, time.time, link_id=CLIENT_LINK_ID)
+    return _SIGNERS[key]
+
+
+class Client:
+    """A raw MAVLink peer of vehicle ``TARGET``'s API port (system 255), signing with
+    ``key`` (default: the key the SITL's vehicle stores)."""
+
+    def __init__(self, sitl: Sitl, key: SigningKey | None = None) -> None:
         self.addr = ("127.0.0.1", sitl.api_base + TARGET - 1)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.settimeout(0.002)
         self.mav = make_mav(255, 190)
+        self.signing = signer(key or sitl.key)
 
     def send(self, msg: Any) -> None:
-        self.sock.sendto(msg.pack(self.mav), self.addr)
+        self.sock.sendto(encode(msg, self.mav, self.signing), self.addr)
+        self.mav.seq = (self.mav.seq + 1) % 256
 
     def receive(self) -> list[Any]:
         try:
             data, _ = self.sock.recvfrom(65535)
         except (TimeoutError, BlockingIOError):
             return []
-        return self.mav.parse_buffer(data) or []
+        return parse_datagram(self.mav, data)[0]
 
     def close(self) -> None:
         self.sock.close()
@@ -204,13 +237,21 @@ def load_mission(docs: dict[str, bytes], sysid: int) -> tuple[tuple[MissionItem,
     return report.items, problems
 
 
+def load_signing(docs: dict[str, bytes], sysid: int) -> SigningRecord:
+    return SigningFlash(MemoryFlash(docs), sysid).load()
+
+
 def common_checks(before: dict[str, bytes], after: dict[str, bytes]) -> list[str]:
     """Every vehicle's documents load cleanly; the other vehicles' are byte-identical."""
     problems: list[str] = []
     for sysid in range(1, VEHICLES + 1):
         problems += load_params(after, sysid)[1] + load_mission(after, sysid)[1]
+        record = load_signing(after, sysid)
+        if record.corrupt or record.key is None:
+            problems.append(f"{signing_document(sysid)}: corrupt or no key")
         if sysid != TARGET:
-            for name in (param_document(sysid), mission_document(sysid)):
+            names = (param_document(sysid), mission_document(sysid), signing_document(sysid))
+            for name in names:
                 if before.get(name) != after.get(name):
                     problems.append(f"{name} changed though nothing was sent to vehicle {sysid}")
     corrupt = [name for name in after if name.endswith(".corrupt")]
@@ -402,11 +443,104 @@ class MissionUpload:
         return [f"mission of {len(new)} items is neither the old ({len(old)}) nor the new one"]
 
 
-ACTIONS: dict[str, Callable[[], Action]] = {"params": ParamBurst, "mission": MissionUpload}
+def campaign_keys(seed: int) -> tuple[SigningKey, SigningKey]:
+    """The run's keys A and B (from its seed: a run is reproducible, and never the user's)."""
+    rng = random.Random(f"kill9 keys {seed}")
+    return SigningKey(rng.randbytes(32)), SigningKey(rng.randbytes(32))
 
 
-def answers_param_read(sitl: Sitl, timeout_s: float = 5.0) -> bool:
-    client = Client(sitl)
+@dataclass
+class KeyChange:
+    name: str = "key"
+    keys: tuple[SigningKey, SigningKey] = field(default_factory=lambda: campaign_keys(0))
+    install_s: float = 0.05
+    """How long an install takes (updated with each one confirmed before its kill): the
+    uniform kills fall within 1.5 times that, so most land inside the install."""
+    after_tmp_s: float = 0.015
+    """About one fsynced write: a kill this soon after the ``.tmp`` appears lands inside
+    the write or just after the rename."""
+    count: int = 0
+    flash_dir: Path | None = None
+
+    def drive(self, sitl: Sitl, rng: random.Random) -> dict[str, Any]:
+        assert self.flash_dir is not None
+        self.count += 1
+        old = sitl.key
+        new = self.keys[1] if old == self.keys[0] else self.keys[0]
+        at_write = self.count % 2 == 0
+        kill_after_s = rng.uniform(0.0, 1.5 * self.install_s)
+        kill_after_tmp_s = rng.uniform(0.0, self.after_tmp_s)
+        addr = ("127.0.0.1", sitl.api_base + TARGET - 1)
+        outcome: dict[int, Any] = {}
+        done_at: list[float] = []
+
+        def install() -> None:
+            outcome.update(install_key({TARGET: addr}, new, old, attempts=3, timeout_s=0.5))
+            done_at.append(time.monotonic())
+
+        prefix = "." + signing_document(TARGET) + "."
+        tmp_seen_at: float | None = None
+        worker = threading.Thread(target=install, daemon=True)
+        start = time.monotonic()
+        worker.start()
+        try:
+            while True:
+                now = time.monotonic()
+                if not at_write and now - start >= kill_after_s:
+                    break
+                if at_write:
+                    if tmp_seen_at is None and any(
+                        n.startswith(prefix) and n.endswith(".tmp")
+                        for n in os.listdir(self.flash_dir)
+                    ):
+                        tmp_seen_at = now
+                    if tmp_seen_at is not None and now - tmp_seen_at >= kill_after_tmp_s:
+                        break
+                    if now - start > 3.0 or (done_at and tmp_seen_at is None):
+                        break  # (no write seen: the install failed, or the write was missed)
+        finally:
+            killed_at = time.monotonic()
+            sitl.kill()
+        worker.join(5.0)
+        confirmed = bool(outcome.get(TARGET) and outcome[TARGET].ok)
+        if confirmed and done_at[0] <= killed_at:
+            self.install_s = done_at[0] - start
+        return {
+            "old": old.key_id_hex,
+            "new": new.key_id_hex,
+            "mode": "at_write" if at_write else "uniform",
+            "kill_after_s": round(killed_at - start, 4),
+            "tmp_seen_after_s": None if tmp_seen_at is None else round(tmp_seen_at - start, 4),
+            "confirmed_before_kill": bool(done_at and done_at[0] <= killed_at and confirmed),
+        }
+
+    def check(
+        self, before: dict[str, bytes], after: dict[str, bytes], sent: dict[str, Any]
+    ) -> list[str]:
+        name = signing_document(TARGET)
+        record = load_signing(after, TARGET)
+        problems = []
+        stored = record.key.key_id_hex if record.key is not None else None
+        if record.corrupt or stored not in (sent["old"], sent["new"]):
+            problems.append(f"{name}: key {stored} (corrupt {record.corrupt}) neither old nor new")
+        elif stored == sent["old"] and before.get(name) != after.get(name):
+            problems.append(f"{name} changed but still holds the old key")
+        for doc in set(before) | set(after):
+            if doc != name and before.get(doc) != after.get(doc):
+                problems.append(f"{doc} changed by a key change")
+        return problems
+
+
+ACTIONS: dict[str, Callable[[], Action]] = {
+    "params": ParamBurst,
+    "mission": MissionUpload,
+    "key": KeyChange,
+}
+
+
+def answers_param_read(sitl: Sitl, key: SigningKey, timeout_s: float = 5.0) -> bool:
+    """Vehicle ``TARGET`` answers a PARAM_REQUEST_READ signed with ``key``."""
+    client = Client(sitl, key)
     try:
         deadline = time.monotonic() + timeout_s
         next_send = 0.0
@@ -459,22 +593,41 @@ def prime(sitl: Sitl) -> None:
 
 def run(iterations: int, seed: int, actions: list[str], flash_dir: Path) -> dict[str, Any]:
     rng = random.Random(seed)
+    keys = campaign_keys(seed)
     workloads = [ACTIONS[name]() for name in actions]
     flash_dir.mkdir(parents=True, exist_ok=True)
     log_dir = flash_dir.parent
+    key_file = log_dir / "key-a.key"
+    write_key_file(key_file, keys[0], force=True)
+    for workload in workloads:
+        if isinstance(workload, KeyChange):
+            workload.keys, workload.flash_dir = keys, flash_dir
     results: list[dict[str, Any]] = []
     problems_total = 0
     started = time.monotonic()
-    sitl = Sitl(flash_dir, log_dir)
+
+    def boot() -> Sitl:
+        """The SITL on the folder, signing with the key vehicle ``TARGET`` stores (A on a
+        first boot, which provisions it)."""
+        stored = load_signing(snapshot(flash_dir), TARGET).key
+        return Sitl(flash_dir, log_dir, key_file, stored or keys[0])
+
+    def other(key: SigningKey) -> SigningKey:
+        return keys[1] if key == keys[0] else keys[0]
+
+    sitl = boot()
     if not snapshot(flash_dir).get(param_document(TARGET)):
         prime(sitl)
         sitl.kill()
-        sitl = Sitl(flash_dir, log_dir)
+        sitl = boot()
+    refuse_check = False
     for i in range(iterations):
         action = workloads[i % len(workloads)]
         record: dict[str, Any] = {"iteration": i, "action": action.name}
         record["tmp_after_boot"] = temp_files(flash_dir)
-        record["answers"] = answers_param_read(sitl)
+        record["answers"] = answers_param_read(sitl, sitl.key)
+        if refuse_check:  # (the previous iteration changed keys: the other one is refused)
+            record["refuses_other_key"] = not answers_param_read(sitl, other(sitl.key), 1.5)
         before = snapshot(flash_dir)
         sent = action.drive(sitl, rng)
         after = snapshot(flash_dir)
@@ -484,21 +637,24 @@ def run(iterations: int, seed: int, actions: list[str], flash_dir: Path) -> dict
             problems.append(f".tmp left after the boot: {record['tmp_after_boot']}")
         if not record["answers"]:
             problems.append("the FC did not answer PARAM_REQUEST_READ after the boot")
+        if not record.get("refuses_other_key", True):
+            problems.append("the FC answered a PARAM_REQUEST_READ signed with the other key")
         record.update(
             {k: v for k, v in sent.items() if k != "sent"}, changed=before != after,
             problems=problems,
         )  # fmt: skip
+        stored = load_signing(after, TARGET).key
+        record["stored_key"] = None if stored is None else stored.key_id_hex
         problems_total += len(problems)
         results.append(record)
         print(json.dumps(record), flush=True)
-        sitl = Sitl(flash_dir, log_dir)  # the next boot (also the last iteration's check)
+        refuse_check = isinstance(action, KeyChange)
+        sitl = boot()  # the next boot (also the last iteration's check)
     final_tmp = temp_files(flash_dir)
-    final_answers = answers_param_read(sitl)
+    final_answers = answers_param_read(sitl, sitl.key)
+    final_refuses = not refuse_check or not answers_param_read(sitl, other(sitl.key), 1.5)
     sitl.kill()
-    if final_tmp:
-        problems_total += 1
-    if not final_answers:
-        problems_total += 1
+    problems_total += bool(final_tmp) + (not final_answers) + (not final_refuses)
     by_action = {}
     for name in actions:
         rows = [r for r in results if r["action"] == name]
@@ -508,6 +664,10 @@ def run(iterations: int, seed: int, actions: list[str], flash_dir: Path) -> dict
             "tmp_after_kill": sum(r["tmp_after_kill"] for r in rows),
             "kills_with_tmp": sum(r["tmp_after_kill"] > 0 for r in rows),
         }
+        if name == "key":
+            by_action[name]["new_key_stored"] = sum(r["stored_key"] == r["new"] for r in rows)
+            by_action[name]["confirmed_before_kill"] = sum(r["confirmed_before_kill"] for r in rows)
+            by_action[name]["write_seen"] = sum(r["tmp_seen_after_s"] is not None for r in rows)
     return {
         "iterations": iterations,
         "seed": seed,
