@@ -69,6 +69,7 @@ from fuzz_messages import AbsurdMessages, mutate, random_bytes, vicon_datagram  
 from firmware_model.fc.fc_params import all_params  # noqa: E402
 from firmware_model.mavlink import dialect, make_mav  # noqa: E402
 from firmware_model.params import ParamDef  # noqa: E402
+from formation_sitl.testing import reserve_ports  # noqa: E402
 
 VEHICLES = 5
 TARGET = 3
@@ -94,29 +95,6 @@ HARMLESS_COMMANDS = (
 
 
 # ------------------------------------------------------------------------- processes
-
-
-def free_port_block(count: int) -> int:
-    for _ in range(200):
-        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        probe.bind(("127.0.0.1", 0))
-        base = probe.getsockname()[1]
-        probe.close()
-        if base + count >= 65535:
-            continue
-        held = []
-        try:
-            for port in range(base, base + count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                held.append(s)
-                s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in held:
-                s.close()
-    raise RuntimeError("no free block of UDP ports")
 
 
 class Process:
@@ -435,7 +413,7 @@ def parameter_problems(
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     rng = random.Random(args.seed)
-    base = free_port_block(2 * VEHICLES + 6)
+    base = reserve_ports(2 * VEHICLES + 6).base  # (held until this script exits)
     api_base, local_base = base, base + VEHICLES
     gcs_port, vicon_port, control_port = (
         base + 2 * VEHICLES,

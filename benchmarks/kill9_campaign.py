@@ -80,6 +80,7 @@ from firmware_model.mission import (  # noqa: E402
 )
 from firmware_model.params import ParamDef  # noqa: E402
 from formation_cli.signing_args import write_key_file  # noqa: E402
+from formation_sitl.testing import reserve_ports  # noqa: E402
 from gcs.operator.key_install import install_key  # noqa: E402
 
 VEHICLES = 5
@@ -89,37 +90,13 @@ READY_TIMEOUT_S = 120.0
 CLIENT_LINK_ID = 1
 
 
-def free_port_block(count: int) -> int:
-    """A base port with base..base+count-1 free for UDP on 127.0.0.1."""
-    for _ in range(200):
-        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        probe.bind(("127.0.0.1", 0))
-        base = probe.getsockname()[1]
-        probe.close()
-        if base + count >= 65535:
-            continue
-        held = []
-        try:
-            for port in range(base, base + count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                held.append(s)
-                s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in held:
-                s.close()
-    raise RuntimeError("no free block of UDP ports")
-
-
 class Sitl:
     """A ``formation sitl`` process group on free loopback ports; ``key`` is the one vehicle
     ``TARGET`` stores (what the campaign signs with)."""
 
     def __init__(self, flash_dir: Path, log_dir: Path, key_file: Path, key: SigningKey) -> None:
-        base = free_port_block(2 * VEHICLES + 1)
-        self.api_base = base
+        self.ports = reserve_ports(2 * VEHICLES + 1)  # (the fixture's locked blocks)
+        base = self.api_base = self.ports.base
         self.key = key
         cmd = [
             sys.executable, "-m", "formation_cli.main", "sitl",
@@ -157,6 +134,7 @@ class Sitl:
         if self.process.poll() is None:
             os.killpg(self.process.pid, signal.SIGKILL)
         self.process.wait(30)
+        self.ports.release()
         self.log_path.write_text("\n".join(self.lines) + "\n")
 
 
