@@ -13,7 +13,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from firmware_model.fc.endpoint import FlightControllerEndpoint
-from firmware_model.fc.telemetry import DEFAULT_RATES_HZ, FormationStatusData, GeodeticOrigin
+from firmware_model.fc.telemetry import DEFAULT_RATES_HZ, FormationStatusData
+from firmware_model.geodesy import GeodeticOrigin
 from firmware_model.mavlink import dialect, make_mav
 from firmware_model.modes import Behaviour, Phase
 
@@ -176,7 +177,7 @@ def test_home_position_geodetic_and_sent_at_arming(tmp_path: Path) -> None:
     out += gcs.tick(gcs.now + 0.01)
     (home,) = of_type(out, "HOME_POSITION")
     assert (home.x, home.y, home.z) == pytest.approx((4.0, 3.0, 0.0))
-    assert home.latitude == pytest.approx(48.0e7 + 4.0 / 6378137.0 * 180 / math.pi * 1e7, abs=1)
+    assert home.latitude == pytest.approx(48.0e7 + 4.0 / 6371000.0 * 180 / math.pi * 1e7, abs=1)
     assert home.longitude > 11.0e7 and home.altitude == 500_000
 
 

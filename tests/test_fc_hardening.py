@@ -26,6 +26,7 @@ from firmware_model.fc import telemetry as tm
 from firmware_model.fc.command_service import FcCommands
 from firmware_model.fc.endpoint import NAVIGATION_CHECK_PERIOD_S
 from firmware_model.formation import NEIGHBOUR_MAX_LEAD_S
+from firmware_model.geodesy import GeodeticOrigin
 from firmware_model.geometry import make_path
 from firmware_model.mavlink import dialect, encode, heading_world_to_yaw_ned, make_mav
 from firmware_model.modes import Behaviour, FailsafeAction, Phase
@@ -143,7 +144,7 @@ def test_row2_telemetry_saturates_absurd_model_values(tmp_path: Path) -> None:
     assert back.trigger_count == 2**32 - 1
     state = tm.VehicleState(position_m=(1e39, -1e39, 1e39), velocity_mps=(1e39, 0, 0))
     decodable(None, [encode(tm.local_position_ned(state, 1), make_mav(1, 1))])
-    home = tm.home_position((1e12, -1e12, 1e12), 0, tm.GeodeticOrigin())
+    home = tm.home_position((1e12, -1e12, 1e12), 0, GeodeticOrigin())
     (back,) = decodable(None, [encode(home, make_mav(1, 1))])
     assert abs(back.latitude) <= 900_000_000 and abs(back.longitude) <= 1_800_000_000
 

@@ -46,6 +46,7 @@ from firmware_model.fc.telemetry import (
     VehicleState,
 )
 from firmware_model.fc.timesync import TimeSync
+from firmware_model.geodesy import GeodeticOrigin
 from firmware_model.mavlink import Message, dialect
 from firmware_model.mission import MissionItem
 
@@ -105,7 +106,7 @@ class FlightControllerEndpoint:
         mission_item_timeout_s: float = 0.25,
         mission_retries: int = 5,
         send_param_error: bool = False,
-        geodetic_origin: tm.GeodeticOrigin | None = None,
+        geodetic_origin: GeodeticOrigin | None = None,
         timesync_period_s: float = TIMESYNC_PERIOD_S,
         param_defaults: Mapping[str, float] | None = None,
         rtc_s: Callable[[], float] | None = None,
@@ -116,7 +117,7 @@ class FlightControllerEndpoint:
         self.compid = compid
         self.vehicle = vehicle
         self.flash = flash
-        self.geodetic_origin = geodetic_origin or tm.GeodeticOrigin()
+        self.geodetic_origin = geodetic_origin or GeodeticOrigin()
         self._param_table = all_params(param_defaults)
         self.timesync = TimeSync(timesync_period_s)
         self._boot_time_s = boot_time_s

@@ -21,10 +21,10 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
 from typing import NamedTuple
 
 from firmware_model import modes
+from firmware_model.geodesy import GeodeticOrigin
 from firmware_model.mavlink import Message, dialect, heading_world_to_yaw_ned, world_to_ned
 from firmware_model.schedule import TOLERANCE_S, Periodic
 
@@ -278,36 +278,12 @@ def local_position_ned(vehicle: VehicleState, time_boot_ms: int) -> Msg:
     )
 
 
-EARTH_RADIUS_M = 6_378_137.0
-
-
-@dataclass(frozen=True)
-class GeodeticOrigin:
-    """WGS-84 position of the hall origin (there is no GNSS; used for HOME_POSITION)."""
-
-    latitude_deg: float = 0.0
-    longitude_deg: float = 0.0
-    altitude_m: float = 0.0
-
-    def to_geodetic(self, x_east: float, y_north: float, z_up: float) -> tuple[int, int, int]:
-        """World point -> (lat degE7, lon degE7, altitude mm), flat-earth approximation;
-        saturated to the int32 fields (latitude to +-90, longitude to +-180 degrees)."""
-        lat = self.latitude_deg + math.degrees(y_north / EARTH_RADIUS_M)
-        cos_lat = max(1e-9, math.cos(math.radians(self.latitude_deg)))
-        lon = self.longitude_deg + math.degrees(x_east / (EARTH_RADIUS_M * cos_lat))
-        return (
-            _clamp_int(lat * 1e7, -900_000_000, 900_000_000),
-            _clamp_int(lon * 1e7, -1_800_000_000, 1_800_000_000),
-            _clamp_int((self.altitude_m + z_up) * 1000, -INT32_MAX - 1, INT32_MAX),
-        )
-
-
 def home_position(
     home_world: tuple[float, float, float], time_usec: int, origin: GeodeticOrigin
 ) -> Msg:
-    """HOME_POSITION: local NED x/y/z, and lat/lon/alt from the configured hall origin."""
+    """HOME_POSITION: local NED x/y/z, and lat/lon/alt projected from the hall's geodetic origin."""
     north, east, down = _f32s(world_to_ned(*home_world))
-    lat, lon, alt = origin.to_geodetic(*home_world)
+    lat, lon, alt = origin.to_geodetic_int(*home_world)
     return _S.MAVLink_home_position_message(
         lat, lon, alt, north, east, down, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, time_usec
     )
