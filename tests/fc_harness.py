@@ -259,6 +259,20 @@ def of_type(messages: Sequence[Msg], kind: str) -> list[Msg]:
     return [m for m in messages if m.get_type() == kind]
 
 
+def status_texts(messages: Sequence[Msg]) -> list[str]:
+    """The STATUSTEXTs among ``messages``, chunked ones joined (by ``id``, in order)."""
+    texts: list[str] = []
+    open_chunks: dict[int, int] = {}  # id -> index in texts
+    for m in of_type(messages, "STATUSTEXT"):
+        if m.id and m.id in open_chunks:
+            texts[open_chunks[m.id]] += m.text
+        else:
+            texts.append(m.text)
+            if m.id:
+                open_chunks[m.id] = len(texts) - 1
+    return texts
+
+
 def make_fc(flash: Path | Flash, sysid: int = 1, **kwargs: object) -> FcStack:
     """An endpoint on a fake vehicle; ``flash``: a Flash, or a directory for the SITL's files."""
     if isinstance(flash, Path):

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fc_harness import FcStack, Gcs, booted, of_type
+from fc_harness import FcStack, Gcs, booted, of_type, status_texts
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from sitl_harness import free_port_block
@@ -76,8 +76,8 @@ def test_row1_get_message_interval_out_of_range_is_denied(fc: FcStack, param1, k
     (ack,) = of_type(replies, "COMMAND_ACK")
     assert ack.result == D.MAV_RESULT_DENIED
     assert not of_type(replies, "MESSAGE_INTERVAL")
-    (text,) = of_type(replies, "STATUSTEXT")
-    assert "GET_MESSAGE_INTERVAL.param1" in text.text
+    (text,) = status_texts(replies)
+    assert "GET_MESSAGE_INTERVAL.param1" in text
     assert endpoint.commands.out_of_envelope.counts["GET_MESSAGE_INTERVAL.param1"] == 1
     # and the FC goes on serving: a valid request is answered
     out = gcs.command(command, D.MAVLINK_MSG_ID_HEARTBEAT)

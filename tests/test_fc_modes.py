@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 import pytest
-from fc_harness import Gcs, of_type
+from fc_harness import Gcs, of_type, status_texts
 
 from firmware_model import mission as fm
 from firmware_model import modes
@@ -38,7 +38,7 @@ def ack_of(messages: list, command: int):
 
 
 def texts(messages: list) -> list[str]:
-    return [m.text for m in of_type(messages, "STATUSTEXT")]
+    return status_texts(messages)
 
 
 # ---------------------------------------------------------------- the table and decoding

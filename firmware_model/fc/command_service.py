@@ -29,6 +29,7 @@ from typing import Protocol
 
 from firmware_model import modes
 from firmware_model.fc import vehicle_modes
+from firmware_model.fc.statustext import statustext
 from firmware_model.mavlink import Message, dialect
 from firmware_model.mavlink.envelope import check_command
 from firmware_model.mission import MissionItem, slot_failsafe_action, takeoff_altitude
@@ -211,7 +212,7 @@ class CommandService:
         if violation is not None:
             self.out_of_envelope.warn(violation.cause, "command denied: %s", violation.detail)
             return CommandOutcome(
-                R.MAV_RESULT_DENIED, violation.detail, follow_up=(statustext(violation.detail),)
+                R.MAV_RESULT_DENIED, violation.detail, follow_up=statustext(violation.detail)
             )
         self.executed += 1
         try:
@@ -269,11 +270,6 @@ class FlightControl(Protocol):
         ...
 
 
-def statustext(text: str, severity: int = dialect.MAV_SEVERITY_WARNING) -> Msg:
-    """STATUSTEXT with ``text`` cut to the 50 characters of one chunk."""
-    return dialect.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50])
-
-
 def _from_mode(outcome: modes.Outcome, what: str) -> CommandOutcome:
     if outcome.accepted:
         return CommandOutcome(R.MAV_RESULT_ACCEPTED)
@@ -283,7 +279,7 @@ def _from_mode(outcome: modes.Outcome, what: str) -> CommandOutcome:
 
 def _rejected(result: int, reason: str) -> CommandOutcome:
     log.warning(reason)
-    return CommandOutcome(result, reason, follow_up=(statustext(reason),))
+    return CommandOutcome(result, reason, follow_up=statustext(reason))
 
 
 def _valid_alt(value: float) -> bool:

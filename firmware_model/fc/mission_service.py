@@ -31,6 +31,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from firmware_model.fc.flash import MissionFlash
+from firmware_model.fc.statustext import statustext
 from firmware_model.mavlink import Message, dialect
 from firmware_model.mission import MissionItem, validate_item, validate_mission
 
@@ -292,5 +293,4 @@ class MissionService:
             return [self.mission_current()]
         reason = f"MISSION_SET_CURRENT {seq}: no such item ({len(self._items)} items)"
         log.warning(reason)
-        text = reason.encode("ascii", "replace")[:50]
-        return [dialect.MAVLink_statustext_message(dialect.MAV_SEVERITY_WARNING, text)]
+        return [*statustext(reason)]

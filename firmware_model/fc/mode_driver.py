@@ -19,9 +19,9 @@ from collections.abc import Callable
 from dataclasses import replace
 
 from firmware_model import modes
-from firmware_model.fc.command_service import statustext
 from firmware_model.fc.interface import VehicleInterface, VehicleReply
 from firmware_model.fc.mission_service import MissionService
+from firmware_model.fc.statustext import statustext
 from firmware_model.mavlink import Message, dialect
 from firmware_model.modes import Behaviour, FailsafeAction, Phase
 from firmware_model.schedule import Anchor, Periodic
@@ -147,7 +147,7 @@ class ModeDriver:
             else:
                 text = f"Failsafe: {new.failsafe_reason} -> {shown}"
             log.warning("FC %d: %s", self.sysid, text)
-            out.append(statustext(text, dialect.MAV_SEVERITY_CRITICAL))
+            out.extend(statustext(text, dialect.MAV_SEVERITY_CRITICAL))
         return out
 
     def _check_navigation(self, now_s: float) -> list[Msg]:
@@ -162,9 +162,9 @@ class ModeDriver:
         self.note(modes.NavigationFault(fault), now_s)
         if fault:
             log.warning("FC %d: navigation fault: %s", self.sysid, fault)
-            return [statustext(f"Navigation: {fault}", dialect.MAV_SEVERITY_CRITICAL)]
+            return [*statustext(f"Navigation: {fault}", dialect.MAV_SEVERITY_CRITICAL)]
         log.info("FC %d: navigation fault cleared (%s)", self.sysid, previous)
-        return [statustext(f"Navigation OK: {previous} cleared", dialect.MAV_SEVERITY_NOTICE)]
+        return [*statustext(f"Navigation OK: {previous} cleared", dialect.MAV_SEVERITY_NOTICE)]
 
     # ------------------------------------------------------------------ the vehicle
 

@@ -31,8 +31,8 @@ import logging
 from collections.abc import Callable
 from enum import Enum
 
-from firmware_model.fc.command_service import statustext
 from firmware_model.fc.flash import SigningFlash
+from firmware_model.fc.statustext import statustext
 from firmware_model.mavlink import Message, dialect
 from firmware_model.mavlink.signing import SigningKey, SigningState, signing_timestamp
 
@@ -132,7 +132,7 @@ class SigningService:
         key = SigningKey(bytes(msg.secret_key))
         new_key = None if key.is_zero else key
         if new_key is None and not self.state.keyed and not self.locked:
-            return [statustext("Signing: already off", dialect.MAV_SEVERITY_INFO)]
+            return [*statustext("Signing: already off", dialect.MAV_SEVERITY_INFO)]
         stamp = max(
             int(msg.initial_timestamp), self.state.timestamp, signing_timestamp(self.rtc_s())
         )
@@ -145,14 +145,14 @@ class SigningService:
         self.locked = False
         if new_key is None:
             log.warning("FC %d: signing turned off", self.sysid)
-            return [statustext("Signing off", dialect.MAV_SEVERITY_NOTICE)]
+            return [*statustext("Signing off", dialect.MAV_SEVERITY_NOTICE)]
         log.info("FC %d: signing on, key %s", self.sysid, new_key.key_id_hex)
-        return [statustext(f"Signing on, key {new_key.key_id_hex}", dialect.MAV_SEVERITY_NOTICE)]
+        return [*statustext(f"Signing on, key {new_key.key_id_hex}", dialect.MAV_SEVERITY_NOTICE)]
 
     def _refuse(self, why: str) -> list[Msg]:
         self.state.counts.setup_refused += 1
         log.warning("FC %d: SETUP_SIGNING %s", self.sysid, why)
-        return [statustext(f"SETUP_SIGNING: {why}")]
+        return [*statustext(f"SETUP_SIGNING: {why}")]
 
     # ------------------------------------------------------------------ status
 
