@@ -51,7 +51,8 @@ for name in ("ideal", "esp32", "esp32-powersave", "degraded"):
 assert dialect.MAVLINK_MSG_ID_FORMATION_STATUS
 examples = Path(formation_cli.__file__).parent / "examples"
 assert sorted(p.name for p in examples.glob("test_example_*.py")) == [
-    "test_example_faults.py", "test_example_mavsdk.py", "test_example_pymavlink.py"
+    "test_example_endpoint.py", "test_example_faults.py", "test_example_mavsdk.py",
+    "test_example_pymavlink.py",
 ]
 print("wheel contents: dialect, scenarios, link profiles, examples, pytest11 plugin")
 PY

@@ -1,8 +1,10 @@
 """Shared fixtures of the test suite, and a guard on the process's global state.
 
-The harness modules next to this file hold the test doubles (no tests): fc_harness (the
-one fake vehicle, under a real FC endpoint, with a byte-level GCS), gcs_harness (a fake
-fleet on the wire, a Vicon feeder, a GCS in a thread), sitl_harness (a SITL subprocess).
+The test doubles are the installed package's public ones (``formation_sitl.testing``, so the
+suite exercises what other projects use): ``endpoint`` (the one fake vehicle, under a real
+FC endpoint, with a byte-level GCS), ``fake_fleet`` (fake vehicles on the wire),
+``vicon_feed`` (a Vicon stream), ``gcs_process`` (a GCS in a thread or subprocess) and the
+SITL fleet behind tests/sitl_harness.py (a thin shim with the suite's older names).
 The fixtures below make them and always close them:
 
 * ``fc`` -> ``(endpoint, vehicle, gcs)``: an FC past BOOT on the fake vehicle, its flash
@@ -39,11 +41,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import websockets.asyncio.server as ws_server
-from fc_harness import FcStack, booted
-from fc_harness import make_fc as _make_fc
-from gcs_harness import FakeFleet, GcsRunner, running_gcs
-from gcs_harness import gcs_ports as _gcs_ports
 from sitl_harness import SitlHandle, running_sitl
+
+from formation_sitl.testing.endpoint import FcStack, booted
+from formation_sitl.testing.endpoint import make_fc as _make_fc
+from formation_sitl.testing.fake_fleet import FakeFleet
+from formation_sitl.testing.gcs_process import GcsRunner, running_gcs
+from formation_sitl.testing.gcs_process import gcs_ports as _gcs_ports
 
 
 def pytest_configure(config: pytest.Config) -> None:

@@ -5,13 +5,13 @@ from __future__ import annotations
 import struct
 
 import pytest
-from fc_harness import Gcs, of_type
 
 from firmware_model import mission as fm
 from firmware_model.fc.command_service import CommandOutcome, CommandService
 from firmware_model.fc.telemetry import CAPABILITIES, PROTOCOL_VERSION, ProtocolVersionMessage
 from firmware_model.mavlink import dialect
 from firmware_model.modes import Behaviour, FlightMode, Phase
+from formation_sitl.testing.endpoint import Gcs, of_type
 
 D = dialect
 ACCEPTED = D.MAV_RESULT_ACCEPTED

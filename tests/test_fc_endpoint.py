@@ -7,8 +7,6 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from fc_harness import FcStack, Gcs, booted, of_type
-from fc_harness import make_fc as build_fc  # (for hypothesis: no function-scoped fixtures)
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -17,6 +15,10 @@ from firmware_model.fc.telemetry import DEFAULT_RATES_HZ, FormationStatusData
 from firmware_model.geodesy import GeodeticOrigin
 from firmware_model.mavlink import dialect, make_mav
 from firmware_model.modes import Behaviour, Phase
+from formation_sitl.testing.endpoint import FcStack, Gcs, booted, of_type
+from formation_sitl.testing.endpoint import (
+    make_fc as build_fc,  # (for hypothesis: no function-scoped fixtures
+)
 
 D = dialect
 

@@ -1,8 +1,8 @@
 """Issue 12, part 1, the flight controller's side: one regression test per defect row.
 
-Rows 1, 2, 8 and 15 over the sans-IO endpoint (tests/fc_harness.py); rows 2-5 and 18 over
-an in-process SITL (the real vehicles: estimator, guidance, physics), stepped in simulated
-time with a scripted ground station and an attacker writing into an FC's downlink. The
+Rows 1, 2, 8 and 15 over the sans-IO endpoint (formation_sitl.testing.endpoint); rows 2-5
+and 18 over an in-process SITL (the real vehicles: estimator, guidance, physics), stepped in
+simulated time with a scripted ground station and an attacker writing into an FC's downlink. The
 crash rows over a real SITL subprocess are in test_sitl_hardening_e2e.py.
 """
 
@@ -15,7 +15,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fc_harness import FcStack, Gcs, booted, of_type, status_texts
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from sitl_harness import free_port_block
@@ -31,6 +30,7 @@ from firmware_model.geometry import make_path
 from firmware_model.mavlink import dialect, encode, heading_world_to_yaw_ned, make_mav
 from firmware_model.modes import Behaviour, FailsafeAction, Phase
 from firmware_model.slots import B_SEQ, B_T
+from formation_sitl.testing.endpoint import FcStack, Gcs, booted, of_type, status_texts
 from sitl.runtime.flash_files import store_params
 from sitl.runtime.loop import PortConfig, Sitl, SitlConfig
 from sitl.scenario import load_scenario

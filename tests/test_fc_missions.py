@@ -6,7 +6,6 @@ import math
 from pathlib import Path
 
 import pytest
-from fc_harness import FcStack, Gcs, booted, make_fc, of_type
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -14,6 +13,7 @@ from firmware_model import mission as fm
 from firmware_model.fc.flash import MissionFlash
 from firmware_model.mavlink import dialect
 from firmware_model.mission import MissionItem, validate_item, validate_mission
+from formation_sitl.testing.endpoint import FcStack, Gcs, booted, make_fc, of_type
 from sitl.runtime.flash_files import FileFlash, mission_file
 
 MISSION = dialect.MAV_MISSION_TYPE_MISSION

@@ -15,7 +15,6 @@ import math
 
 import numpy as np
 import pytest
-from fc_harness import Gcs, of_type, status_texts
 
 from firmware_model import mission as fm
 from firmware_model import modes
@@ -23,6 +22,7 @@ from firmware_model.fc import vehicle_modes as vm
 from firmware_model.fc.flight import home_radius_m, steer_home
 from firmware_model.mavlink import dialect
 from firmware_model.modes import Behaviour, FailsafeAction, FlightMode, Phase
+from formation_sitl.testing.endpoint import Gcs, of_type, status_texts
 
 D = dialect
 ACCEPTED = D.MAV_RESULT_ACCEPTED

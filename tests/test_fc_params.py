@@ -10,13 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fc_harness import FcStack, Gcs, booted, make_fc, of_type
 
 from firmware_model.fc import flash
 from firmware_model.fc.fc_params import FC_PARAMS, all_params
 from firmware_model.fc.flash import MemoryFlash, ParamFlash
 from firmware_model.mavlink import dialect
 from firmware_model.params import CONTROL_PARAM_BY_NAME, CONTROL_PARAMS
+from formation_sitl.testing.endpoint import FcStack, Gcs, booted, make_fc, of_type
 from sitl.runtime import flash_files
 from sitl.runtime.flash_files import FileFlash, atomic_write_json, param_file
 

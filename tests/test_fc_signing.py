@@ -8,12 +8,11 @@ from __future__ import annotations
 
 import json
 
-from fc_harness import Gcs, booted, of_type
-
 from firmware_model.fc.flash import MemoryFlash, signing_document
 from firmware_model.fc.signing_service import LinkPath
 from firmware_model.mavlink import dialect, encode, make_mav
 from firmware_model.mavlink.signing import SigningKey, SigningState, signing_timestamp
+from formation_sitl.testing.endpoint import Gcs, booted, of_type
 
 KEY = SigningKey.from_passphrase("lab key")
 NEW_KEY = SigningKey.from_passphrase("next lab key")

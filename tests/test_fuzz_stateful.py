@@ -27,7 +27,6 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-from fc_harness import GCS_COMPID, GCS_SYSID, Gcs, booted
 from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import (
@@ -58,6 +57,7 @@ from firmware_model.mission import (
 )
 from firmware_model.modes import Behaviour
 from firmware_model.params import CONTROL_PARAM_BY_NAME, validate_values
+from formation_sitl.testing.endpoint import GCS_COMPID, GCS_SYSID, Gcs, booted
 from gcs.operator.mission_limits import mission_problem
 from gcs.operator.wpl import MissionFileError, format_wpl, parse_wpl
 from gcs.vehicles import VehicleRegistry

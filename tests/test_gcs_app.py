@@ -21,18 +21,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from gcs_harness import (
-    RATE_HZ,
-    FakeFleet,
-    GcsRunner,
-    feed_vicon,
-    fleet_truth,
-    gcs_ports,
-    running_gcs,
-)
 
 from firmware_model.ellipse import Ellipse
 from firmware_model.mavlink import dialect, make_mav
+from formation_sitl.testing.fake_fleet import FakeFleet
+from formation_sitl.testing.gcs_process import GcsRunner, gcs_ports, running_gcs
+from formation_sitl.testing.vicon_feed import RATE_HZ, feed_vicon, fleet_truth
 from gcs.app import GcsConfig, GroundStation
 from gcs.uplink import FIT_VALID, FROM_MISSION, MOCAP_STALE
 from sitl.mocap.vicon import encode_object_stream

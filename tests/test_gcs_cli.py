@@ -9,7 +9,10 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from gcs_harness import GCS_COMMAND, FakeFleet, feed_vicon, gcs_ports, start_gcs_process
+
+from formation_sitl.testing.fake_fleet import FakeFleet
+from formation_sitl.testing.gcs_process import GCS_COMMAND, gcs_ports, start_gcs_process
+from formation_sitl.testing.vicon_feed import feed_vicon
 
 
 def test_serves_and_stops_cleanly_on_sigint(tmp_path: Path) -> None:

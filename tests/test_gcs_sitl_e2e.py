@@ -30,9 +30,9 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
-from gcs_harness import start_gcs_process
 from sitl_harness import free_port_block, running_sitl
 
+from formation_sitl.testing.gcs_process import start_gcs_process
 from sitl.batch.metrics import follower_metrics
 from sitl.batch.run import run_batch
 from sitl.scenario import load_scenario

@@ -3,7 +3,8 @@ ground station's network side), and part 3's Vicon sender on loopback.
 
 Rows 6 and 10 run against a real SITL subprocess (``sitl_harness``); rows 7, 11 and 17
 against a real ``GroundStation`` in a thread with fake vehicles and a Vicon feeder on
-loopback (``gcs_harness``). Every wait is on received packets or counters, with a timeout.
+loopback (``formation_sitl.testing.fake_fleet``). Every wait is on received packets or
+counters, with a timeout.
 """
 
 from __future__ import annotations
@@ -18,11 +19,13 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from gcs_harness import FakeFleet, GcsRunner, feed_vicon
 from mav_client import MavClient
 from sitl_harness import free_port_block, running_sitl
 
 from firmware_model.mavlink import dialect, make_mav
+from formation_sitl.testing.fake_fleet import FakeFleet
+from formation_sitl.testing.gcs_process import GcsRunner
+from formation_sitl.testing.vicon_feed import feed_vicon
 from gcs.app import GcsConfig
 from sitl.mocap.vicon import encode_object_stream
 

@@ -296,7 +296,7 @@ def test_the_guides_examples_pass_under_pytest_xdist() -> None:
         env={**os.environ, "PYTHONPATH": str(ROOT)},
     )
     assert run.returncode == 0, run.stdout + run.stderr
-    assert "3 passed" in run.stdout, run.stdout
+    assert "4 passed" in run.stdout, run.stdout
 
 
 OPTIONS_TEST = """

@@ -25,11 +25,12 @@ import pytest
 import viser
 import viser._messages as vm
 import websockets.sync.client as ws_client
-from gcs_harness import FakeFleet, gcs_ports, running_gcs
 from sitl_harness import free_port_block
 from websockets.exceptions import InvalidStatus
 
 from firmware_model.mavlink import dialect
+from formation_sitl.testing.fake_fleet import FakeFleet
+from formation_sitl.testing.gcs_process import gcs_ports, running_gcs
 from gcs.app import GcsConfig
 from gcs.operator import OperatorThread
 from gcs.operator.command_client import CommandTiming

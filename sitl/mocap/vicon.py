@@ -302,7 +302,7 @@ class ViconFrame:
         return [(n, s.pos_mm, s.euler_xyz_rad) for n, s in self.bodies.items()]
 
 
-BodyPose = tuple[Sequence[float], Sequence[float]]
+BodyPose = tuple[Sequence[float] | np.ndarray, Sequence[float] | np.ndarray]
 """(pos_m[3], euler_xyz_rad[3])."""
 
 

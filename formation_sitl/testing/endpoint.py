@@ -1,4 +1,13 @@
-"""Test doubles for the FC endpoint tests: a fake vehicle and a byte-level fake GCS."""
+"""One FC endpoint at simulated time, no sockets and no clock: for unit tests of MAVLink logic.
+
+``make_fc(flash_dir)`` builds the real FC firmware endpoint
+(``firmware_model.fc.endpoint.FlightControllerEndpoint``) on a ``FakeVehicle`` (a kinematic
+stand-in that climbs and descends at fixed speeds and records every request) and a
+``Gcs``: a pymavlink MAVLink object (sysid 255) that hands the endpoint bytes and decodes
+its replies, with the time passed explicitly (``send(msg, now)``, ``tick(now)``,
+``run(until)``). ``booted`` is the same past BOOT with a GCS heartbeat seen. Every
+exchange is deterministic: the test owns the clock.
+"""
 
 from __future__ import annotations
 
@@ -15,7 +24,7 @@ from firmware_model.fc.endpoint import (
     VehicleState,
 )
 from firmware_model.fc.flash import Flash
-from firmware_model.mavlink import dialect, make_mav
+from firmware_model.mavlink import Message, dialect, make_mav
 from firmware_model.mission import MissionItem
 from firmware_model.modes import Behaviour
 from sitl.runtime.flash_files import FileFlash
@@ -23,7 +32,7 @@ from sitl.runtime.flash_files import FileFlash
 GCS_SYSID = 255
 GCS_COMPID = dialect.MAV_COMP_ID_MISSIONPLANNER
 
-Msg = dialect.MAVLink_message
+Msg = Message
 
 
 @dataclass

@@ -1,65 +1,24 @@
-"""Helpers of the GCS tests (no tests here): a fake fleet, a Vicon feeder, a GCS thread.
+"""Fake vehicles on the wire, for testing a ground station (no FC behind them).
 
-Everything talks real UDP on loopback. ``FakeFleet`` plays the FCs on the wire (a socket
-per vehicle, heartbeats to the GCS port, every received packet recorded with its arrival
-time, COMMAND_LONGs acknowledged when asked); the FC behind the wire is faked once, in
-fc_harness (``FakeVehicle``, under the real endpoint). The fixtures of tests/conftest.py
-make and close these.
-``feed_vicon`` sends synthetic Vicon frames (the leader on the lab's 3 m x 2 m ellipse)
-paced at a speed factor of wall time; ``running_gcs`` runs a ``GroundStation`` in a thread.
-Waiting is always on received packets with a timeout, never a bare sleep.
+``FakeFleet`` plays the FCs on real loopback UDP: a socket per vehicle, heartbeats to the
+GCS port, every received packet recorded with its wall arrival time, COMMAND_LONGs
+acknowledged ACCEPTED when asked. Waiting is on received packets with a timeout
+(``wait_for``), never a bare sleep. For a real FC endpoint at simulated time see
+:mod:`formation_sitl.testing.endpoint`; for whole emulated vehicles, :func:`sitl_fleet`.
 """
 
 from __future__ import annotations
 
-import contextlib
-import math
 import selectors
 import socket
-import subprocess
-import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import numpy as np
-from sitl_harness import free_port_block
+from firmware_model.mavlink import Message, dialect, make_mav
 
-from firmware_model.mavlink import dialect, make_mav
-from gcs.app import GcsConfig, GroundStation
-from sitl.mocap.vicon import ViconConfig, ViconEmulator, encode_frame_datagrams
-
-Msg = dialect.MAVLink_message
-RATE_HZ = 120.0
-A_M, B_M = 3.0, 2.0
-LAP_S = 31.7
-ALT_M = 1.5
-
-
-def leader_pose(t_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """The leader on the lab ellipse (3 x 2 m at the origin, clockwise, 1.5 m up)."""
-    w = -2.0 * math.pi / LAP_S
-    th = math.pi / 2 + w * t_s
-    pos = np.array([A_M * math.cos(th), B_M * math.sin(th), ALT_M])
-    heading = math.atan2(B_M * math.cos(th) * w, -A_M * math.sin(th) * w)
-    return pos, np.array([0.0, 0.0, heading])
-
-
-def follower_pose(sysid: int, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Followers on a small circle each, at distinct places."""
-    c = np.array([-1.0 + 0.5 * sysid, -0.5, 1.0])
-    ang = 0.3 * t_s + sysid
-    pos = c + 0.2 * np.array([math.cos(ang), math.sin(ang), 0.0])
-    return pos, np.array([0.0, 0.0, ang + math.pi / 2])
-
-
-def fleet_truth(t_s: float, with_leader: bool = True) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """fc1 (leader) .. fc5 at time t."""
-    out = {f"fc{s}": follower_pose(s, t_s) for s in range(2, 6)}
-    if with_leader:
-        out = {"fc1": leader_pose(t_s), **out}
-    return out
+Msg = Message
 
 
 @dataclass
@@ -214,102 +173,3 @@ class FakeFleet:
             self.selector.unregister(v.sock)
             v.sock.close()
         self.selector.close()
-
-
-GcsRunner = Callable[[GcsConfig], GroundStation]
-"""The ``gcs_runner`` fixture: a GroundStation serving in a thread until the test ends."""
-
-
-def quiet_vicon() -> ViconConfig:
-    """2.5 mm noise, no dropouts (deterministic frame counts)."""
-    return ViconConfig(dropout_start_prob=0.0)
-
-
-def feed_vicon(
-    port: int,
-    start_frame: int,
-    end_frame: int,
-    *,
-    speed: float = 10.0,
-    truth: Callable[[float], Mapping[str, tuple[np.ndarray, np.ndarray]]] = fleet_truth,
-    config: ViconConfig | None = None,
-    rng: np.random.Generator | None = None,
-    every_second: Callable[[float], None] | None = None,
-    first_frame_number: int = 0,
-) -> int:
-    """Send frames start..end-1 (capture t = k / 120 s) paced at ``speed`` x wall time.
-
-    Frame numbers are ``k + first_frame_number``. ``every_second(t)`` runs at each whole
-    mocap second (e.g. the fake vehicles' heartbeats). Returns the datagrams sent.
-    """
-    emu = ViconEmulator(config if config is not None else quiet_vicon())
-    rng = rng if rng is not None else np.random.default_rng(1)
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sent = 0
-    wall0 = time.monotonic()
-    try:
-        for k in range(start_frame, end_frame):
-            t = k / RATE_HZ
-            if every_second is not None and k % int(RATE_HZ) == 0:
-                every_second(t)
-            due = wall0 + (k - start_frame) / RATE_HZ / speed
-            delay = due - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)  # pacing the input, not waiting for a result
-            frame = emu.frame(t, truth(t), rng)
-            for data in encode_frame_datagrams((k + first_frame_number) % 2**32, frame.items()):
-                sock.sendto(data, ("127.0.0.1", port))
-                sent += 1
-    finally:
-        sock.close()
-    return sent
-
-
-def gcs_ports() -> tuple[int, int]:
-    """(MAVLink port, Vicon port), both free."""
-    base = free_port_block(2)
-    return base, base + 1
-
-
-@contextlib.contextmanager
-def running_gcs(config: GcsConfig) -> Iterator[GroundStation]:
-    """A GroundStation serving in a thread for the duration of the block."""
-    gcs = GroundStation(config)
-    stop = threading.Event()
-    thread = threading.Thread(target=gcs.run, args=(stop,), daemon=True)
-    thread.start()
-    try:
-        yield gcs
-    finally:
-        stop.set()
-        thread.join(10.0)
-        gcs.close()
-        assert not thread.is_alive(), "the GCS loop did not stop"
-
-
-GCS_COMMAND = [sys.executable, "-m", "formation_cli.main", "gcs"]
-GCS_READY_TIMEOUT_S = 60.0
-
-
-def start_gcs_process(*args: str) -> tuple[subprocess.Popen, list[str]]:
-    """``formation gcs ARGS`` as a subprocess, returned once it printed its ready line; its
-    output lines keep arriving in the returned list."""
-    proc = subprocess.Popen(
-        [*GCS_COMMAND, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-    )
-    lines: list[str] = []
-    ready = threading.Event()
-
-    def read() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            lines.append(line.rstrip())
-            if line.startswith("GCS ready"):
-                ready.set()
-        ready.set()
-
-    threading.Thread(target=read, daemon=True).start()
-    if not ready.wait(GCS_READY_TIMEOUT_S) or proc.poll() is not None:
-        proc.kill()
-        raise AssertionError("GCS did not start:\n" + "\n".join(lines))
-    return proc, lines
