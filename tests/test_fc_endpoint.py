@@ -312,6 +312,29 @@ def test_gcs_loss_failsafe_through_the_endpoint(fc) -> None:
     assert endpoint.mode_state.mode is Phase.STANDBY and vehicle.behaviour is Behaviour.IDLE
 
 
+def test_ellipses_vision_and_gcs_heartbeats_only_from_the_ground_station(fc) -> None:
+    endpoint, vehicle, gcs = fc
+    other = Gcs(endpoint, sysid=250)  # on the same link, as an attacker would be
+    fix = D.MAVLink_vision_position_estimate_message(1000, 1.0, 2.0, -1.0, 0, 0, 0)
+    other.ellipse(gcs.now)
+    other.send(fix, gcs.now)
+    heard = endpoint.mode_state.last_gcs_s
+    other.heartbeat(gcs.now + 0.5)
+    assert vehicle.ellipses == [] and vehicle.vision == []
+    assert endpoint.mode_state.last_gcs_s == heard
+    dropped = endpoint.stats.dropped
+    assert dropped["FORMATION_ELLIPSE: not from the ground station"] == 1
+    assert dropped["VISION_POSITION_ESTIMATE: not from the ground station"] == 1
+    assert dropped["HEARTBEAT: not from the ground station"] == 1
+    endpoint.set_params({"MAV_GCS_SYSID": 0})
+    other.send(fix, gcs.now)  # 0: any sender
+    assert len(vehicle.vision) == 1
+    endpoint.set_params({"MAV_GCS_SYSID": 250})
+    gcs.ellipse(gcs.now)
+    other.ellipse(gcs.now)
+    assert len(vehicle.ellipses) == 1 and vehicle.ellipses[0].get_srcSystem() == 250
+
+
 def test_ellipse_loss_failsafe_hold_then_resume(fc) -> None:
     endpoint, vehicle, gcs = fc
     gcs.command(400, 1)

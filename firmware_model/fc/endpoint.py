@@ -155,6 +155,7 @@ class FlightControllerEndpoint:
         self._reboot_pending = False
         self.timesync = TimeSync(self.timesync.period_s)
         self._default_takeoff_alt = 1.5
+        self._gcs_sysid = 255
         self.telemetry = tm.TelemetryScheduler(self.messages.builders, tm.DEFAULT_RATES_HZ)
         self.telemetry.phase = (self.sysid * 0.618034) % 1.0  # FCs do not boot in lockstep
         self.signing.boot()
@@ -261,8 +262,20 @@ class FlightControllerEndpoint:
 
     # ---------------------------------------------------------------- handlers
 
+    def _not_from_gcs(self, msg: Msg) -> bool:
+        """True (and the packet counted as dropped) unless ``msg`` comes from the system id
+        MAV_GCS_SYSID names (ArduPilot's rule; 0 = any sender)."""
+        if self._gcs_sysid in (0, msg.get_srcSystem()):
+            return False
+        kind = msg.get_type()
+        self.port.drop(
+            f"{kind}: not from the ground station",
+            f"{kind} from system {msg.get_srcSystem()}: MAV_GCS_SYSID is {self._gcs_sysid}",
+        )
+        return True
+
     def _on_heartbeat(self, msg: Msg, now_s: float) -> list[Msg]:
-        if msg.type == dialect.MAV_TYPE_GCS:
+        if msg.type == dialect.MAV_TYPE_GCS and not self._not_from_gcs(msg):
             self.modes.note(modes.GcsHeartbeat(), now_s)
         return []
 
@@ -302,6 +315,8 @@ class FlightControllerEndpoint:
         return [] if outcome.result == dialect.MAV_RESULT_ACCEPTED else list(outcome.follow_up)
 
     def _on_ellipse(self, msg: Msg, now_s: float) -> list[Msg]:
+        if self._not_from_gcs(msg):
+            return []
         stats = self.stats
         stats.ellipses += 1
         if stats.ellipse_first_s is None:
@@ -316,6 +331,8 @@ class FlightControllerEndpoint:
         return []
 
     def _on_vision(self, msg: Msg, now_s: float) -> list[Msg]:
+        if self._not_from_gcs(msg):
+            return []
         reason = self.vehicle.on_vision_pose(msg, now_s)
         if reason:
             cause = f"{msg.get_type()}: {reason}"
@@ -351,6 +368,8 @@ class FlightControllerEndpoint:
             self.modes.set_param(name, value)
         elif name == "TKO_ALT":
             self._default_takeoff_alt = value
+        elif name == "MAV_GCS_SYSID":
+            self._gcs_sysid = int(value)
         elif name == "SR_STATUS_HZ":
             self.telemetry.set_default_rate(tm.FORMATION_STATUS, value)
         elif name == "SR_POS_HZ":

@@ -25,6 +25,16 @@ FC_PARAMS: tuple[ParamDef, ...] = (
     ParamDef(
         "FS_VIS_TIMEOUT", 2.0, 0.2, 30.0, "s", "dead reckoning without vision -> DIVERGED, failsafe"
     ),
+    ParamDef(
+        "MAV_GCS_SYSID",
+        255,
+        0,
+        255,
+        "",
+        "ground station system id: the one sender of ellipses, vision fixes and the"
+        " failsafe's heartbeat (0 = any sender)",
+        "int",
+    ),
 )
 
 FC_PARAM_BY_NAME: dict[str, ParamDef] = {p.name: p for p in FC_PARAMS}
