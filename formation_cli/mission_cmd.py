@@ -21,9 +21,9 @@ from formation_cli.operator_common import (
 
 EPILOG = (
     "Files: .toml = formation mission (ellipse, altitude, speed, lanes, slots, failsafe; "
-    "each vehicle gets its own items), .waypoints/.txt/.mission/.wpl = QGC WPL 110 (the same "
-    "items to every selected vehicle). Exit codes: 0 every vehicle ok, 1 some vehicle "
-    "failed, 2 bad input (nothing sent). See docs/operator.md."
+    "each vehicle gets its own items), .waypoints/.txt/.mission/.wpl = QGC WPL 110 and "
+    ".plan = QGroundControl plan (the same items to every selected vehicle). Exit codes: 0 "
+    "every vehicle ok, 1 some vehicle failed, 2 bad input (nothing sent). See docs/operator.md."
 )
 
 
@@ -45,7 +45,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "only formation mission clear clears a mission.",
         epilog=EPILOG,
     )
-    up.add_argument("file", type=Path, metavar="FILE", help=".toml or QGC WPL 110 file")
+    up.add_argument(
+        "file", type=Path, metavar="FILE", help=".toml, QGC WPL 110 or QGroundControl .plan file"
+    )
     up.add_argument("--verify", action="store_true", help="download afterwards and compare")
     up.add_argument(
         "--capacity",
@@ -60,10 +62,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         parents=[connection_parent("1")],
         help="download the missions of the selected vehicles",
         description="Download each selected vehicle's mission as QGC WPL 110: to stdout, or "
-        "to --out (with several vehicles, OUT must contain {sysid}).",
+        "to --out (with several vehicles, OUT must contain {sysid}); an OUT ending in .plan "
+        "is written as a QGroundControl plan.",
         epilog=EPILOG,
     )
-    down.add_argument("--out", metavar="FILE", help="file to write, e.g. mission_{sysid}.waypoints")
+    down.add_argument(
+        "--out", metavar="FILE", help="file to write, e.g. mission_{sysid}.waypoints or v3.plan"
+    )
     down.set_defaults(func=run_download)
     clear = actions.add_parser(
         "clear",
@@ -141,6 +146,7 @@ def run_upload(args: argparse.Namespace) -> int:
 
 
 def run_download(args: argparse.Namespace) -> int:
+    from gcs.operator.plan import PLAN_SUFFIX, format_plan
     from gcs.operator.wpl import format_wpl
 
     try:
@@ -161,13 +167,19 @@ def run_download(args: argparse.Namespace) -> int:
                 print(f"vehicle {k}: FAILED: {exc}", file=sys.stderr)
                 code = EXIT_FAILED
                 continue
-            text = format_wpl(items)
             if args.out is None:
                 if len(sysids) > 1:
                     print(f"# vehicle {k}")
-                print(text, end="")
+                print(format_wpl(items), end="")
             else:
                 path = Path(args.out.replace("{sysid}", str(k)))
+                try:
+                    plan = path.suffix.lower() == PLAN_SUFFIX
+                    text = format_plan(items) if plan else format_wpl(items)
+                except ValueError as exc:  # a stored value a .plan cannot hold
+                    print(f"vehicle {k}: FAILED: {path}: {exc}", file=sys.stderr)
+                    code = EXIT_FAILED
+                    continue
                 path.write_text(text)
                 print(f"vehicle {k}: ok: {len(items)} items -> {path}", file=sys.stderr)
         return code

@@ -15,8 +15,10 @@ complete for the whole fleet. With ``assign_slots`` the operator API permutes ea
 follower places on upload to the minimum arc travel from where the vehicles are
 (:meth:`FormationMission.with_assigned_places`). The TOML file (``.toml``) holds the same
 fields at the top level plus ``[lanes_m]`` / ``[slots_m]`` tables keyed by system id; errors
-name the file and the line of the offending key. :func:`load_mission_file` reads either
-this or a QGC WPL 110 file (``.waypoints``, ``.txt``, ``.mission``).
+name the file and the line of the offending key. :func:`load_mission_file` reads this, a
+QGC WPL 110 file (``.waypoints``, ``.txt``, ``.mission``, ``.wpl``) or a QGroundControl
+``.plan`` (``gcs.operator.plan``); :func:`parse_mission_text` the same from text (the web
+view's upload).
 """
 
 from __future__ import annotations
@@ -52,7 +54,8 @@ from firmware_model.mission import (
 )
 from firmware_model.params import CONTROL_PARAM_BY_NAME
 from gcs.operator.mission_limits import MISSION_CAPACITY
-from gcs.operator.wpl import MissionFileError, read_wpl
+from gcs.operator.plan import PLAN_SUFFIX, parse_plan, read_plan
+from gcs.operator.wpl import MissionFileError, parse_wpl, read_wpl
 
 GROUP = 5
 LAB_LANES_M = (0.0, 0.0, 0.5, 0.0, 0.5)
@@ -339,19 +342,39 @@ def read_mission_toml(path: Path | str) -> FormationMission:
     return parse_mission_toml(text, str(path))
 
 
+def mission_suffix(source: Path | str) -> str:
+    """The lower-case suffix of a mission file's name, MissionFileError naming the file if
+    it is not a mission file type (``.toml``, a WPL suffix, ``.plan``)."""
+    suffix = Path(source).suffix.lower()
+    if suffix in (".toml", *WPL_SUFFIXES, PLAN_SUFFIX):
+        return suffix
+    raise MissionFileError(
+        f"{source}: unknown mission file type {suffix or '(none)'!r}: use .toml (formation "
+        f"mission), {', '.join(WPL_SUFFIXES)} (QGC WPL 110) or {PLAN_SUFFIX} (QGroundControl)"
+    )
+
+
 def load_mission_file(
     path: Path | str, max_items: int = MISSION_CAPACITY
 ) -> FormationMission | list[MissionItem]:
     """A formation mission (``.toml``) or mission items (QGC WPL: ``.waypoints``, ``.txt``,
-    ``.mission``, ``.wpl``, at most ``max_items``); MissionFileError naming the file (and
-    line) if it is bad, empty or too large."""
-    path = Path(path)
-    suffix = path.suffix.lower()
+    ``.mission``, ``.wpl``; QGroundControl ``.plan``; at most ``max_items``);
+    MissionFileError naming the file (and line or key) if it is bad, empty or too large."""
+    suffix = mission_suffix(path)
     if suffix == ".toml":
         return read_mission_toml(path)
-    if suffix in WPL_SUFFIXES:
-        return read_wpl(path, max_items)
-    raise MissionFileError(
-        f"{path}: unknown mission file type {suffix or '(none)'!r}: use .toml (formation "
-        f"mission) or {', '.join(WPL_SUFFIXES)} (QGC WPL 110)"
-    )
+    if suffix == PLAN_SUFFIX:
+        return read_plan(path, max_items)
+    return read_wpl(path, max_items)
+
+
+def parse_mission_text(
+    text: str, source: str, max_items: int = MISSION_CAPACITY
+) -> FormationMission | list[MissionItem]:
+    """:func:`load_mission_file` for text already read, the type from ``source``'s suffix."""
+    suffix = mission_suffix(source)
+    if suffix == ".toml":
+        return parse_mission_toml(text, source)
+    if suffix == PLAN_SUFFIX:
+        return parse_plan(text, source, max_items)
+    return parse_wpl(text, source, max_items)

@@ -6,10 +6,13 @@
     <seq> <current> <frame> <command> <p1> <p2> <p3> <p4> <x> <y> <z> <autocontinue>
 
 one item per line, fields separated by tabs (any whitespace is read), ``#`` starts a
-comment line. x and y are written the way MAVProxy writes and reads them, so that a file
-goes through ``wp load`` / ``wp save`` unchanged: for commands that MAVLink's common set
-marks as positional (here NAV_TAKEOFF and NAV_LAND) the column is the MISSION_ITEM_INT
-integer / 1e7; for the formation commands (ORBIT, SLOT, unknown to other tools) it is the
+comment line. In the global frames (0, 3, 5, 6, 10, 11) x and y are latitude and
+longitude in degrees for every command (``mission_frames.location_to_int``: within +-90 /
++-180, or INT32_MAX / 1e7 = "not given"). In the other frames they are written the way
+MAVProxy writes and reads them, so that a file goes through ``wp load`` / ``wp save``
+unchanged: for commands that MAVLink's common set marks as positional (NAV_WAYPOINT,
+NAV_TAKEOFF, NAV_LAND, ...) the column is the MISSION_ITEM_INT integer / 1e7; for the
+formation commands (ORBIT, SLOT, unknown to other tools) and the other commands it is the
 MISSION_ITEM_INT integer itself, i.e. local-frame metres * 1e4 (an ORBIT centre 0.5 m north
 is written 5000). Every item is checked as it is read (``mission_limits.item_problem``:
 the FC's own validation and the wire's field types); errors name the file and line
@@ -26,6 +29,7 @@ from pathlib import Path
 
 from firmware_model.mavlink import dialect
 from firmware_model.mission import MissionItem
+from gcs.operator.mission_frames import GLOBAL_FRAMES, location_to_int
 from gcs.operator.mission_limits import MISSION_CAPACITY, item_problem
 from gcs.operator.text_lines import file_lines, text_lines
 
@@ -41,11 +45,17 @@ POSITIONAL_COMMANDS = frozenset(
 
 
 class MissionFileError(ValueError):
-    """A mission file that cannot be used; the message starts with ``file:line:``."""
+    """A mission file that cannot be used; the message starts with ``file:line:`` (a
+    .plan: ``file:`` and the key, ``mission.items[3].params[4] (x)``)."""
 
 
-def _column(value: int, command: int) -> str:
-    if command in POSITIONAL_COMMANDS:
+def _in_degrees_e7(command: int, frame: int) -> bool:
+    """Whether the x/y columns are the MISSION_ITEM_INT integer / 1e7 (else the integer)."""
+    return frame in GLOBAL_FRAMES or command in POSITIONAL_COMMANDS
+
+
+def _column(value: int, command: int, frame: int) -> str:
+    if _in_degrees_e7(command, frame):
         return f"{value / LOCATION_SCALE:.7f}"
     return str(int(value))
 
@@ -66,8 +76,8 @@ def format_wpl(items: Sequence[MissionItem]) -> str:
             str(item.frame),
             str(item.command),
             *(_number(getattr(item, f"param{k}")) for k in range(1, 5)),
-            _column(item.x, item.command),
-            _column(item.y, item.command),
+            _column(item.x, item.command, item.frame),
+            _column(item.y, item.command, item.frame),
             _number(item.z),
             str(item.autocontinue),
         ]
@@ -80,13 +90,19 @@ def write_wpl(path: Path | str, items: Sequence[MissionItem]) -> None:
     Path(path).write_text(format_wpl(items))
 
 
-def _to_int(text: str, command: int, where: str, name: str) -> int:
+def _to_int(text: str, command: int, frame: int, where: str, axis: int) -> int:
+    name = "xy"[axis]
     try:
         value = float(text)
     except ValueError:
         raise MissionFileError(f"{where}: {name} {text!r} is not a number") from None
     if not math.isfinite(value):
         raise MissionFileError(f"{where}: {name} {text!r} must be finite")
+    if frame in GLOBAL_FRAMES:
+        try:
+            return location_to_int(value, frame, axis)
+        except ValueError as exc:
+            raise MissionFileError(f"{where}: {name}: {exc}") from None
     if command in POSITIONAL_COMMANDS:
         value *= LOCATION_SCALE
     scaled = round(value)
@@ -168,8 +184,8 @@ def _item(text: str, where: str, expected_seq: int) -> MissionItem:
         params[1],
         params[2],
         params[3],
-        x=_to_int(fields[8], command, where, "x"),
-        y=_to_int(fields[9], command, where, "y"),
+        x=_to_int(fields[8], command, frame, where, 0),
+        y=_to_int(fields[9], command, frame, where, 1),
         z=z,
         autocontinue=autocontinue,
     )

@@ -160,7 +160,9 @@ class ControlPanel:
                 for key, value in controls.mission_defaults.items()
             }
             self._button("Upload mission", lambda op: op.upload_mission(self.form_mission()))
-            self.mission_file = gui.add_upload_button("Upload mission file (.toml, .waypoints)")
+            self.mission_file = gui.add_upload_button(
+                "Upload mission file (.toml, .waypoints, .plan)"
+            )
             self.mission_file.on_upload(lambda event: self._upload_file(event.target.value))
         with gui.add_folder("Parameters", expand_by_default=False):
             self.param_vehicle = gui.add_dropdown("on", ["all", *ids], initial_value="all")
@@ -299,23 +301,19 @@ class ControlPanel:
 
 
 def mission_from_upload(name: str, content: bytes):
-    """The mission of an uploaded file (``.toml`` formation mission or QGC WPL 110); a bad
-    one raises MissionFileError naming the uploaded file's own name and the line."""
-    from gcs.operator.mission_file import WPL_SUFFIXES, parse_mission_toml
-    from gcs.operator.wpl import MissionFileError, parse_wpl
+    """The mission of an uploaded file (``.toml`` formation mission, QGC WPL 110 or a
+    QGroundControl ``.plan``); a bad one raises MissionFileError naming the uploaded file's
+    own name and the line or key."""
+    from gcs.operator.mission_file import mission_suffix, parse_mission_text
+    from gcs.operator.wpl import MissionFileError
 
     shown = Path(name).name or "the uploaded file"
-    suffix = Path(shown).suffix.lower()
-    if suffix != ".toml" and suffix not in WPL_SUFFIXES:
-        raise MissionFileError(
-            f"{shown}: unknown mission file type {suffix or '(none)'!r}: use .toml (formation "
-            f"mission) or {', '.join(WPL_SUFFIXES)} (QGC WPL 110)"
-        )
+    mission_suffix(shown)
     try:
         text = content.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise MissionFileError(f"{shown}: not UTF-8 text (byte {exc.start})") from None
-    return parse_mission_toml(text, shown) if suffix == ".toml" else parse_wpl(text, shown)
+    return parse_mission_text(text, shown)
 
 
 def _text(result: dict) -> str:
