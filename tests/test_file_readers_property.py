@@ -1,7 +1,8 @@
-"""Property tests of the file readers (issue 12): for any text, the QGC WPL, formation
-mission TOML, parameter file and scenario readers return a valid object or raise the
-project's own error naming what was wrong; never another exception (OverflowError,
-struct.error, RecursionError, ...), never an object that cannot be sent or run.
+"""Property tests of the file readers (issue 12): for any text, the QGC WPL, QGroundControl
+.plan, formation mission TOML, parameter file and scenario readers return a valid object or
+raise the project's own error naming what was wrong; never another exception
+(OverflowError, struct.error, RecursionError, ...), never an object that cannot be sent or
+run.
 
 Inputs are arbitrary text plus structured text built from the values that broke things
 before (NaN, infinities, 1e39, 1e300, 2^63, fractions where integers belong, huge hex).
@@ -21,6 +22,7 @@ from gcs.operator.mission_file import FormationMission, load_mission_file, parse
 from gcs.operator.mission_limits import mission_problem
 from gcs.operator.param_client import FLOAT32_MAX
 from gcs.operator.param_files import ParamFileError, parse_param_text, read_param_file
+from gcs.operator.plan import parse_plan
 from gcs.operator.wpl import MissionFileError, parse_wpl
 from sitl.scenario import (
     MAX_FOLLOWER_STEPS,
@@ -72,6 +74,52 @@ def test_wpl_reader_returns_a_sendable_mission_or_a_mission_file_error(text: str
         items = parse_wpl(text, "m.waypoints")
     except MissionFileError as exc:
         assert str(exc).startswith("m.waypoints:")
+        return
+    assert mission_problem(items) is None
+
+
+# ---------------------------------------------------------------- QGroundControl .plan
+
+json_number = st.one_of(
+    st.sampled_from([n for n in NASTY_NUMBERS if n and n not in ("x", "1e", "1_000")]),
+    st.sampled_from(["null", "true", '"1.5"', "[]", "{}", "NaN", "-Infinity", "1" * 5000]),
+    st.floats(allow_nan=False, allow_infinity=False).map(repr),
+    st.integers(min_value=-(2**70), max_value=2**70).map(str),
+)
+
+
+@st.composite
+def plan_texts(draw) -> str:
+    items = []
+    for _ in range(draw(st.integers(0, 5))):
+        command = draw(st.sampled_from(["22", "21", "42800", "42801", "16", "178", "99999"]))
+        frame = draw(st.sampled_from(["0", "1", "2", "3", "4", "6", "13", "300", "1.5"]))
+        kind = draw(st.sampled_from(['"SimpleItem"'] * 4 + ['"ComplexItem"', "7"]))
+        auto = draw(st.sampled_from(["true", "false", "1", "null"]))
+        params = ", ".join(draw(json_number) for _ in range(draw(st.sampled_from([7, 7, 7, 6]))))
+        items.append(
+            f'{{"type": {kind}, "command": {command}, "frame": {frame}, '
+            f'"autoContinue": {auto}, "params": [{params}]}}'
+        )
+    version = draw(st.sampled_from(["1", "1", "2", '"1"']))
+    text = (
+        f'{{"fileType": "Plan", "version": {version}, "geoFence": {{"circles": [], '
+        f'"polygons": []}}, "rallyPoints": {{"points": []}}, "mission": {{"version": 2, '
+        f'"items": [{", ".join(items)}]}}}}'
+    )
+    if draw(st.integers(0, 9)) == 0:
+        cut = draw(st.integers(0, len(text)))
+        text = text[:cut] + draw(arbitrary_text) + text[cut:]
+    return text
+
+
+@SETTINGS
+@given(st.one_of(arbitrary_text, plan_texts()))
+def test_plan_reader_returns_a_sendable_mission_or_a_mission_file_error(text: str) -> None:
+    try:
+        items = parse_plan(text, "m.plan")
+    except MissionFileError as exc:
+        assert str(exc).startswith("m.plan:")
         return
     assert mission_problem(items) is None
 
@@ -210,6 +258,7 @@ def test_scenario_reader_returns_a_runnable_scenario_or_a_scenario_error(
 FILE_READERS = (
     ("m.waypoints", load_mission_file, MissionFileError),
     ("m.toml", load_mission_file, MissionFileError),
+    ("m.plan", load_mission_file, MissionFileError),
     ("p.parm", read_param_file, ParamFileError),
     ("s.toml", load_scenario, ScenarioError),
 )

@@ -37,6 +37,7 @@ from gcs.operator.param_files import (
     parse_param_text,
     read_param_file,
 )
+from gcs.operator.plan import format_plan
 from gcs.operator.wpl import format_wpl, parse_wpl, read_wpl, write_wpl
 
 CLI = [sys.executable, "-m", "formation_cli.main"]
@@ -55,6 +56,8 @@ rotation_rad = 0.0
 altitude_m = 1.5
 speed_mps = 0.5
 """
+BAD_PLAN = format_plan(ITEMS).replace("1.5\n", '"high"\n', 1)
+"""ITEMS as a .plan with the take-off altitude (params[6]) a string."""
 
 
 # ---------------------------------------------------------------- QGC WPL 110
@@ -320,6 +323,7 @@ def _cli(recorder: Recorder, *args: str) -> subprocess.CompletedProcess:
         ("bad.toml", MINIMAL_TOML.replace("3.0", "-3.0"), ["mission", "upload"], "bad.toml:4:"),
         ("bad.waypoints", "QGC WPL 110\n0 1 1 22 0 0 0 0 0 0 0 1\n", ["mission", "upload"], ":2:"),
         ("bad.parm", "FORM_K1 0.5\nFORM_K2 x\n", ["param", "load"], "bad.parm:2:"),
+        ("bad.plan", BAD_PLAN, ["mission", "upload"], "bad.plan: mission.items[0].params[6] (z)"),
     ],
 )
 def test_cli_refuses_a_bad_file_and_sends_nothing(
@@ -334,10 +338,15 @@ def test_cli_refuses_a_bad_file_and_sends_nothing(
     assert recorder.received(0.0) == []
 
 
-def test_cli_sends_when_the_file_is_good(tmp_path: Path, recorder: Recorder) -> None:
+@pytest.mark.parametrize(
+    ("name", "content"), [("good.toml", MINIMAL_TOML), ("good.plan", format_plan(ITEMS))]
+)
+def test_cli_sends_when_the_file_is_good(
+    tmp_path: Path, recorder: Recorder, name: str, content: str
+) -> None:
     """The control for the test above: a good file does reach the (silent) vehicle."""
-    path = tmp_path / "good.toml"
-    path.write_text(MINIMAL_TOML)
+    path = tmp_path / name
+    path.write_text(content)
     proc = subprocess.Popen(
         [*CLI, "mission", "upload", str(path), "--api-base", str(recorder.port), "--count", "1"],
         stdout=subprocess.PIPE,

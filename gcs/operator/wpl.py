@@ -104,9 +104,9 @@ def _to_int(text: str, command: int, frame: int, where: str, axis: int) -> int:
         except ValueError as exc:
             raise MissionFileError(f"{where}: {name}: {exc}") from None
     if command in POSITIONAL_COMMANDS:
-        value *= LOCATION_SCALE
-    scaled = round(value)
-    if not -(2**31) <= scaled < 2**31:
+        value *= LOCATION_SCALE  # (1e302 * 1e7 is inf: no integer)
+    scaled = round(value) if math.isfinite(value) else None
+    if scaled is None or not -(2**31) <= scaled < 2**31:
         raise MissionFileError(f"{where}: {name} {text!r} does not fit MISSION_ITEM_INT")
     return scaled
 
