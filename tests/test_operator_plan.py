@@ -257,7 +257,9 @@ BAD_TEXTS = [
     (LAB_TEXT.replace('"command": 178,', '"command": 178', 1),
      ":58: JSON syntax: Expecting ',' delimiter"),
     ("[" * 100_000, ": JSON nested too deeply"),
-    ("[]", ": the file: must be a JSON object, got []"),
+    ("[]", ": the file: must be a JSON object, got a list of 0"),
+    ('{"fileType": "Plan", "version": 1, "mission": ' + "[" * 900 + "]" * 900 + "}",
+     ": mission: must be a JSON object, got a list of 1"),
     ("", ":1: JSON syntax: Expecting value"),
 ]  # fmt: skip
 
@@ -331,3 +333,14 @@ def test_wpl_local_x_that_overflows_when_scaled_is_an_error_not_a_crash() -> Non
     text = "QGC WPL 110\n0\t0\t1\t21\tnan\tnan\tnan\tnan\t0\t1E302\tnan\t0\n"
     with pytest.raises(MissionFileError, match=r"^g\.waypoints:2: y '1E302' does not fit"):
         parse_wpl(text, "g.waypoints")
+
+
+def test_the_web_views_upload_takes_a_plan() -> None:
+    from gcs.web.controls import mission_from_upload
+
+    items = FormationMission(Ellipse(0.0, 0.0, 3.0, 2.0, 0.0), 1.5, 0.5).to_items(2)
+    got = mission_from_upload("some/dir/v2.plan", format_plan(items).encode())
+    assert dicts(got) == dicts(items)
+    bad = format_plan(items).replace('"autoContinue": true', '"autoContinue": "yes"', 1)
+    with pytest.raises(MissionFileError, match=r"^v2\.plan: mission\.items\[0\]\.autoContinue"):
+        mission_from_upload("v2.plan", bad.encode())

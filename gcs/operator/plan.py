@@ -71,8 +71,14 @@ class _PlanError(ValueError):
 
 
 def _shown(value: Any) -> str:
-    """A short rendering of a JSON value for an error message."""
-    text = json.dumps(value) if not isinstance(value, float) else repr(value)
+    """A short rendering of a JSON value for an error message (a list or an object by its
+    size only: rendering a deeply nested one could exhaust the recursion limit)."""
+    if isinstance(value, list):
+        return f"a list of {len(value)}"
+    if isinstance(value, dict):
+        return f"an object of {len(value)} keys"
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    text = repr(value) if number else json.dumps(value)  # (true, null, "text")
     return text if len(text) <= 40 else text[:37] + "..."
 
 
