@@ -220,6 +220,7 @@ BAD_VALUES = [
      f"{I0}.command: 9223372036854775808 is outside 0..65535"),
     ("mission.items.0.command", 16.5, f"{I0}.command: must be an integer, got 16.5"),
     ("mission.items.0.command", None, f"{I0}.command: must be an integer, got null"),
+    ("mission.items.0.command", 1e300, f"{I0}.command: 1000000000000000052504760255204420248"),
     ("mission.items.0.frame", 99, f"{I0}.frame: 99 is not a MAV_FRAME"),
     ("mission.items.0.frame", -1, f"{I0}.frame: -1 is outside 0..255"),
     ("mission.items.0.autoContinue", 1, f"{I0}.autoContinue: must be true or false"),
@@ -268,6 +269,15 @@ BAD_TEXTS = [
 def test_a_bad_text_is_a_mission_file_error(text: str, words: str) -> None:
     with pytest.raises(MissionFileError, match="^" + re.escape("bad.plan" + words)):
         decode_plan(text, "bad.plan")
+
+
+def test_a_whole_number_written_with_a_point_is_that_integer() -> None:
+    """JSON has one number type: a generator that writes ``16.0`` means 16 (QGC reads
+    command and frame with toInt)."""
+    plan = _set("mission.items.1.command", 16.0)
+    plan["mission"]["items"][1]["frame"] = 3.0
+    plan["mission"]["version"] = 2.0
+    assert dicts(decode_plan(json.dumps(plan))) == dicts(decode_plan(LAB_TEXT))
 
 
 def test_more_items_than_the_vehicle_holds_are_refused() -> None:

@@ -121,6 +121,9 @@ def _member(data: dict[str, Any], name: str, key: str) -> Any:
 
 
 def _integer(value: Any, key: str, low: int, high: int) -> int:
+    """A JSON integer (JSON has one number type: 16.0 is 16, 16.5 is refused)."""
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
     if isinstance(value, bool) or not isinstance(value, int):
         raise _PlanError(key, f"must be an integer, got {_shown(value)}")
     if not low <= value <= high:
