@@ -121,14 +121,19 @@ def test_the_reader_checks_what_the_fc_checks() -> None:
     )
 
 
-def test_an_item_outside_the_fc_envelope_is_refused_by_index() -> None:
+@pytest.mark.parametrize("altitude", [600, None, 3.4e38, -1.5])
+def test_an_item_outside_the_fc_envelope_is_refused_by_index(altitude: float | None) -> None:
+    """A take-off in LOCAL_ENU (z up) to 600 m, NaN (null), 3.4e38 (a float32) or below the
+    floor: the FC's rule refuses it, and the reader names the item."""
     plan = lab_json()
-    plan["mission"]["items"] = [
-        {"autoContinue": True, "command": 22, "frame": 4, "params": [0, 0, 0, 0, 0, 0, 600],
-         "type": "SimpleItem"},
-    ]  # fmt: skip
-    with pytest.raises(MissionFileError, match=r"^high\.plan: mission\.items\[0\] .*altitude"):
-        parse_plan(json.dumps(plan), "high.plan")
+    plan["mission"]["items"][1:] = []
+    plan["mission"]["items"][0].update(frame=4, params=[0, 0, 0, 0, 0, 0, altitude])
+    z = NAN if altitude is None else float(altitude)
+    problem = item_problem(MissionItem(0, 22, 4, 0, 0, 0, 0, 0, 0, z))
+    assert problem is not None and "altitude" in problem
+    with pytest.raises(MissionFileError) as error:
+        parse_plan(json.dumps(plan), "z.plan")
+    assert str(error.value) == f"z.plan: mission.items[0] (command 22, frame 4): {problem}"
 
 
 # ---------------------------------------------------------------- the formation mission
