@@ -44,6 +44,7 @@ from firmware_model.config import (
 )
 from firmware_model.config import parse_toml as parse_config
 from firmware_model.ellipse import Ellipse
+from firmware_model.geodesy import MAX_ORIGIN_ALTITUDE_M, GeodeticOrigin
 from firmware_model.params import CONTROL_PARAM_BY_NAME, validate_values
 from firmware_model.ranges import Range
 from sitl.links.profile import LinkProfile, apply_overrides, load_profile
@@ -85,6 +86,9 @@ MAX_FILE_BYTES = 1_000_000
 ELLIPSE_KEYS = ("center_x_m", "center_y_m", "semi_major_m", "semi_minor_m", "rotation_rad")
 """The ``[path]`` table's ellipse keys (its plane's height is the flight altitude's, not the
 scenario's)."""
+
+
+DEFAULT_ORIGIN = GeodeticOrigin()
 
 
 class ScenarioError(ValueError):
@@ -202,6 +206,24 @@ class TopologySpec:
                 "topology", f"{built.name} has {built.size} followers, scenario has {n_followers}"
             )
         return built
+
+
+@dataclass(frozen=True)
+class OriginSpec:
+    """The hall origin's WGS-84 position (``[origin]``): what GLOBAL_POSITION_INT, HOME_POSITION
+    and GPS_GLOBAL_ORIGIN report (firmware_model.geodesy). Default: PX4 SITL's home."""
+
+    latitude_deg: float = bounded(-90.0, 90.0, DEFAULT_ORIGIN.latitude_deg, unit="deg")
+    longitude_deg: float = bounded(-180.0, 180.0, DEFAULT_ORIGIN.longitude_deg, unit="deg")
+    altitude_m: float = bounded(
+        -MAX_ORIGIN_ALTITUDE_M, MAX_ORIGIN_ALTITUDE_M, DEFAULT_ORIGIN.altitude_m, unit="m"
+    )
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+    def geodetic(self) -> GeodeticOrigin:
+        return GeodeticOrigin(self.latitude_deg, self.longitude_deg, self.altitude_m)
 
 
 @dataclass(frozen=True)
@@ -468,6 +490,7 @@ class Scenario:
     thresholds: ThresholdSpec = field(default_factory=ThresholdSpec)
     links: LinksSpec = field(default_factory=LinksSpec)
     vicon: ViconSpec = field(default_factory=ViconSpec)
+    origin: OriginSpec = field(default_factory=OriginSpec)
     assign_slots: bool = False
     """Give the followers the places (lane, slot) that minimise the travel from their
     initial poses (``firmware_model.assignment``), as the ground station does on join."""

@@ -10,9 +10,20 @@ import socket
 import time
 from collections.abc import Callable
 
-from firmware_model.mavlink import dialect, make_mav
+from firmware_model.mavlink import dialect, make_mav, param_encoding
 
 Msg = dialect.MAVLink_message
+
+
+def param_number(msg: Msg) -> float:
+    """The number a PARAM_VALUE carries: the FC encodes byte-wise (INT32 as its bytes)."""
+    return param_encoding.decode(msg.param_value, msg.param_type)
+
+
+def param_set_message(target: int, name: str, value: float, param_type: int) -> Msg:
+    """PARAM_SET of ``value`` encoded byte-wise as ``param_type``."""
+    field = param_encoding.encode(value, param_type)
+    return dialect.MAVLink_param_set_message(target, 1, name.encode(), field, param_type)
 
 
 class MavClient:

@@ -20,7 +20,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from mav_client import MavClient
+from mav_client import MavClient, param_number, param_set_message
 from sitl_harness import SitlHandle, running_sitl
 from test_mavproxy import MavProxy, require_mavproxy
 
@@ -64,9 +64,9 @@ def upload(client: MavClient, sysid: int, items: list[fm.MissionItem]) -> None:
 
 
 def set_param(client: MavClient, sysid: int, name: str, value: float) -> None:
-    client.send(dialect.MAVLink_param_set_message(sysid, 1, name.encode(), value, 9))
+    client.send(param_set_message(sysid, name, value, dialect.MAV_PARAM_TYPE_REAL32))
     echo = client.wait("PARAM_VALUE", 3.0, lambda m: m.param_id == name)
-    assert echo.param_value == value
+    assert param_number(echo) == value
 
 
 class MavsdkVehicle:

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from firmware_model.fc.endpoint import FlightControllerEndpoint
 from firmware_model.fc.telemetry import DEFAULT_RATES_HZ, FormationStatusData
 from firmware_model.geodesy import GeodeticOrigin
-from firmware_model.mavlink import dialect, make_mav
+from firmware_model.mavlink import dialect, make_mav, param_encoding
 from firmware_model.modes import Behaviour, Phase
 
 D = dialect
@@ -43,17 +43,7 @@ def test_default_rates(fc) -> None:
     start = gcs.now
     gcs.run(start + 10.0)
     measured = rates(gcs.log, start, start + 10.0)
-    names = {
-        D.MAVLINK_MSG_ID_HEARTBEAT: "HEARTBEAT",
-        D.MAVLINK_MSG_ID_SYS_STATUS: "SYS_STATUS",
-        D.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "EXTENDED_SYS_STATE",
-        D.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
-        D.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "LOCAL_POSITION_NED",
-        D.MAVLINK_MSG_ID_HOME_POSITION: "HOME_POSITION",
-        D.MAVLINK_MSG_ID_FORMATION_STATUS: "FORMATION_STATUS",
-        D.MAVLINK_MSG_ID_MISSION_CURRENT: "MISSION_CURRENT",
-        D.MAVLINK_MSG_ID_CURRENT_MODE: "CURRENT_MODE",
-    }
+    names = {msg_id: D.mavlink_map[msg_id].msgname for msg_id in DEFAULT_RATES_HZ}
     for msg_id, hz in DEFAULT_RATES_HZ.items():
         assert measured[names[msg_id]] == pytest.approx(hz, rel=0.11), names[msg_id]
 
@@ -296,7 +286,7 @@ def test_gcs_loss_failsafe_through_the_endpoint(fc) -> None:
     gcs.run(gcs.now + 2.0)
     assert endpoint.mode_state.mode is Phase.HOLD
     gcs.send(D.MAVLink_param_set_message(1, 1, b"FS_GCS_TIMEOUT", 2.0, 9))
-    gcs.send(D.MAVLink_param_set_message(1, 1, b"FS_ACTION", 2.0, 6))
+    gcs.send(D.MAVLink_param_set_message(1, 1, b"FS_ACTION", param_encoding.encode(2, 6), 6))
     out = gcs.run(gcs.now + 3.0, heartbeat=False)
     assert endpoint.mode_state.mode is Phase.FAILSAFE
     (text,) = of_type(out, "STATUSTEXT")

@@ -6,6 +6,7 @@ import json
 import logging
 import math
 import os
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -15,21 +16,33 @@ from fc_harness import FcStack, Gcs, booted, make_fc, of_type
 from firmware_model.fc import flash
 from firmware_model.fc.fc_params import FC_PARAMS, all_params
 from firmware_model.fc.flash import MemoryFlash, ParamFlash
-from firmware_model.mavlink import dialect
+from firmware_model.mavlink import dialect, make_mav, param_encoding
 from firmware_model.params import CONTROL_PARAM_BY_NAME, CONTROL_PARAMS
 from sitl.runtime import flash_files
 from sitl.runtime.flash_files import FileFlash, atomic_write_json, param_file
 
 N_PARAMS = len(CONTROL_PARAMS) + len(FC_PARAMS)
+REAL32 = dialect.MAV_PARAM_TYPE_REAL32
+INT32 = dialect.MAV_PARAM_TYPE_INT32
 
 
 def request_list(gcs: Gcs) -> list:
     return gcs.send(dialect.MAVLink_param_request_list_message(gcs.fc.sysid, 1))
 
 
-def param_set(gcs: Gcs, name: str, value: float, ptype: int = dialect.MAV_PARAM_TYPE_REAL32):
-    msg = dialect.MAVLink_param_set_message(gcs.fc.sysid, 1, name.encode(), value, ptype)
-    return of_type(gcs.send(msg), "PARAM_VALUE")
+def send_set(gcs: Gcs, name: str, field: float, ptype: int = REAL32) -> list:
+    """PARAM_SET with ``field`` as the raw float of param_value; every reply."""
+    return gcs.send(dialect.MAVLink_param_set_message(gcs.fc.sysid, 1, name.encode(), field, ptype))
+
+
+def param_set(gcs: Gcs, name: str, value: float, ptype: int = REAL32):
+    """PARAM_SET of ``value`` encoded byte-wise as ``ptype``; the PARAM_VALUE replies."""
+    return of_type(send_set(gcs, name, param_encoding.encode(value, ptype), ptype), "PARAM_VALUE")
+
+
+def value_of(msg) -> float:
+    """The number a PARAM_VALUE carries (byte-wise)."""
+    return param_encoding.decode(msg.param_value, msg.param_type)
 
 
 def read(gcs: Gcs, name: str = "", index: int = -1) -> list:
@@ -95,8 +108,8 @@ def test_set_get_round_trip_and_on_change(fc: FcStack) -> None:
     (got,) = read(gcs, "FORM_K1")
     assert got.param_value == pytest.approx(0.07)
     assert vehicle.params["FORM_K1"] == pytest.approx(0.07)
-    (echo,) = param_set(gcs, "FORM_DIR", 1.0, dialect.MAV_PARAM_TYPE_INT32)
-    assert echo.param_value == 1.0 and echo.param_type == dialect.MAV_PARAM_TYPE_INT32
+    (echo,) = param_set(gcs, "FORM_DIR", 1, INT32)
+    assert value_of(echo) == 1.0 and echo.param_type == INT32
     assert vehicle.params["FORM_DIR"] == 1.0
 
 
@@ -107,31 +120,92 @@ def test_float32_value_on_a_bound_is_accepted(fc: FcStack) -> None:
     assert endpoint.params.get("FORM_WMAX") == 0.01
 
 
+def _packed(msg) -> bytes:
+    """The payload bytes of ``msg`` as MAVLink 2 sends them (trailing zeros kept)."""
+    mav = make_mav(1, 1)
+    frame = msg.pack(mav)
+    return frame[10 : 10 + frame[1]]
+
+
+def test_param_value_payload_bytes_are_bytewise(fc: FcStack) -> None:
+    """The table of docs/protocol.md (design 3.1): INT32 as its four bytes, REAL32 as is."""
+    endpoint, _, gcs = fc
+    param_set(gcs, "FS_ACTION", 1, INT32)
+    index = endpoint.params.index_of("FS_ACTION")
+    (value,) = read(gcs, "FS_ACTION")
+    assert value.param_value == struct.unpack("<f", bytes([1, 0, 0, 0]))[0]  # 1.4e-45
+    payload = _packed(value)
+    assert payload[:4] == bytes([1, 0, 0, 0])
+    assert payload[4:8] == struct.pack("<HH", N_PARAMS, index)
+    assert payload[8:18] == b"FS_ACTION\x00" and payload[-1] == INT32
+    (tko,) = read(gcs, "TKO_ALT")
+    assert _packed(tko)[:4] == bytes.fromhex("0000c03f") and _packed(tko)[-1] == REAL32
+    # FORM_DIR -1 is the bit pattern 0xFFFFFFFF (a quiet NaN as a float): it survives
+    param_set(gcs, "FORM_DIR", -1, INT32)
+    (direction,) = read(gcs, "FORM_DIR")
+    assert _packed(direction)[:4] == b"\xff\xff\xff\xff" and value_of(direction) == -1.0
+
+
+def test_every_int_parameter_range_survives_the_bytewise_round_trip() -> None:
+    for p in all_params():
+        if p.kind == "int":
+            for v in (p.min, p.max, p.default):
+                assert param_encoding.bytewise_exact(v, INT32), (p.name, v)
+
+
+@pytest.mark.parametrize("ptype", [1, 2, 3, 4, 5, 6])
+def test_every_integer_type_sets_an_int32_parameter_bytewise(fc: FcStack, ptype: int) -> None:
+    endpoint, _, gcs = fc
+    (echo,) = param_set(gcs, "FS_ACTION", 2, ptype)
+    assert endpoint.params.get("FS_ACTION") == 2.0
+    assert echo.param_type == INT32 and value_of(echo) == 2.0
+
+
+def test_real32_typed_set_of_an_int32_parameter_is_taken_by_value(fc: FcStack) -> None:
+    """MAVProxy's path: an untyped parameter is sent as REAL32 3.0."""
+    endpoint, _, gcs = fc
+    (echo,) = of_type(send_set(gcs, "FS_ACTION", 2.0, REAL32), "PARAM_VALUE")
+    assert endpoint.params.get("FS_ACTION") == 2.0
+    assert echo.param_type == INT32 and _packed(echo)[:4] == bytes([2, 0, 0, 0])
+
+
+_OLD_BITS_2 = param_encoding.encode(2, INT32)
+
+
 @pytest.mark.parametrize(
-    ("name", "value", "ptype"),
+    ("name", "field", "ptype", "reason"),
     [
-        ("FORM_K1", 1000.0, dialect.MAV_PARAM_TYPE_REAL32),  # above max
-        ("FORM_U0", -1.0, dialect.MAV_PARAM_TYPE_REAL32),  # below min
-        ("FORM_DIR", 0.5, dialect.MAV_PARAM_TYPE_INT32),  # not an integer
-        ("FS_ACTION", 7.0, dialect.MAV_PARAM_TYPE_INT32),  # out of the enum
-        ("FORM_K1", float("nan"), dialect.MAV_PARAM_TYPE_REAL32),
-        ("FORM_K1", 0.05, 0),  # not a numeric type
-        ("FORM_UMIN", 55.0, dialect.MAV_PARAM_TYPE_REAL32),  # above FORM_UMAX (cross rule)
+        ("FORM_K1", 1000.0, REAL32, "outside"),  # above max
+        ("FORM_U0", -1.0, REAL32, "outside"),  # below min
+        ("FORM_DIR", 0.5, REAL32, "not an integer"),  # REAL32 for an INT32 parameter
+        ("FS_ACTION", param_encoding.encode(7, INT32), INT32, "outside"),  # out of the enum
+        ("FS_ACTION", 2.0, INT32, "outside"),  # C-cast 2.0 is 1073741824 byte-wise
+        ("FORM_K1", float("nan"), REAL32, "not finite"),
+        ("FORM_K1", 0.05, 0, "not a MAV_PARAM_TYPE"),  # not a numeric type
+        ("FORM_K1", _OLD_BITS_2, INT32, "REAL32"),  # integer type for a REAL32 parameter
+        ("FS_ACTION", _OLD_BITS_2, dialect.MAV_PARAM_TYPE_INT64, "64-bit"),
+        ("FS_ACTION", _OLD_BITS_2, dialect.MAV_PARAM_TYPE_UINT64, "64-bit"),
+        ("FORM_K1", 0.05, dialect.MAV_PARAM_TYPE_REAL64, "64-bit"),
+        ("FORM_UMIN", 55.0, REAL32, "FORM_UMAX"),  # above FORM_UMAX (cross rule)
     ],
 )
 def test_rejected_set_echoes_the_old_value(
-    fc: FcStack, tmp_path: Path, name, value, ptype, caplog
+    fc: FcStack, tmp_path: Path, name, field, ptype, reason, caplog
 ) -> None:
     endpoint, vehicle, gcs = fc
     old = endpoint.params.get(name)
     vehicle.params.clear()
     with caplog.at_level(logging.WARNING):
-        (echo,) = param_set(gcs, name, value, ptype)
+        out = send_set(gcs, name, field, ptype)
+    (echo,) = of_type(out, "PARAM_VALUE")
     assert echo.param_id == name
-    assert echo.param_value == pytest.approx(old)
+    assert value_of(echo) == pytest.approx(old)
     assert endpoint.params.get(name) == old
     assert name not in vehicle.params
     assert "rejected" in caplog.text
+    text = "".join(m.text for m in of_type(out, "STATUSTEXT"))
+    assert text.startswith(f"Param {name} not set") and reason in text, text
+    assert of_type(out, "STATUSTEXT")[0].severity == dialect.MAV_SEVERITY_WARNING
     assert not param_file(tmp_path, 1).exists()
 
 

@@ -47,7 +47,7 @@ from firmware_model.fc.hardware import VerticalMode
 from firmware_model.fc.navigation import Navigation
 from firmware_model.fc.telemetry import BatteryState
 from firmware_model.formation import FormationGuidance
-from firmware_model.mavlink import dialect, make_mav
+from firmware_model.mavlink import dialect, make_mav, param_encoding
 from firmware_model.mission import (
     MissionItem,
     land_item,
@@ -379,8 +379,9 @@ class ServicesMachine(RuleBasedStateMachine):
         else:
             value = valid_value(definition, u)
         ptype = 6 if definition.kind == "int" else 9
+        field = param_encoding.encode(value, ptype)  # byte-wise, as the FC reads it
         self.gcs.send(
-            dialect.MAVLink_param_set_message(1, 1, definition.name.encode(), value, ptype)
+            dialect.MAVLink_param_set_message(1, 1, definition.name.encode(), field, ptype)
         )
         self.params = after_set(self.params, definition.name, value)
 

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from firmware_model.geodesy import GeodeticOrigin
 from sitl.scenario import ScenarioError, load_scenario, scenario_names
 
 
@@ -47,6 +49,11 @@ def test_a_scenario_loads_from_a_path(tmp_path: Path) -> None:
         ("vicon.hall_x_m=0", "vicon.hall_x_m: must be positive"),
         ("vicon.cameras=[{name='a', x_m=1, y_m=1, z_m=3, fov_deg=200}]", "vicon.cameras.1.fov_deg"),
         ("vicon.cameras=[{name='a', x_m=1}]", "vicon.cameras.1.y_m: missing"),
+        ("origin.latitude_deg=91", "origin.latitude_deg: must be <= 90"),
+        ("origin.longitude_deg=-180.5", "origin.longitude_deg: must be >= -180"),
+        ("origin.altitude_m=20000", "origin.altitude_m: must be <= 10000"),
+        ("origin.altitude_m=nan", "origin.altitude_m"),
+        ("origin.lat=1", "origin.lat: unknown key"),
     ],
 )
 def test_bad_overrides_name_the_key(override: str, message: str) -> None:
@@ -59,6 +66,16 @@ def test_overrides_apply() -> None:
     assert s.followers[1].lane_m == 5.0
     assert s.control["FORM_K1"] == 0.05
     assert s.wind.scale == 0.5
+
+
+def test_origin_defaults_to_px4_sitl_home_and_reaches_the_fcs(tmp_path: Path) -> None:
+    from sitl.runtime.fleet import build_fleet
+
+    assert load_scenario("paper").origin.geodetic() == GeodeticOrigin()
+    s = load_scenario("lab", ["origin.latitude_deg=-33.5", "origin.altitude_m=-12"])
+    assert s.origin.geodetic() == GeodeticOrigin(-33.5, 8.545594, -12.0)
+    fleet = build_fleet(s, 1, tmp_path, np.random.default_rng(0))
+    assert {u.endpoint.geodetic_origin for u in fleet.units} == {s.origin.geodetic()}
 
 
 def test_vicon_cameras_come_from_the_scenario() -> None:

@@ -28,7 +28,7 @@ from pymavlink.dialects.v20 import common
 from sitl_harness import SitlHandle, running_sitl
 
 from firmware_model.fc.fc_params import all_params
-from firmware_model.mavlink import world_to_mission_local
+from firmware_model.mavlink import param_encoding, world_to_mission_local
 
 C = common  # pymavlink's bundled common.xml: constants and message classes
 GCS_SYSID, GCS_COMPID = 255, 190
@@ -180,9 +180,19 @@ def read_param(c: StdClient, name: str | None = None, index: int = -1) -> Msg:
 
 
 def set_param(c: StdClient, name: str, value: float, ptype: int = C.MAV_PARAM_TYPE_REAL32) -> Msg:
-    """PARAM_SET; returns the echo (PARAM_VALUE of that parameter)."""
-    c.conn.param_set_send(name, value, ptype)
+    """PARAM_SET of ``value`` byte-wise as ``ptype`` (a value the type cannot hold, e.g.
+    0.5 as INT32, goes as the raw float); returns the echo (PARAM_VALUE of that parameter)."""
+    try:
+        field = param_encoding.encode(value, ptype)
+    except param_encoding.ParamEncodingError:
+        field = value
+    c.conn.param_set_send(name, field, ptype)
     return c.recv("PARAM_VALUE", 2.0, lambda m: m.param_id == name)
+
+
+def value_of(msg: Msg) -> float:
+    """The number a PARAM_VALUE carries (byte-wise)."""
+    return param_encoding.decode(msg.param_value, msg.param_type)
 
 
 @dataclass
@@ -191,6 +201,7 @@ class ParamFetch:
     stream: Counter
     """How often each index arrived in the PARAM_REQUEST_LIST stream."""
     values: dict[int, tuple[str, float, int]]
+    """index -> (name, number decoded byte-wise, param_type)."""
     rerequested: list[int]
 
 
@@ -214,7 +225,7 @@ def fetch_all(c: StdClient, lose: Callable[[int], bool] = lambda i: False) -> Pa
         counts.add(msg.param_count)
         stream[msg.param_index] += 1
         if not lose(msg.param_index):
-            values[msg.param_index] = (msg.param_id, msg.param_value, msg.param_type)
+            values[msg.param_index] = (msg.param_id, value_of(msg), msg.param_type)
     assert len(counts) == 1, f"param_count changed during the stream: {counts}"
     (count,) = counts
     missing = sorted(set(range(count)) - values.keys())
@@ -235,7 +246,7 @@ def fetch_all(c: StdClient, lose: Callable[[int], bool] = lambda i: False) -> Pa
                 )
             except NotReceivedError:
                 break
-            values[msg.param_index] = (msg.param_id, msg.param_value, msg.param_type)
+            values[msg.param_index] = (msg.param_id, value_of(msg), msg.param_type)
             wanted.discard(msg.param_index)
         missing = sorted(wanted)
     return ParamFetch(count, stream, values, rerequested)
@@ -254,8 +265,8 @@ def test_parameter_list_is_complete_with_stable_indices(client_factory) -> None:
     for i, p in enumerate(TABLE):
         wanted = C.MAV_PARAM_TYPE_INT32 if p.kind == "int" else C.MAV_PARAM_TYPE_REAL32
         assert lossy.values[i][2] == wanted, p.name
-        if p.kind == "int":
-            assert lossy.values[i][1] == round(lossy.values[i][1]), "C-cast: integral float"
+        number = lossy.values[i][1]  # decoded byte-wise
+        assert p.min <= number <= p.max, (p.name, number)
 
     again = fetch_all(c)
     assert again.rerequested == []
@@ -290,46 +301,47 @@ def test_parameter_set_round_trips_and_rejections_echo_the_old_value(client_fact
     assert echo.param_count == EXPECTED_COUNT
     assert read_param(c, name="FORM_K2").param_value == 0.75
 
-    echo = set_param(c, "ETM_PRED", 1, C.MAV_PARAM_TYPE_INT32)  # C-cast: the float 1.0
-    assert (echo.param_value, echo.param_type) == (1.0, C.MAV_PARAM_TYPE_INT32)
-    assert read_param(c, name="ETM_PRED").param_value == 1.0
+    echo = set_param(c, "ETM_PRED", 1, C.MAV_PARAM_TYPE_INT32)  # byte-wise: bits 0x00000001
+    assert (value_of(echo), echo.param_type) == (1.0, C.MAV_PARAM_TYPE_INT32)
+    assert read_param(c, name="ETM_PRED").param_value == param_encoding.encode(1, 6)
     echo = set_param(c, "FS_ACTION", 2, C.MAV_PARAM_TYPE_INT32)
-    assert echo.param_value == 2.0
+    assert value_of(echo) == 2.0
 
-    old_umin = read_param(c, name="FORM_UMIN").param_value
-    old_umax = read_param(c, name="FORM_UMAX").param_value
+    old_umin = value_of(read_param(c, name="FORM_UMIN"))
+    old_umax = value_of(read_param(c, name="FORM_UMAX"))
     rejected = [
         ("FORM_K2", 1000.0, C.MAV_PARAM_TYPE_REAL32, 0.75),  # above the maximum (50)
         ("FORM_K2", -1.0, C.MAV_PARAM_TYPE_REAL32, 0.75),  # below the minimum
         ("FORM_K2", math.nan, C.MAV_PARAM_TYPE_REAL32, 0.75),  # not finite
-        ("ETM_PRED", 0.5, C.MAV_PARAM_TYPE_INT32, 1.0),  # not an integer
+        ("ETM_PRED", 0.5, C.MAV_PARAM_TYPE_REAL32, 1.0),  # not an integer
+        ("ETM_PRED", 1.0, C.MAV_PARAM_TYPE_INT64, 1.0),  # 64-bit: no PARAM_SET type
         ("ETM_PRED", 7, C.MAV_PARAM_TYPE_INT32, 1.0),  # out of range
         ("FS_ACTION", 1.5, C.MAV_PARAM_TYPE_REAL32, 2.0),  # non-integer, whatever the type
         ("FORM_UMIN", old_umax + 1.0, C.MAV_PARAM_TYPE_REAL32, old_umin),  # UMIN > UMAX
     ]
     for name, value, ptype, old in rejected:
         echo = set_param(c, name, value, ptype)
-        assert echo.param_value == pytest.approx(old, rel=1e-6), (name, value)
-        assert read_param(c, name=name).param_value == pytest.approx(old, rel=1e-6)
+        assert value_of(echo) == pytest.approx(old, rel=1e-6), (name, value)
+        assert value_of(read_param(c, name=name)) == pytest.approx(old, rel=1e-6)
 
 
 def test_parameters_and_mission_survive_a_restart(tmp_path: Path) -> None:
     flash = tmp_path / "flash"
     with running_sitl(tmp_path / "first", "--scenario", "lab", flash_dir=flash) as first:
         c = StdClient(first.api_port(3), 3)
-        defaults = {n: read_param(c, name=n).param_value for n in ("FORM_K3", "FS_ACTION")}
+        defaults = {n: value_of(read_param(c, name=n)) for n in ("FORM_K3", "FS_ACTION")}
         assert set_param(c, "FORM_K3", 0.125).param_value == 0.125
-        assert set_param(c, "FS_ACTION", 2, C.MAV_PARAM_TYPE_INT32).param_value == 2.0
+        assert value_of(set_param(c, "FS_ACTION", 2, C.MAV_PARAM_TYPE_INT32)) == 2.0
         assert upload(c, GOOD_MISSION).type == C.MAV_MISSION_ACCEPTED
         c.close()
     with running_sitl(tmp_path / "second", "--scenario", "lab", flash_dir=flash) as second:
         c = StdClient(second.api_port(3), 3)
         assert read_param(c, name="FORM_K3").param_value == 0.125
-        assert read_param(c, name="FS_ACTION").param_value == 2.0
+        assert value_of(read_param(c, name="FS_ACTION")) == 2.0
         assert download(c) == GOOD_MISSION
         other = StdClient(second.api_port(2), 2)  # the other vehicles' values are their own
         assert read_param(other, name="FORM_K3").param_value == defaults["FORM_K3"]
-        assert read_param(other, name="FS_ACTION").param_value == defaults["FS_ACTION"]
+        assert value_of(read_param(other, name="FS_ACTION")) == defaults["FS_ACTION"]
         other.close()
         c.close()
 
@@ -657,7 +669,8 @@ def test_every_supported_command_is_acknowledged(sitl: SitlHandle, client_factor
 
         # the formation slot as a command: parameters set and echoed
         assert c.run(SLOT, 0.5, -1.0, -1, 1).result == C.MAV_RESULT_ACCEPTED
-        assert c.recv("PARAM_VALUE", 2.0, lambda m: m.param_id == "FORM_SLOT").param_value == -1
+        slot = c.recv("PARAM_VALUE", 2.0, lambda m: m.param_id == "FORM_SLOT")
+        assert value_of(slot) == -1
         assert c.run(SLOT, 0.5, -1.0, 0, 1).result == C.MAV_RESULT_DENIED  # direction 0
 
         # reboot: p1 0 is a no-op, p1 1 reboots (BOOT, then STANDBY again)

@@ -155,6 +155,7 @@ class FlightControllerEndpoint:
         self._reboot_pending = False
         self.timesync = TimeSync(self.timesync.period_s)
         self._default_takeoff_alt = 1.5
+        self.battery_monitor = tm.BatteryMonitor()  # charge drawn since this boot
         self.telemetry = tm.TelemetryScheduler(self.messages.builders, tm.DEFAULT_RATES_HZ)
         self.telemetry.phase = (self.sysid * 0.618034) % 1.0  # FCs do not boot in lockstep
         self.signing.boot()

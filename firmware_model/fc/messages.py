@@ -40,6 +40,20 @@ class FcMessages:
                 fc.home_m, self.boot_us(t), fc.geodetic_origin
             ),
             tm.FORMATION_STATUS: self._formation_status,
+            tm.GPS_GLOBAL_ORIGIN: lambda t: tm.gps_global_origin(
+                fc.geodetic_origin, self.boot_us(t)
+            ),
+            tm.GLOBAL_POSITION_INT: lambda t: tm.global_position_int(
+                vehicle.state(t), fc.home_m, fc.geodetic_origin, self.boot_ms(t)
+            ),
+            tm.ATTITUDE_QUATERNION: lambda t: tm.attitude_quaternion(
+                vehicle.state(t), self.boot_ms(t)
+            ),
+            tm.VFR_HUD: lambda t: tm.vfr_hud(vehicle.state(t), fc.geodetic_origin),
+            tm.BATTERY_STATUS: self._battery_status,
+            tm.ALTITUDE: lambda t: tm.altitude(
+                vehicle.state(t), fc.home_m, fc.geodetic_origin, self.boot_us(t)
+            ),
             tm.MISSION_CURRENT: lambda t: fc.missions.mission_current(),
             tm.AUTOPILOT_VERSION: lambda t: tm.autopilot_version(fc.sysid),
             tm.PROTOCOL_VERSION: lambda t: tm.ProtocolVersionMessage(),
@@ -78,12 +92,17 @@ class FcMessages:
         drop = round(s.errors * 10000 / total) if total else 0
         return tm.sys_status(
             fc.vehicle.sensor_health(now_s),
-            fc.vehicle.battery(now_s),
+            fc.battery_monitor.sample(now_s, fc.vehicle.battery(now_s)),
             fc.modes.state.armed,
             fc.modes.arm_would_be_accepted(now_s),
             drop,
             s.errors,
         )
+
+    def _battery_status(self, now_s: float) -> Msg:
+        monitor = self.fc.battery_monitor
+        battery = monitor.sample(now_s, self.fc.vehicle.battery(now_s))
+        return tm.battery_status(battery, monitor.consumed_mah)
 
     def _formation_status(self, now_s: float) -> Msg | None:
         data = self.fc.vehicle.formation_status(now_s)

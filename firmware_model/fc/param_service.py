@@ -3,20 +3,26 @@
 * PARAM_REQUEST_LIST: streams every PARAM_VALUE with a stable ``param_count`` and
   ``param_index`` (table order). The stream is paced by a token bucket: ``stream_rate_hz``
   values per second of simulated time, at most ``stream_burst`` per call, the first one
-  answered immediately. With the defaults (1000/s, 8 per tick) a 35-parameter list at a
+  answered immediately. With the defaults (1000/s, 8 per tick) the whole list at a
   100 Hz tick is out in ~40 ms. A new request restarts the stream.
 * PARAM_REQUEST_READ: by index when ``param_index >= 0``, by name when it is -1.
-* PARAM_SET: the value is checked with ``ParamDef.validate`` (range; integer-valued for
-  INT32 parameters) plus the cross-parameter rules of ``validate_values``; accepted values
-  are persisted first, then stored, reported through ``on_change(name, value)`` and echoed;
-  rejected ones are echoed with the unchanged old value (reason logged).
+* PARAM_SET: the value is decoded by the *message's* ``param_type``, byte-wise
+  (``firmware_model.mavlink.param_encoding``): the integer types INT8..UINT32 from the low
+  bytes of the float field (an integer type for a REAL32 parameter is a type mismatch);
+  REAL32 by value, which for an INT32 parameter must be a whole number (MAVProxy sends
+  REAL32 for parameters it has not typed); 64-bit and unknown types are rejected. The
+  number is then checked with ``ParamDef.validate`` (range; integer-valued for INT32
+  parameters) plus the cross-parameter rules of ``validate_values``; accepted values are
+  persisted first, then stored, reported through ``on_change(name, value)`` and echoed;
+  rejected ones are echoed with the unchanged old value, and a STATUSTEXT (WARNING) gives
+  the reason.
 * Unknown names / indices: nothing changes and, like PX4 and ArduPilot, nothing is sent (the
   client times out). With ``send_param_error=True`` a PARAM_ERROR (work-in-progress message
   of common.xml, id 345) with MAV_PARAM_ERROR_DOES_NOT_EXIST is sent instead.
 
-Encoding is C-cast (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST): INT32 parameters travel
-as the float value of the integer. Any numeric ``param_type`` is accepted on PARAM_SET as
-long as the value validates; non-numeric types are rejected.
+Encoding is byte-wise (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, as PX4): a PARAM_VALUE
+of an INT32 parameter carries the integer's four bytes in its float field, REAL32 ones the
+value.
 """
 
 from __future__ import annotations
@@ -28,14 +34,13 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 from firmware_model.fc.flash import ParamFlash
-from firmware_model.mavlink import Message, dialect
+from firmware_model.fc.statustext import statustext
+from firmware_model.mavlink import Message, dialect, param_encoding
 from firmware_model.params import CONTROL_PARAM_BY_NAME, ParamDef, validate_values
 
 log = logging.getLogger(__name__)
 
 OnChange = Callable[[str, float], None]
-
-_NUMERIC_TYPES = frozenset(range(dialect.MAV_PARAM_TYPE_UINT8, dialect.MAV_PARAM_TYPE_REAL64 + 1))
 
 
 def mav_param_type(definition: ParamDef) -> int:
@@ -102,12 +107,13 @@ class ParamService:
         return bool(self._queue)
 
     def value_message(self, index: int) -> dialect.MAVLink_param_value_message:
-        """PARAM_VALUE for the parameter at ``index`` (C-cast encoding)."""
+        """PARAM_VALUE for the parameter at ``index`` (byte-wise encoding)."""
         definition = self._table[index]
+        param_type = mav_param_type(definition)
         return dialect.MAVLink_param_value_message(
             definition.name.encode("ascii"),
-            float(self._values[definition.name]),
-            mav_param_type(definition),
+            param_encoding.encode(self._values[definition.name], param_type),
+            param_type,
             self.count,
             index,
         )
@@ -207,16 +213,31 @@ class ParamService:
         if index is None:
             log.info("PARAM_SET unknown parameter %r ignored", name)
             return self._error(msg, name, -1)
-        value = float(msg.param_value)
-        if msg.param_type not in _NUMERIC_TYPES:
-            reason = f"param_type {msg.param_type} is not numeric"
-        elif not math.isfinite(value):
-            reason = f"{name}: value {value} is not finite"
-        else:
+        reason, value = self._decode_set(msg, self._table[index])
+        if not reason:
             reason = self.set_value(name, value)
-        if reason:
-            log.warning("PARAM_SET %s = %r rejected: %s", name, value, reason)
-        return [self.value_message(index)]
+        if not reason:
+            return [self.value_message(index)]
+        log.warning("PARAM_SET %s rejected: %s", name, reason)
+        kept = self._values[name]
+        text = f"Param {name} not set: {reason}; kept {kept:g}"
+        return [self.value_message(index), *statustext(text, dialect.MAV_SEVERITY_WARNING)]
+
+    @staticmethod
+    def _decode_set(msg: Message, definition: ParamDef) -> tuple[str, float]:
+        """(reason, number) of a PARAM_SET: the number its ``param_type`` encodes, or why
+        it cannot be taken for ``definition``."""
+        wire_type = int(msg.param_type)
+        own_type = mav_param_type(definition)
+        if wire_type in param_encoding.INT_FORMATS and own_type == param_encoding.REAL32:
+            return f"type {param_encoding.type_name(wire_type)}, but it is REAL32", math.nan
+        try:
+            value = param_encoding.decode(float(msg.param_value), wire_type)
+        except param_encoding.ParamEncodingError as exc:
+            return str(exc), math.nan
+        if not math.isfinite(value):
+            return f"value {value} is not finite", math.nan
+        return "", value
 
 
 def _param_name(raw: str | bytes) -> str:

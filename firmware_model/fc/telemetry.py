@@ -43,6 +43,12 @@ MISSION_CURRENT = dialect.MAVLINK_MSG_ID_MISSION_CURRENT
 AUTOPILOT_VERSION = dialect.MAVLINK_MSG_ID_AUTOPILOT_VERSION
 PROTOCOL_VERSION = 300  # not in pymavlink 2.4.50's common.xml; encoded by ProtocolVersionMessage
 CURRENT_MODE = dialect.MAVLINK_MSG_ID_CURRENT_MODE
+GLOBAL_POSITION_INT = dialect.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+ATTITUDE_QUATERNION = dialect.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+VFR_HUD = dialect.MAVLINK_MSG_ID_VFR_HUD
+BATTERY_STATUS = dialect.MAVLINK_MSG_ID_BATTERY_STATUS
+ALTITUDE = dialect.MAVLINK_MSG_ID_ALTITUDE
+GPS_GLOBAL_ORIGIN = dialect.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN
 AVAILABLE_MODES_MONITOR = dialect.MAVLINK_MSG_ID_AVAILABLE_MODES_MONITOR
 
 DEFAULT_RATES_HZ: dict[int, float] = {
@@ -55,6 +61,13 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     FORMATION_STATUS: 10.0,
     MISSION_CURRENT: 1.0,
     CURRENT_MODE: 0.5,  # the spec's nominal rate; also sent at once on every change
+    # PX4's MAVLINK_MODE_NORMAL defaults (mavlink_main.cpp configure_streams_to_default)
+    GLOBAL_POSITION_INT: 5.0,
+    ATTITUDE_QUATERNION: 10.0,
+    VFR_HUD: 5.0,  # PX4: 4 Hz, not a whole number of the endpoint's 50 Hz ticks
+    BATTERY_STATUS: 0.5,
+    ALTITUDE: 1.0,
+    GPS_GLOBAL_ORIGIN: 1.0,  # also sent on every change and on request
 }
 
 DATA_STREAMS: dict[int, tuple[int, ...]] = {
@@ -64,13 +77,14 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
         EXTENDED_SYS_STATE,
         MISSION_CURRENT,
         CURRENT_MODE,
+        BATTERY_STATUS,
     ),
     dialect.MAV_DATA_STREAM_RC_CHANNELS: (),
     dialect.MAV_DATA_STREAM_RAW_CONTROLLER: (),
-    dialect.MAV_DATA_STREAM_POSITION: (LOCAL_POSITION_NED,),
-    dialect.MAV_DATA_STREAM_EXTRA1: (ATTITUDE,),
-    dialect.MAV_DATA_STREAM_EXTRA2: (FORMATION_STATUS,),
-    dialect.MAV_DATA_STREAM_EXTRA3: (HOME_POSITION,),
+    dialect.MAV_DATA_STREAM_POSITION: (LOCAL_POSITION_NED, GLOBAL_POSITION_INT),
+    dialect.MAV_DATA_STREAM_EXTRA1: (ATTITUDE, ATTITUDE_QUATERNION),
+    dialect.MAV_DATA_STREAM_EXTRA2: (FORMATION_STATUS, VFR_HUD, ALTITUDE),
+    dialect.MAV_DATA_STREAM_EXTRA3: (HOME_POSITION, GPS_GLOBAL_ORIGIN),
 }
 """Legacy REQUEST_DATA_STREAM groups; MAV_DATA_STREAM_ALL is their union."""
 
@@ -189,9 +203,10 @@ CAPABILITIES = (
     _S.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     | _S.MAV_PROTOCOL_CAPABILITY_MISSION_INT
     | _S.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-    | _S.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    | _S.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
 )
-"""AUTOPILOT_VERSION capabilities: only what the FC really does."""
+"""AUTOPILOT_VERSION capabilities: only what the FC really does. Not PARAM_FLOAT: it is
+deprecated and replaced by PARAM_ENCODE_C_CAST, so it would contradict BYTEWISE."""
 
 FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | _S.FIRMWARE_VERSION_TYPE_DEV
 UID_BASE = 0x464F524D_00000000  # "FORM" << 32; the low bits are the system id
@@ -287,6 +302,158 @@ def home_position(
     return _S.MAVLink_home_position_message(
         lat, lon, alt, north, east, down, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, time_usec
     )
+
+
+def gps_global_origin(origin: GeodeticOrigin, time_usec: int) -> Msg:
+    """GPS_GLOBAL_ORIGIN: the hall origin (the local frame's (0, 0, 0))."""
+    lat, lon, alt = origin.to_geodetic_int(0.0, 0.0, 0.0)
+    return _S.MAVLink_gps_global_origin_message(lat, lon, alt, time_usec)
+
+
+INT16_MAX = 2**15 - 1
+UINT16_MAX = 0xFFFF
+
+
+def _yaw_ned(vehicle: VehicleState) -> float:
+    heading = vehicle.heading_rad
+    return heading_world_to_yaw_ned(heading) if math.isfinite(heading) else math.nan
+
+
+def global_position_int(
+    vehicle: VehicleState,
+    home_world: tuple[float, float, float],
+    origin: GeodeticOrigin,
+    time_boot_ms: int,
+) -> Msg:
+    """GLOBAL_POSITION_INT: the estimate projected from the hall's geodetic origin (degE7,
+    mm AMSL), height above home (mm), NED velocity (cm/s), heading (cdeg, 0-35999;
+    UINT16_MAX when unknown)."""
+    x, y, z = vehicle.position_m
+    lat, lon, alt = origin.to_geodetic_int(x, y, z)
+    vn, ve, vd = world_to_ned(*vehicle.velocity_mps)
+    yaw = _yaw_ned(vehicle)
+    hdg = round(math.degrees(yaw) * 100.0) % 36000 if math.isfinite(yaw) else UINT16_MAX
+    return _S.MAVLink_global_position_int_message(
+        time_boot_ms,
+        lat,
+        lon,
+        alt,
+        _clamp_int((z - home_world[2]) * 1000.0, -INT32_MAX - 1, INT32_MAX),
+        _clamp_int(vn * 100.0, -INT16_MAX - 1, INT16_MAX),
+        _clamp_int(ve * 100.0, -INT16_MAX - 1, INT16_MAX),
+        _clamp_int(vd * 100.0, -INT16_MAX - 1, INT16_MAX),
+        hdg,
+    )
+
+
+def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> list[float]:
+    """[w, x, y, z] of the ZYX (yaw, pitch, roll) rotation body -> NED."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return [
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ]
+
+
+def attitude_quaternion(vehicle: VehicleState, time_boot_ms: int) -> Msg:
+    """ATTITUDE_QUATERNION: ATTITUDE's angles as a quaternion (NaN when one is not finite),
+    the same body rates, no representation offset ([0, 0, 0, 0]: not supported)."""
+    angles = (vehicle.roll_rad, vehicle.pitch_rad, _yaw_ned(vehicle))
+    if all(math.isfinite(a) for a in angles):
+        q = euler_to_quaternion(*angles)
+    else:
+        q = [math.nan] * 4
+    rates = _f32s((vehicle.roll_rate_rps, vehicle.pitch_rate_rps, -vehicle.heading_rate_rps))
+    return _S.MAVLink_attitude_quaternion_message(time_boot_ms, *q, *rates, [0.0] * 4)
+
+
+def vfr_hud(vehicle: VehicleState, origin: GeodeticOrigin) -> Msg:
+    """VFR_HUD: ground speed as airspeed too (no airspeed sensor), heading in whole degrees
+    (0-359, 0 when unknown), throttle 0 (not modelled), altitude AMSL, climb rate up."""
+    vx, vy, vz = vehicle.velocity_mps
+    speed = _f32(math.hypot(vx, vy))
+    yaw = _yaw_ned(vehicle)
+    heading = round(math.degrees(yaw)) % 360 if math.isfinite(yaw) else 0
+    alt = _f32(origin.altitude_m + vehicle.position_m[2])
+    return _S.MAVLink_vfr_hud_message(speed, speed, heading, 0, alt, _f32(vz))
+
+
+BATTERY_LOW_PCT = 15
+"""PX4's BAT_LOW_THR (15 %): charge_state LOW below it."""
+BATTERY_CRITICAL_PCT = 7
+"""PX4's BAT_CRIT_THR (7 %): charge_state CRITICAL below it."""
+
+
+def battery_status(battery: BatteryState, consumed_mah: float) -> Msg:
+    """BATTERY_STATUS of the one pack: its voltage in cell 0 (the others UINT16_MAX), current
+    (cA), charge drawn since boot (mAh, integrated by :class:`BatteryMonitor`), remaining %,
+    charge state from PX4's default thresholds; unknown readings as the spec's "unknown"."""
+    voltage, current, remaining = battery.voltage_v, battery.current_a, battery.remaining_pct
+    cells = [UINT16_MAX] * 10
+    if math.isfinite(voltage):
+        cells[0] = _clamp_int(voltage * 1000.0, 0, UINT16_MAX - 1)
+    if not 0 <= remaining <= 100:
+        state, remaining = _S.MAV_BATTERY_CHARGE_STATE_UNDEFINED, -1
+    elif remaining < BATTERY_CRITICAL_PCT:
+        state = _S.MAV_BATTERY_CHARGE_STATE_CRITICAL
+    elif remaining < BATTERY_LOW_PCT:
+        state = _S.MAV_BATTERY_CHARGE_STATE_LOW
+    else:
+        state = _S.MAV_BATTERY_CHARGE_STATE_OK
+    return _S.MAVLink_battery_status_message(
+        0,
+        _S.MAV_BATTERY_FUNCTION_ALL,
+        _S.MAV_BATTERY_TYPE_LIPO,
+        INT16_MAX,
+        cells,
+        _clamp_int(current * 100.0, -1, INT16_MAX) if math.isfinite(current) else -1,
+        _clamp_int(consumed_mah, -1, INT32_MAX) if math.isfinite(consumed_mah) else -1,
+        -1,
+        int(remaining),
+        0,
+        state,
+        [0, 0, 0, 0],
+        0,
+        0,
+    )
+
+
+class BatteryMonitor:
+    """Charge drawn since boot: the battery's current integrated over the FC's reads of it
+    (trapezoidal rule between reads; the model reports current, not charge)."""
+
+    def __init__(self) -> None:
+        self.consumed_mah = 0.0
+        self._last: tuple[float, float] | None = None
+
+    def sample(self, now_s: float, battery: BatteryState) -> BatteryState:
+        """Take one reading (returned unchanged); non-finite currents are skipped."""
+        current = battery.current_a
+        if not math.isfinite(current):
+            return battery
+        if self._last is not None and now_s > self._last[0]:
+            last_s, last_a = self._last
+            self.consumed_mah += (last_a + current) / 2.0 * (now_s - last_s) / 3.6
+        if self._last is None or now_s > self._last[0]:
+            self._last = (now_s, current)
+        return battery
+
+
+def altitude(
+    vehicle: VehicleState,
+    home_world: tuple[float, float, float],
+    origin: GeodeticOrigin,
+    time_usec: int,
+) -> Msg:
+    """ALTITUDE: monotonic = local = height above the hall origin, AMSL, relative to home;
+    terrain and bottom clearance = the height too (the hall floor is flat, at the origin)."""
+    z = vehicle.position_m[2]
+    up, amsl, relative = _f32s((z, origin.altitude_m + z, z - home_world[2]))
+    return _S.MAVLink_altitude_message(time_usec, up, amsl, up, relative, up, up)
 
 
 def formation_status(data: FormationStatusData, time_boot_ms: int) -> Msg:

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from firmware_model.mavlink import Message, dialect
+from firmware_model.mavlink.statustext_join import StatusTextJoiner
 from firmware_model.mission import MAX_ALTITUDE_M
 from gcs.operator.connection import VEHICLE_COMPID, OperatorConnection
 from gcs.operator.results import CommandResult
@@ -168,6 +169,7 @@ class CommandClient:
             started = loop.time()
             sends = 1
             reason = ""
+            texts = StatusTextJoiner()
             while True:
                 timeout = t.progress_timeout_s if in_progress else t.ack_timeout_s
                 msg = await sub.get(timeout)
@@ -187,7 +189,7 @@ class CommandClient:
                     conn.send(sysid, self._message(sysid, cmd, confirmation))
                     continue
                 if msg.get_type() == "STATUSTEXT":
-                    reason = param_text(msg.text)
+                    reason = _joined(texts, msg) or reason
                     continue
                 result = int(msg.result)
                 if result == IN_PROGRESS:
@@ -209,7 +211,7 @@ class CommandClient:
                     while not reason and (left := end - loop.time()) > 0:
                         extra = await sub.get(left)
                         if extra is not None and extra.get_type() == "STATUSTEXT":
-                            reason = param_text(extra.text)
+                            reason = _joined(texts, extra)
                 detail = f"{cmd.label}: {result_name(result)}" + (f" ({reason})" if reason else "")
                 return CommandResult(False, result, detail)
 
@@ -219,6 +221,12 @@ class CommandClient:
         """``cmd`` to every vehicle of ``sysids`` at once."""
         results = await asyncio.gather(*(self.send(s, cmd, wait=wait) for s in sysids))
         return dict(zip(sysids, results, strict=True))
+
+
+def _joined(texts: StatusTextJoiner, msg: Message) -> str:
+    """The text ``msg`` completes (chunks joined by id), stripped; "" if incomplete."""
+    text = texts.add(msg)
+    return text.strip() if text is not None else ""
 
 
 def param_text(raw: str | bytes) -> str:

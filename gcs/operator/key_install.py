@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 from firmware_model.mavlink import dialect, encode, make_mav, parse_datagram
 from firmware_model.mavlink.signing import KEY_LEN, SigningKey, SigningState, signing_timestamp
+from firmware_model.mavlink.statustext_join import StatusTextJoiner
 from gcs.mavlink_link import MAX_DATAGRAM, cli_link_id
 from gcs.operator.connection import GCS_COMPID, GCS_SYSID, VEHICLE_COMPID
 
@@ -77,6 +78,7 @@ def _install_one(
     want_id = new_key.key_id if new_key is not None else 0
     refusal = ""
     rx = make_mav(GCS_SYSID, 0)
+    texts = StatusTextJoiner()
     for _ in range(attempts):
         stamp = signing_timestamp(time.time()) if new_key is not None else 0
         setup = dialect.MAVLink_setup_signing_message(sysid, VEHICLE_COMPID, secret, stamp)
@@ -104,8 +106,10 @@ def _install_one(
                     if not new.verify(frame, msg.get_msgId(), sysid, VEHICLE_COMPID):
                         state = f"key {new_key.key_id_hex}" if new_key is not None else "off"
                         return KeyInstallResult(True, f"signing {state} (confirmed)")
-                elif kind == "STATUSTEXT" and msg.text.startswith("SETUP_SIGNING:"):
-                    refusal = msg.text
+                elif kind == "STATUSTEXT":
+                    text = texts.add(msg)  # (a long refusal comes in chunks)
+                    if text is not None and text.startswith("SETUP_SIGNING:"):
+                        refusal = text
         if refusal:
             return KeyInstallResult(False, refusal)
     return KeyInstallResult(

@@ -12,12 +12,16 @@ only the 1 Hz HEARTBEAT and these requests, so one burst can last seconds: two r
 every 0.5 s for 15 s outlast it where one every 1 s for 11 s did not (docs/operator.md).
 
 Set: the value is checked first (:func:`wire_value`: finite, within float32, and for an
-integer type a whole number in the type's range: never rounded); then PARAM_SET with the
-parameter's MAV_PARAM_TYPE (learnt from an earlier PARAM_VALUE, or read first), then the
-vehicle's PARAM_VALUE echo decides: the requested value (as float32,
-integers C-cast) means accepted; another value means rejected (the echo carries the value
-the vehicle kept). No echo: PARAM_SET again. Values travel C-cast (the value is the float of
-the integer), as this project's FCs, ArduPilot and MAVProxy do.
+integer type a whole number in the type's range: never rounded; 64-bit types cannot be
+set through PARAM_SET); then PARAM_SET with the parameter's MAV_PARAM_TYPE (learnt from an
+earlier PARAM_VALUE, or read first), then the vehicle's PARAM_VALUE echo decides: the
+requested value (as float32 for REAL32) means accepted; another value means rejected (the
+echo carries the value the vehicle kept). No echo: PARAM_SET again.
+
+Values travel byte-wise (``firmware_model.mavlink.param_encoding``), as this project's FCs,
+PX4, QGroundControl and MAVSDK do: an integer's bytes in the float field. Every value the
+client hands out (``fetch_all``, ``read``, ``VehicleParams.values``, parameter files) is
+the decoded number.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ import math
 import struct
 from dataclasses import dataclass, field
 
-from firmware_model.mavlink import Message, dialect
+from firmware_model.mavlink import Message, dialect, param_encoding
 from gcs.operator.connection import VEHICLE_COMPID, OperatorConnection
 from gcs.operator.results import OperatorError, ParamSetResult, VehicleTimeoutError
 
@@ -74,16 +78,15 @@ def f32(value: float) -> float:
     return struct.unpack("<f", struct.pack("<f", float(value)))[0]
 
 
-INT_RANGES = {
-    dialect.MAV_PARAM_TYPE_UINT8: ("UINT8", 0, 2**8 - 1),
-    dialect.MAV_PARAM_TYPE_INT8: ("INT8", -(2**7), 2**7 - 1),
-    dialect.MAV_PARAM_TYPE_UINT16: ("UINT16", 0, 2**16 - 1),
-    dialect.MAV_PARAM_TYPE_INT16: ("INT16", -(2**15), 2**15 - 1),
-    dialect.MAV_PARAM_TYPE_UINT32: ("UINT32", 0, 2**32 - 1),
-    dialect.MAV_PARAM_TYPE_INT32: ("INT32", -(2**31), 2**31 - 1),
-    dialect.MAV_PARAM_TYPE_UINT64: ("UINT64", 0, 2**64 - 1),
-    dialect.MAV_PARAM_TYPE_INT64: ("INT64", -(2**63), 2**63 - 1),
-}
+def message_value(msg: Message) -> float:
+    """The number a PARAM_VALUE carries, decoded byte-wise by its ``param_type`` (NaN for a
+    type PARAM_VALUE cannot carry: 64-bit or unknown)."""
+    try:
+        return param_encoding.decode(float(msg.param_value), int(msg.param_type))
+    except param_encoding.ParamEncodingError:
+        return math.nan
+
+
 FLOAT32_MAX = 3.4028234663852886e38
 
 
@@ -94,7 +97,7 @@ def wire_value(name: str, value: float, param_type: int | None) -> float:
     Every value must be a finite number within float32 (what PARAM_SET carries). An
     integer type (C-cast) takes only whole numbers within its range that float32 holds
     exactly: 1.5 for an INT32 parameter is refused, never rounded. A REAL32 value is sent
-    as the nearest float32."""
+    as the nearest float32. 64-bit types cannot travel in PARAM_SET's float field."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f"{name}: {value!r} is not a number")
     try:
@@ -107,16 +110,17 @@ def wire_value(name: str, value: float, param_type: int | None) -> float:
         raise ValueError(
             f"{name}: {value!r} is beyond the float32 range of PARAM_SET (+-{FLOAT32_MAX:.9g})"
         )
-    if param_type not in INT_RANGES:
+    if param_type is None or param_type == param_encoding.REAL32:
         return f32(number)
-    kind, low, high = INT_RANGES[param_type]
+    if param_type not in param_encoding.INT_FORMATS:
+        kind = param_encoding.type_name(param_type)
+        raise ValueError(f"{name} is a {kind} parameter: PARAM_SET carries 8- to 32-bit types")
+    kind, _, low, high = param_encoding.INT_FORMATS[param_type]
     what = f"{name} is an integer parameter ({kind}): {value!r}"
     if not number.is_integer():
         raise ValueError(f"{what} is not a whole number")
     if not low <= number <= high:
         raise ValueError(f"{what} is outside {low}..{high}")
-    if f32(number) != number:
-        raise ValueError(f"{what} has no exact float32 (PARAM_SET carries it as a float)")
     return number
 
 
@@ -131,7 +135,7 @@ class VehicleParams:
 
     def note(self, msg: Message) -> str:
         name = param_name(msg.param_id)
-        self.values[name] = float(msg.param_value)
+        self.values[name] = message_value(msg)
         self.types[name] = int(msg.param_type)
         if self.count is None or msg.param_count == self.count:
             self.count = int(msg.param_count)
@@ -172,7 +176,7 @@ class ParamClient:
             if count is None:
                 count = int(msg.param_count)
             if msg.param_count == count and 0 <= msg.param_index < count:
-                by_index[int(msg.param_index)] = (name, float(msg.param_value))
+                by_index[int(msg.param_index)] = (name, message_value(msg))
 
         requests = (
             dialect.MAVLink_param_request_list_message(sysid, self.compid),
@@ -243,7 +247,7 @@ class ParamClient:
                 msg = await self._wait_named(sub, name, t.set_timeout_s)
                 if msg is not None:
                     self.known(sysid).note(msg)
-                    return float(msg.param_value)
+                    return message_value(msg)
         raise VehicleTimeoutError(
             f"vehicle {sysid}: no PARAM_VALUE for {name} after {t.set_retries + 1} requests "
             "(unknown parameter, or no link)"
@@ -293,7 +297,11 @@ class ParamClient:
                 self.conn.send(
                     sysid,
                     dialect.MAVLink_param_set_message(
-                        sysid, self.compid, name.encode("ascii"), float(want), ptype
+                        sysid,
+                        self.compid,
+                        name.encode("ascii"),
+                        param_encoding.encode(want, ptype),
+                        ptype,
                     ),
                 )
                 loop = asyncio.get_running_loop()
@@ -303,8 +311,8 @@ class ParamClient:
                     if msg is None:
                         break
                     known.note(msg)
-                    echoed = float(msg.param_value)
-                    if f32(echoed) == f32(want):
+                    echoed = message_value(msg)
+                    if echoed == want:
                         return ParamSetResult(True, echoed, "set")
                     rejected = echoed  # maybe an older PARAM_VALUE: wait for the timeout
                 if rejected is not None:

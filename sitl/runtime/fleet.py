@@ -182,7 +182,12 @@ def build_fleet(
         flight = FormationFlight(sysid, guidance, Navigation(estimator, vision), body)
         defaults = guidance.param_values()
         endpoint = FlightControllerEndpoint(
-            sysid, flight, flash, param_defaults=defaults, rtc_s=time.time
+            sysid,
+            flight,
+            flash,
+            param_defaults=defaults,
+            rtc_s=time.time,
+            geodetic_origin=scenario.origin.geodetic(),
         )
         units.append(FleetUnit(body, flight, endpoint))
     metrics = TruthMetrics(units, physics, truth_path, scenario.metrics_after_s)
