@@ -10,7 +10,7 @@ from fc_harness import Gcs, of_type
 from firmware_model import mission as fm
 from firmware_model.fc.command_service import CommandOutcome, CommandService
 from firmware_model.fc.telemetry import CAPABILITIES, PROTOCOL_VERSION, ProtocolVersionMessage
-from firmware_model.mavlink import dialect
+from firmware_model.mavlink import dialect, param_encoding
 from firmware_model.modes import Behaviour, FlightMode, Phase
 
 D = dialect
@@ -241,8 +241,9 @@ def test_request_message_and_capabilities(fc) -> None:
     assert version.capabilities & D.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     assert version.capabilities & D.MAV_PROTOCOL_CAPABILITY_MISSION_INT
     assert version.capabilities & D.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-    assert version.capabilities & D.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
-    assert not version.capabilities & D.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    assert version.capabilities & D.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    assert not version.capabilities & D.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+    assert not version.capabilities & D.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT  # = C-cast
     out = gcs.command(D.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)
     assert of_type(out, "AUTOPILOT_VERSION")[0].uid == version.uid
     out = gcs.command(D.MAV_CMD_REQUEST_MESSAGE, D.MAVLINK_MSG_ID_HOME_POSITION)
@@ -293,7 +294,10 @@ def test_formation_slot_command_sets_parameters(fc) -> None:
     endpoint, vehicle, gcs = fc
     out = gcs.command(D.MAV_CMD_DO_FORMATION_SLOT, 1.5, -4.0, 1, 2)
     assert ack_of(out, D.MAV_CMD_DO_FORMATION_SLOT).result == ACCEPTED
-    echoed = {m.param_id: m.param_value for m in of_type(out, "PARAM_VALUE")}
+    echoed = {
+        m.param_id: param_encoding.decode(m.param_value, m.param_type)  # byte-wise
+        for m in of_type(out, "PARAM_VALUE")
+    }
     assert echoed == {"FORM_LANE": 1.5, "FORM_SLOT": -4.0, "FORM_DIR": 1.0, "FS_ACTION": 2.0}
     assert vehicle.params["FORM_SLOT"] == -4.0
     assert endpoint.mode_config.failsafe_action == 2

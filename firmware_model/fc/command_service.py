@@ -269,6 +269,13 @@ class FlightControl(Protocol):
         """Reboot once the current replies are out."""
         ...
 
+    def set_global_origin(
+        self, latitude_deg: float, longitude_deg: float, altitude_m: float, now_s: float
+    ) -> str:
+        """Move the hall's geodetic origin (disarmed only); "" or why not. GPS_GLOBAL_ORIGIN
+        is sent either way."""
+        ...
+
 
 def _from_mode(outcome: modes.Outcome, what: str) -> CommandOutcome:
     if outcome.accepted:
@@ -314,6 +321,7 @@ class FcCommands:
             ),
             dialect.MAV_CMD_REQUEST_PROTOCOL_VERSION: self._send(300),
             dialect.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: self.reboot,
+            dialect.MAV_CMD_DO_SET_GLOBAL_ORIGIN: self.set_global_origin,
         }
 
     # ---- flight
@@ -506,6 +514,20 @@ class FcCommands:
             msg_id, self._fc.message_interval_us(msg_id)
         )
         return CommandOutcome(R.MAV_RESULT_ACCEPTED, follow_up=(reply,))
+
+    def set_global_origin(self, req: CommandRequest, now_s: float) -> CommandOutcome:
+        """MAV_CMD_DO_SET_GLOBAL_ORIGIN: p5/p6 latitude/longitude (COMMAND_INT frame GLOBAL or
+        GLOBAL_INT: degE7; COMMAND_LONG: degrees, the spec's assumed frame GLOBAL), p7 m AMSL."""
+        lat, lon, alt = req.param(5), req.param(6), req.param(7)
+        if req.frame is not None:
+            if req.frame not in (dialect.MAV_FRAME_GLOBAL, dialect.MAV_FRAME_GLOBAL_INT):
+                reason = f"origin not set: frame {req.frame} is not GLOBAL (0) or GLOBAL_INT (5)"
+                return _rejected(R.MAV_RESULT_DENIED, reason)
+            lat, lon = lat / 1e7, lon / 1e7
+        reason = self._fc.set_global_origin(lat, lon, alt, now_s)
+        if reason:
+            return _rejected(R.MAV_RESULT_DENIED, f"origin not set: {reason}")
+        return CommandOutcome(R.MAV_RESULT_ACCEPTED)
 
     def reboot(self, req: CommandRequest, now_s: float) -> CommandOutcome:
         action = req.param(1)

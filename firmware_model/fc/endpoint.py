@@ -39,6 +39,7 @@ from firmware_model.fc.mode_driver import (
 )
 from firmware_model.fc.param_service import ParamService
 from firmware_model.fc.signing_service import SIGNING_STATUS, LinkPath, SigningService
+from firmware_model.fc.statustext import statustext
 from firmware_model.fc.telemetry import (
     BatteryState,
     FormationStatusData,
@@ -46,7 +47,7 @@ from firmware_model.fc.telemetry import (
     VehicleState,
 )
 from firmware_model.fc.timesync import TimeSync
-from firmware_model.geodesy import GeodeticOrigin
+from firmware_model.geodesy import GeodeticError, GeodeticOrigin
 from firmware_model.mavlink import Message, dialect
 from firmware_model.mission import MissionItem
 
@@ -117,7 +118,8 @@ class FlightControllerEndpoint:
         self.compid = compid
         self.vehicle = vehicle
         self.flash = flash
-        self.geodetic_origin = geodetic_origin or GeodeticOrigin()
+        self._configured_origin = geodetic_origin or GeodeticOrigin()
+        self.geodetic_origin = self._configured_origin
         self._param_table = all_params(param_defaults)
         self.timesync = TimeSync(timesync_period_s)
         self._boot_time_s = boot_time_s
@@ -135,6 +137,7 @@ class FlightControllerEndpoint:
             "FORMATION_ELLIPSE": self._on_ellipse,
             "FORMATION_NEIGHBOUR_STATE": self._on_neighbour,
             "SETUP_SIGNING": self._on_setup_signing,
+            "SET_GPS_GLOBAL_ORIGIN": self._on_set_gps_global_origin,
             **dict.fromkeys(_VISION, self._on_vision),
             **dict.fromkeys(_PARAM, self._on_param),
             **dict.fromkeys(_MISSION, self._on_mission),
@@ -156,6 +159,7 @@ class FlightControllerEndpoint:
         self.timesync = TimeSync(self.timesync.period_s)
         self._default_takeoff_alt = 1.5
         self.battery_monitor = tm.BatteryMonitor()  # charge drawn since this boot
+        self.geodetic_origin = self._configured_origin  # a set origin is not persisted
         self.telemetry = tm.TelemetryScheduler(self.messages.builders, tm.DEFAULT_RATES_HZ)
         self.telemetry.phase = (self.sysid * 0.618034) % 1.0  # FCs do not boot in lockstep
         self.signing.boot()
@@ -344,6 +348,46 @@ class FlightControllerEndpoint:
         """FORMATION_SIGNING_STATUS at 1 Hz while the FC has a key (or is locked)."""
         on = self.signing.keyed or self.signing.locked
         self.telemetry.set_default_rate(SIGNING_STATUS, 1.0 if on else 0.0)
+
+    # ---------------------------------------------------------------- geodetic origin
+
+    def set_global_origin(
+        self, latitude_deg: float, longitude_deg: float, altitude_m: float, now_s: float
+    ) -> str:
+        """Move the hall's geodetic origin: "" if set, else why not (armed: the position
+        would jump in flight; or a value outside the projection's range). GPS_GLOBAL_ORIGIN
+        goes out either way (the spec: "irrespective of whether the origin is changed"), and
+        HOME_POSITION too when it moved. Not persisted (as PX4's EKF origin)."""
+        self.telemetry.request_once(tm.GPS_GLOBAL_ORIGIN)
+        if self.modes.state.armed:
+            return "armed (the origin is set on the ground, disarmed)"
+        try:
+            origin = GeodeticOrigin(latitude_deg, longitude_deg, altitude_m)
+        except GeodeticError as exc:
+            return str(exc)
+        if origin != self.geodetic_origin:
+            self.geodetic_origin = origin
+            self.telemetry.request_once(tm.HOME_POSITION)
+            log.info("FC %d: geodetic origin now %s", self.sysid, origin)
+        return ""
+
+    def _on_set_gps_global_origin(self, msg: Msg, now_s: float) -> list[Msg]:
+        """SET_GPS_GLOBAL_ORIGIN (legacy; no ACK exists): degE7 and mm, for this system only
+        (as PX4); a refusal is a STATUSTEXT."""
+        if msg.target_system != self.sysid:
+            self.port.drop(
+                "SET_GPS_GLOBAL_ORIGIN: not for this system",
+                f"SET_GPS_GLOBAL_ORIGIN for system {msg.target_system}",
+                warn=False,
+            )
+            return []
+        reason = self.set_global_origin(
+            msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0, now_s
+        )
+        if reason:
+            log.warning("SET_GPS_GLOBAL_ORIGIN refused: %s", reason)
+            return list(statustext(f"Origin not set: {reason}"))
+        return []
 
     # ---------------------------------------------------------------- parameters
 

@@ -363,10 +363,8 @@ def attitude_quaternion(vehicle: VehicleState, time_boot_ms: int) -> Msg:
     """ATTITUDE_QUATERNION: ATTITUDE's angles as a quaternion (NaN when one is not finite),
     the same body rates, no representation offset ([0, 0, 0, 0]: not supported)."""
     angles = (vehicle.roll_rad, vehicle.pitch_rad, _yaw_ned(vehicle))
-    if all(math.isfinite(a) for a in angles):
-        q = euler_to_quaternion(*angles)
-    else:
-        q = [math.nan] * 4
+    finite = all(math.isfinite(a) for a in angles)
+    q = euler_to_quaternion(*angles) if finite else [math.nan] * 4
     rates = _f32s((vehicle.roll_rate_rps, vehicle.pitch_rate_rps, -vehicle.heading_rate_rps))
     return _S.MAVLink_attitude_quaternion_message(time_boot_ms, *q, *rates, [0.0] * 4)
 
