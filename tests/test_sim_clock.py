@@ -61,3 +61,17 @@ def test_a_loop_that_cannot_keep_up_slips_instead_of_bursting() -> None:
         clock.advance()
     assert clock.achieved_speed == pytest.approx(1.0, abs=0.01)  # 1 s of sim in 1 s of wall
     assert clock.due_ticks() == 0
+
+
+def test_precise_now_is_the_wall_instant_within_the_tick() -> None:
+    wall = FakeWall()
+    clock = SimClock(0.005, speed=2.0, wall=wall)
+    wall.t += 0.0025  # one tick (5 ms simulated) due
+    clock.advance()
+    assert clock.precise_now_s() == pytest.approx(0.005)
+    wall.t += 0.0005  # 1 ms simulated into the tick
+    assert clock.precise_now_s() == pytest.approx(0.006)
+    wall.t += 0.01  # far past the next deadline: clamped inside the current tick
+    assert 0.005 <= clock.precise_now_s() < 0.010
+    clock.hold()
+    assert clock.precise_now_s() == clock.now_s

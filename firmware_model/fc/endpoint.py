@@ -27,6 +27,7 @@ from firmware_model.fc import telemetry as tm
 from firmware_model.fc.command_service import CommandRequest, CommandService, FcCommands
 from firmware_model.fc.fc_params import all_params
 from firmware_model.fc.flash import Flash, MissionFlash, ParamFlash, SigningFlash
+from firmware_model.fc.ftp_service import ftp_reply
 from firmware_model.fc.interface import VehicleInterface, VehicleReply
 from firmware_model.fc.mavlink_port import EndpointStats, MavlinkPort
 from firmware_model.fc.messages import FcMessages
@@ -111,6 +112,7 @@ class FlightControllerEndpoint:
         timesync_period_s: float = TIMESYNC_PERIOD_S,
         param_defaults: Mapping[str, float] | None = None,
         rtc_s: Callable[[], float] | None = None,
+        build: tm.BuildInfo | None = None,
     ) -> None:
         if not 1 <= sysid <= 254:
             raise ValueError(f"system id {sysid} must be 1-254")
@@ -118,6 +120,7 @@ class FlightControllerEndpoint:
         self.compid = compid
         self.vehicle = vehicle
         self.flash = flash
+        self.build = build or tm.BuildInfo()
         self._configured_origin = geodetic_origin or GeodeticOrigin()
         self.geodetic_origin = self._configured_origin
         self._param_table = all_params(param_defaults)
@@ -138,6 +141,8 @@ class FlightControllerEndpoint:
             "FORMATION_NEIGHBOUR_STATE": self._on_neighbour,
             "SETUP_SIGNING": self._on_setup_signing,
             "SET_GPS_GLOBAL_ORIGIN": self._on_set_gps_global_origin,
+            "PING": self._on_ping,
+            "FILE_TRANSFER_PROTOCOL": lambda msg, now_s: ftp_reply(msg),
             **dict.fromkeys(_VISION, self._on_vision),
             **dict.fromkeys(_PARAM, self._on_param),
             **dict.fromkeys(_MISSION, self._on_mission),
@@ -190,6 +195,7 @@ class FlightControllerEndpoint:
             now_s=now_s,
         )
         self._now_s = now_s
+        self._arrival_s = now_s
         self._shown_modes = self._mode_pair()
         self.home_m = self.vehicle.state(now_s).position_m
         for name, value in self.params.values.items():
@@ -209,11 +215,17 @@ class FlightControllerEndpoint:
     # ---------------------------------------------------------------- public I/O
 
     def handle_datagram(
-        self, data: bytes, now_s: float, path: LinkPath = LinkPath.UNICAST
+        self,
+        data: bytes,
+        now_s: float,
+        path: LinkPath = LinkPath.UNICAST,
+        arrival_s: float | None = None,
     ) -> list[bytes]:
         """Parse one datagram that came by ``path``, handle its messages, return the encoded
-        replies."""
+        replies. ``arrival_s``: when it arrived (finer than the tick ``now_s``; the runtime
+        knows it), used only by TIMESYNC's clock readings."""
         self._now_s = now_s
+        self._arrival_s = now_s if arrival_s is None else arrival_s
         signing = self.signing
         admit = (lambda msg: signing.admit(msg, path)) if signing.keyed or signing.locked else None
         out = self.port.receive(data, now_s, admit)
@@ -273,13 +285,26 @@ class FlightControllerEndpoint:
 
     def _own_ns(self, now_s: float) -> int:
         """The FC's clock for TIMESYNC: time since boot, ns (the clock of time_boot_ms)."""
-        return round((now_s - self.boot_s) * 1e9)
+        return max(0, round((now_s - self.boot_s) * 1e9))
 
     def _on_timesync(self, msg: Msg, now_s: float) -> list[Msg]:
+        """tc1 is the FC's clock when the request arrived (not the tick's time)."""
+        arrival_ns = self._own_ns(self._arrival_s)
         if msg.tc1 == 0:  # a request: answer with our clock, echo theirs
-            return [dialect.MAVLink_timesync_message(self._own_ns(now_s), msg.ts1)]
-        self.timesync.on_reply(msg.tc1, msg.ts1, self._own_ns(now_s))
+            return [dialect.MAVLink_timesync_message(arrival_ns, msg.ts1)]
+        self.timesync.on_reply(msg.tc1, msg.ts1, arrival_ns)
         return []
+
+    def _on_ping(self, msg: Msg, now_s: float) -> list[Msg]:
+        """PING: a request (targets 0, 0) is echoed (time_usec, seq) to its sender; one with
+        targets is a response to somebody's ping (this FC sends none): ignored."""
+        if msg.target_system or msg.target_component:
+            return []
+        return [
+            dialect.MAVLink_ping_message(
+                msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        ]
 
     def _on_command(self, msg: Msg, now_s: float) -> list[Msg]:
         return self.commands.handle(msg, now_s)

@@ -55,7 +55,7 @@ class FcMessages:
                 vehicle.state(t), fc.home_m, fc.geodetic_origin, self.boot_us(t)
             ),
             tm.MISSION_CURRENT: lambda t: fc.missions.mission_current(),
-            tm.AUTOPILOT_VERSION: lambda t: tm.autopilot_version(fc.sysid),
+            tm.AUTOPILOT_VERSION: lambda t: tm.autopilot_version(fc.sysid, fc.build),
             tm.PROTOCOL_VERSION: lambda t: tm.ProtocolVersionMessage(),
             tm.CURRENT_MODE: lambda t: vehicle_modes.current_mode(fc.modes.state),
             tm.AVAILABLE_MODES_MONITOR: lambda t: vehicle_modes.available_modes_monitor(),

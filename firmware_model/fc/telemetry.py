@@ -19,6 +19,7 @@ message is sent at most once per ``due`` call, so the tick rate caps the achieva
 from __future__ import annotations
 
 import math
+import re
 import struct
 from collections.abc import Iterable, Mapping
 from typing import NamedTuple
@@ -208,8 +209,40 @@ CAPABILITIES = (
 """AUTOPILOT_VERSION capabilities: only what the FC really does. Not PARAM_FLOAT: it is
 deprecated and replaced by PARAM_ENCODE_C_CAST, so it would contradict BYTEWISE."""
 
-FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | _S.FIRMWARE_VERSION_TYPE_DEV
 UID_BASE = 0x464F524D_00000000  # "FORM" << 32; the low bits are the system id
+
+_VERSION = re.compile(r"^(\d+)(?:\.(\d+))?(?:\.(\d+))?(?:\.?(a|b|rc|dev|post)\d*)?")
+_VERSION_TYPES = {
+    None: _S.FIRMWARE_VERSION_TYPE_OFFICIAL,
+    "post": _S.FIRMWARE_VERSION_TYPE_OFFICIAL,
+    "rc": _S.FIRMWARE_VERSION_TYPE_RC,
+    "b": _S.FIRMWARE_VERSION_TYPE_BETA,
+    "a": _S.FIRMWARE_VERSION_TYPE_ALPHA,
+    "dev": _S.FIRMWARE_VERSION_TYPE_DEV,
+}
+
+
+class BuildInfo(NamedTuple):
+    """What AUTOPILOT_VERSION says of the software: the package version (PEP 440 text) and
+    the git commit it runs from ("" if unknown)."""
+
+    version: str = "0.0.0.dev0"
+    git_hash: str = ""
+
+    def flight_sw_version(self) -> int:
+        """``major << 24 | minor << 16 | patch << 8 | FIRMWARE_VERSION_TYPE`` (PX4's layout;
+        a, b, rc, dev suffixes give ALPHA, BETA, RC, DEV; unparsable: 0.0.0 DEV)."""
+        match = _VERSION.match(self.version)
+        if match is None:
+            return _S.FIRMWARE_VERSION_TYPE_DEV
+        major, minor, patch = (min(int(g or 0), 255) for g in match.groups()[:3])
+        return major << 24 | minor << 16 | patch << 8 | _VERSION_TYPES[match.group(4)]
+
+    def custom_version(self) -> list[int]:
+        """``flight_custom_version``: the first 8 characters of the git hash (ASCII, as PX4
+        sends its hash), zeros when unknown."""
+        text = self.git_hash[:8] if self.git_hash.isascii() else ""
+        return list(text.encode("ascii").ljust(8, b"\x00"))
 
 
 def heartbeat(state: modes.ModeState) -> Msg:
@@ -485,16 +518,18 @@ def formation_status(data: FormationStatusData, time_boot_ms: int) -> Msg:
     )
 
 
-def autopilot_version(sysid: int) -> Msg:
-    """AUTOPILOT_VERSION with a uid (and uid2) unique per system id."""
+def autopilot_version(sysid: int, build: BuildInfo) -> Msg:
+    """AUTOPILOT_VERSION: capabilities, the software version and commit, no middleware, OS,
+    board, vendor or product ids (0: there is no such hardware), a uid (and uid2) unique per
+    system id."""
     uid2 = list(b"FORMATION-FC" + bytes([sysid, 0, 0, 0, 0, 0]))
     return _S.MAVLink_autopilot_version_message(
         CAPABILITIES,
-        FLIGHT_SW_VERSION,
+        build.flight_sw_version(),
         0,
         0,
         0,
-        [0] * 8,
+        build.custom_version(),
         [0] * 8,
         [0] * 8,
         0,

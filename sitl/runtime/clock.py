@@ -86,6 +86,15 @@ class SimClock:
         """Simulated time of the current tick."""
         return self.ticks * self.tick_s
 
+    def precise_now_s(self) -> float:
+        """Simulated time of this wall instant, within the current tick: ``now_s`` plus the
+        wall time since its start (scaled by ``speed``), clamped to [now_s, now_s + tick_s)
+        (``now_s`` while held). For timestamps finer than the tick (TIMESYNC arrivals)."""
+        if self._held_at is not None:
+            return self.now_s
+        within = (self._wall() - self.wall_deadline(self.ticks)) * self.speed
+        return self.now_s + min(max(within, 0.0), math.nextafter(self.tick_s, 0.0))
+
     def wall_deadline(self, ticks: int) -> float:
         """Wall time at which tick number ``ticks`` is due."""
         return self._wall_start + ticks * self.tick_s / self.speed

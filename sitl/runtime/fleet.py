@@ -32,6 +32,7 @@ from firmware_model.slots import (
     param_vector,
 )
 from firmware_model.trigger import predict
+from sitl.runtime.build_info import build_info
 from sitl.runtime.flash_files import FileFlash
 from sitl.runtime.truth_metrics import GROUP, TruthMetrics
 from sitl.scenario import Scenario
@@ -188,6 +189,7 @@ def build_fleet(
             param_defaults=defaults,
             rtc_s=time.time,
             geodetic_origin=scenario.origin.geodetic(),
+            build=build_info(),
         )
         units.append(FleetUnit(body, flight, endpoint))
     metrics = TruthMetrics(units, physics, truth_path, scenario.metrics_after_s)

@@ -301,7 +301,7 @@ class Sitl:
             return
         endpoint = self.fleet.units[index].endpoint
         path = LinkPath.UNICAST if delivery.kind is DeliveryKind.TO_FC else LinkPath.NEIGHBOUR
-        self._emit(index, endpoint.handle_datagram(delivery.data, now_s, path))
+        self._emit(index, endpoint.handle_datagram(delivery.data, now_s, path, delivery.t_s))
 
     def _receive(self, timeout_s: float) -> None:
         now = self.clock.now_s
@@ -316,7 +316,8 @@ class Sitl:
                     continue
                 endpoint = self.fleet.units[index].endpoint
                 for data in link.receive():
-                    self._emit(index, endpoint.handle_datagram(data, now))
+                    arrival = self.clock.precise_now_s()
+                    self._emit(index, endpoint.handle_datagram(data, now, arrival_s=arrival))
             else:
                 for data in link.receive():
                     self.medium.to_fc(index, now, data)
