@@ -102,7 +102,9 @@ def _parameter_count() -> int:
     return len(CONTROL_PARAMS) + len(FC_PARAMS)
 
 
-@pytest.mark.parametrize("name", ["connecting.md", "fc_services.md", "operator.md"])
+@pytest.mark.parametrize(
+    "name", ["connecting.md", "fc_services.md", "operator.md", "parameters.md"]
+)
 def test_the_stated_parameter_counts_are_the_fcs(name: str) -> None:
     text = (ROOT / "docs" / name).read_text()
     counts = [int(n) for n in re.findall(r"\b(\d+) (?:parameters|params)\b", text)]
