@@ -55,8 +55,11 @@ class GeodeticOrigin:
         c = math.hypot(x, y)
         if c == 0.0:
             return self.latitude_deg, self.longitude_deg
+        if not math.isfinite(c):
+            return math.nan, math.nan
         sin_c, cos_c = math.sin(c), math.cos(c)
-        lat = math.asin(cos_c * math.sin(lat0) + x * sin_c * math.cos(lat0) / c)
+        sin_lat = cos_c * math.sin(lat0) + x * sin_c * math.cos(lat0) / c
+        lat = math.asin(min(1.0, max(-1.0, sin_lat)))  # (rounding may pass +-1 far out)
         lon = lon0 + math.atan2(y * sin_c, c * math.cos(lat0) * cos_c - x * math.sin(lat0) * sin_c)
         lon = (lon + math.pi) % (2.0 * math.pi) - math.pi
         return math.degrees(lat), math.degrees(lon)

@@ -12,7 +12,7 @@ from fc_harness import FcStack, of_type, status_texts
 from firmware_model.fc import telemetry as tm
 from firmware_model.fc.telemetry import BatteryMonitor, BatteryState, VehicleState
 from firmware_model.geodesy import EARTH_RADIUS_M, GeodeticOrigin
-from firmware_model.mavlink import dialect
+from firmware_model.mavlink import dialect, encode, make_mav, parse_datagram
 
 D = dialect
 
@@ -322,3 +322,35 @@ def test_origin_is_not_persisted_a_reboot_restores_the_configured_one(fc: FcStac
     assert endpoint.geodetic_origin == GeodeticOrigin(48.0, 11.5, 520.0)
     endpoint.reboot(gcs.now)
     assert endpoint.geodetic_origin == ORIGIN
+
+
+@pytest.mark.parametrize("value", [1e39, -1e300, math.inf, -math.inf, math.nan, 1e12])
+def test_absurd_states_still_encode(value: float) -> None:
+    """Every global builder clamps to its wire types: an absurd estimate is reported (or
+    NaN where a float field allows it), never unencodable."""
+    state = VehicleState(
+        position_m=(value, -value, value),
+        velocity_mps=(value, value, -value),
+        heading_rad=value,
+        roll_rad=value,
+        heading_rate_rps=value,
+    )
+    battery = BatteryState(value, value, 50)
+    home = (value, value, value)
+    messages = [
+        tm.global_position_int(state, home, ORIGIN, 0),
+        tm.attitude_quaternion(state, 0),
+        tm.vfr_hud(state, ORIGIN),
+        tm.battery_status(battery, value),
+        tm.altitude(state, home, ORIGIN, 0),
+    ]
+    position = messages[0]
+    if math.isfinite(value):
+        assert abs(position.lat) <= 900_000_000 and abs(position.lon) <= 1_800_000_000
+    else:
+        assert position is None  # no global position without a finite estimate
+        messages = messages[1:]
+    mav, parser = make_mav(1, 1), make_mav(2, 2)
+    for msg in messages:
+        (back,) = parse_datagram(parser, encode(msg, mav))[0]
+        assert back.get_type() == msg.get_type()

@@ -357,11 +357,14 @@ def global_position_int(
     home_world: tuple[float, float, float],
     origin: GeodeticOrigin,
     time_boot_ms: int,
-) -> Msg:
+) -> Msg | None:
     """GLOBAL_POSITION_INT: the estimate projected from the hall's geodetic origin (degE7,
     mm AMSL), height above home (mm), NED velocity (cm/s), heading (cdeg, 0-35999;
-    UINT16_MAX when unknown)."""
+    UINT16_MAX when unknown). None (not sent) while the position is not finite: there is
+    no global position to report."""
     x, y, z = vehicle.position_m
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+        return None
     lat, lon, alt = origin.to_geodetic_int(x, y, z)
     vn, ve, vd = world_to_ned(*vehicle.velocity_mps)
     yaw = _yaw_ned(vehicle)
