@@ -3,13 +3,17 @@ AUTOPILOT_VERSION's fields."""
 
 from __future__ import annotations
 
+import struct
+
 import pytest
 from fc_harness import FcStack, make_fc, of_type
 
 from firmware_model.fc import ftp_service as ftp
 from firmware_model.fc import telemetry as tm
+from firmware_model.fc.fc_params import FC_PARAM_BY_NAME, all_params
 from firmware_model.fc.flash import MemoryFlash
 from firmware_model.mavlink import dialect
+from firmware_model.params import CONTROL_PARAM_BY_NAME
 
 D = dialect
 GCS = (255, 190)  # fc_harness's GCS sysid / compid
@@ -41,43 +45,108 @@ def _decoded(reply) -> tuple:
 
 
 @pytest.mark.parametrize(
-    ("opcode", "kind", "error"),
+    ("opcode", "data", "kind", "error"),
     [
-        (ftp.OPEN_FILE_RO, ftp.NAK, ftp.ERR_FILE_NOT_FOUND),
-        (ftp.LIST_DIRECTORY, ftp.NAK, ftp.ERR_FILE_NOT_FOUND),
-        (ftp.TERMINATE_SESSION, ftp.ACK, None),
-        (ftp.RESET_SESSIONS, ftp.ACK, None),
-        (5, ftp.NAK, ftp.ERR_UNKNOWN_COMMAND),  # ReadFile
-        (15, ftp.NAK, ftp.ERR_UNKNOWN_COMMAND),  # BurstReadFile
-        (6, ftp.NAK, ftp.ERR_UNKNOWN_COMMAND),  # CreateFile
-        (0, ftp.NAK, ftp.ERR_UNKNOWN_COMMAND),  # None
-        (200, ftp.NAK, ftp.ERR_UNKNOWN_COMMAND),  # not an opcode
+        (ftp.OPEN_FILE_RO, b"/etc/passwd\x00", ftp.NAK, ftp.ERR_FILE_NOT_FOUND),
+        (ftp.OPEN_FILE_RO, b"@PARAM/param.pck?start=3\x00", ftp.NAK, ftp.ERR_FILE_NOT_FOUND),
+        (ftp.LIST_DIRECTORY, b"@PARAM\x00", ftp.NAK, ftp.ERR_FILE_NOT_FOUND),
+        (ftp.TERMINATE_SESSION, b"", ftp.ACK, None),
+        (ftp.RESET_SESSIONS, b"", ftp.ACK, None),
+        (ftp.READ_FILE, b"", ftp.NAK, ftp.ERR_INVALID_SESSION),  # no session open
+        (ftp.BURST_READ_FILE, b"", ftp.NAK, ftp.ERR_INVALID_SESSION),
+        (6, b"x\x00", ftp.NAK, ftp.ERR_UNKNOWN_COMMAND),  # CreateFile
+        (0, b"", ftp.NAK, ftp.ERR_UNKNOWN_COMMAND),  # None
+        (200, b"", ftp.NAK, ftp.ERR_UNKNOWN_COMMAND),  # not an opcode
     ],
 )
-def test_ftp_replies(fc: FcStack, opcode: int, kind: int, error: int | None) -> None:
+def test_ftp_refusals(fc: FcStack, opcode: int, data: bytes, kind: int, error: int | None) -> None:
     _, _, gcs = fc
-    (reply,) = _ftp(gcs, 0xFFFF if opcode == 0 else 41, 3, opcode, b"@PARAM/param.pck\x00")
+    (reply,) = _ftp(gcs, 0xFFFF if opcode == 0 else 41, 3, opcode, data)
     assert (reply.target_network, reply.target_system, reply.target_component) == (0, *GCS)
-    (seq, session, got, size, req_opcode, burst, _, offset), data = _decoded(reply)
+    (seq, session, got, size, req_opcode, burst, _, offset), body = _decoded(reply)
     assert seq == (0 if opcode == 0 else 42)  # request seq + 1 (wrapping)
     assert (session, got, req_opcode, burst, offset) == (3, kind, opcode, 0, 0)
     if error is None:
         assert size == 0
     else:
-        assert size == 1 and data[0] == error
+        assert size == 1 and body[0] == error
 
 
-def test_ftp_repeated_request_gets_the_same_reply_and_replies_are_ignored(fc: FcStack) -> None:
-    _, _, gcs = fc
-    first = _ftp(gcs, 7, 0, ftp.OPEN_FILE_RO, b"@PARAM/param.pck?withdefaults=1\x00")
-    again = _ftp(gcs, 7, 0, ftp.OPEN_FILE_RO, b"@PARAM/param.pck?withdefaults=1\x00")
-    assert list(first[0].payload) == list(again[0].payload)
+def _download(gcs, path: bytes, burst: bool = True, chunk: int = 80) -> bytes:
+    (opened,) = _ftp(gcs, 10, 0, ftp.OPEN_FILE_RO, path + b"\x00")
+    (_, session, kind, size, *_), body = _decoded(opened)
+    assert (kind, size) == (ftp.ACK, 4)
+    total = struct.unpack("<I", body[:4])[0]
+    data, seq, offset = bytearray(), 11, 0
+    while True:
+        header = ftp.HEADER.pack(
+            seq, session, ftp.BURST_READ_FILE if burst else ftp.READ_FILE, chunk, 0, 0, 0, offset
+        )
+        payload = list(header.ljust(ftp.PAYLOAD_BYTES, b"\x00"))
+        out = of_type(
+            gcs.send(D.MAVLink_file_transfer_protocol_message(0, 1, 1, payload)),
+            "FILE_TRANSFER_PROTOCOL",
+        )
+        seq += 1
+        (_, _, kind, size, req, complete, _, at), body = _decoded(out[-1])
+        if kind == ftp.NAK:
+            assert body[0] == ftp.ERR_EOF and req in (ftp.READ_FILE, ftp.BURST_READ_FILE)
+            break
+        for reply in out:
+            (_, _, _, size, _, _, _, at), body = _decoded(reply)
+            assert at == len(data)
+            data += body[:size]
+        assert complete == int(burst)
+        offset = len(data)
+    assert len(data) == total
+    (closed,) = _ftp(gcs, seq, session, ftp.TERMINATE_SESSION)
+    assert _decoded(closed)[0][2] == ftp.ACK
+    return bytes(data)
+
+
+@pytest.mark.parametrize("burst", [True, False])
+def test_param_pck_download_decodes_with_mavproxys_decoder(fc: FcStack, burst: bool) -> None:
+    from MAVProxy.modules.lib.param_ftp import ftp_param_decode
+
+    endpoint, _, gcs = fc
+    endpoint.params.set_value("FS_ACTION", 2)
+    endpoint.params.set_value("FORM_DIR", 1)
+    decoded = ftp_param_decode(_download(gcs, b"@PARAM/param.pck", burst))
+    assert decoded is not None and decoded.defaults is None
+    table = all_params()
+    assert [n.decode() for n, _, _ in decoded.params] == [p.name for p in table]
+    for (name, value, ptype), p in zip(decoded.params, table, strict=True):
+        assert ptype == (3 if p.kind == "int" else 4), name
+        assert value == pytest.approx(endpoint.params.get(p.name), rel=1e-7), name
+    with_defaults = ftp_param_decode(_download(gcs, b"@PARAM/param.pck?withdefaults=1"))
+    defaults = {n.decode(): v for n, v, _ in with_defaults.defaults}
+    assert defaults["FS_ACTION"] == FC_PARAM_BY_NAME["FS_ACTION"].default
+    assert defaults["FORM_DIR"] == CONTROL_PARAM_BY_NAME["FORM_DIR"].default
+    values = {n.decode(): v for n, v, _ in with_defaults.params}
+    assert (values["FS_ACTION"], values["FORM_DIR"]) == (2, 1)
+
+
+def test_ftp_session_rules(fc: FcStack) -> None:
+    endpoint, _, gcs = fc
+    (first,) = _ftp(gcs, 1, 0, ftp.OPEN_FILE_RO, b"@PARAM/param.pck\x00")
+    (again,) = _ftp(gcs, 1, 0, ftp.OPEN_FILE_RO, b"@PARAM/param.pck\x00")  # a retry
+    assert list(first.payload) == list(again.payload), "a repeated request: the same reply"
+    session = _decoded(first)[0][1]
+    (second,) = _ftp(gcs, 2, 0, ftp.OPEN_FILE_RO, b"@PARAM/param.pck\x00")  # a new open
+    newer = _decoded(second)[0][1]
+    assert newer != session and endpoint.ftp.session_open
+    (stale,) = _ftp(gcs, 3, session, ftp.READ_FILE)  # the replaced session
+    assert _decoded(stale)[1][0] == ftp.ERR_INVALID_SESSION
+    (ok,) = _ftp(gcs, 4, newer, ftp.READ_FILE)
+    assert _decoded(ok)[0][2] == ftp.ACK
+    _ftp(gcs, 5, 0, ftp.RESET_SESSIONS)
+    assert not endpoint.ftp.session_open
     assert _ftp(gcs, 8, 0, ftp.ACK) == [] and _ftp(gcs, 8, 0, ftp.NAK) == []
-    assert _ftp(gcs, 9, 0, ftp.OPEN_FILE_RO, target=5) == []  # another system's
+    assert _ftp(gcs, 9, 0, ftp.OPEN_FILE_RO, b"@PARAM/param.pck\x00", target=5) == []
 
 
-def test_ftp_capability_is_not_claimed() -> None:
-    assert not tm.CAPABILITIES & D.MAV_PROTOCOL_CAPABILITY_FTP
+def test_ftp_capability_is_claimed() -> None:
+    assert tm.CAPABILITIES & D.MAV_PROTOCOL_CAPABILITY_FTP
 
 
 def test_timesync_tc1_is_the_arrival_time_not_the_tick(tmp_path) -> None:

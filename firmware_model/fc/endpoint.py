@@ -27,7 +27,7 @@ from firmware_model.fc import telemetry as tm
 from firmware_model.fc.command_service import CommandRequest, CommandService, FcCommands
 from firmware_model.fc.fc_params import all_params
 from firmware_model.fc.flash import Flash, MissionFlash, ParamFlash, SigningFlash
-from firmware_model.fc.ftp_service import ftp_reply
+from firmware_model.fc.ftp_service import FtpServer
 from firmware_model.fc.interface import VehicleInterface, VehicleReply
 from firmware_model.fc.mavlink_port import EndpointStats, MavlinkPort
 from firmware_model.fc.messages import FcMessages
@@ -38,6 +38,7 @@ from firmware_model.fc.mode_driver import (
     NAVIGATION_CHECK_PERIOD_S,
     ModeDriver,
 )
+from firmware_model.fc.param_pack import pack_params
 from firmware_model.fc.param_service import ParamService
 from firmware_model.fc.signing_service import SIGNING_STATUS, LinkPath, SigningService
 from firmware_model.fc.statustext import statustext
@@ -142,7 +143,7 @@ class FlightControllerEndpoint:
             "SETUP_SIGNING": self._on_setup_signing,
             "SET_GPS_GLOBAL_ORIGIN": self._on_set_gps_global_origin,
             "PING": self._on_ping,
-            "FILE_TRANSFER_PROTOCOL": lambda msg, now_s: ftp_reply(msg),
+            "FILE_TRANSFER_PROTOCOL": lambda msg, now_s: self.ftp.handle(msg),
             **dict.fromkeys(_VISION, self._on_vision),
             **dict.fromkeys(_PARAM, self._on_param),
             **dict.fromkeys(_MISSION, self._on_mission),
@@ -175,6 +176,9 @@ class FlightControllerEndpoint:
             ParamFlash(self.flash, self.sysid, self._param_table),
             self._on_param_change,
             send_param_error=self._send_param_error,
+        )
+        self.ftp = FtpServer(  # @PARAM/param.pck: the parameters when opened
+            lambda defaults: pack_params(self._param_table, self.params.values, defaults)
         )
         self.missions = MissionService(
             MissionFlash(self.flash, self.sysid, self._mission_capacity),

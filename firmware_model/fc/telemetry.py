@@ -205,9 +205,11 @@ CAPABILITIES = (
     | _S.MAV_PROTOCOL_CAPABILITY_MISSION_INT
     | _S.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | _S.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    | _S.MAV_PROTOCOL_CAPABILITY_FTP
 )
-"""AUTOPILOT_VERSION capabilities: only what the FC really does. Not PARAM_FLOAT: it is
-deprecated and replaced by PARAM_ENCODE_C_CAST, so it would contradict BYTEWISE."""
+"""AUTOPILOT_VERSION capabilities: only what the FC really does (FTP: the one file
+@PARAM/param.pck). Not PARAM_FLOAT: it is deprecated and replaced by PARAM_ENCODE_C_CAST,
+so it would contradict BYTEWISE."""
 
 UID_BASE = 0x464F524D_00000000  # "FORM" << 32; the low bits are the system id
 
