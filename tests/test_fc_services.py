@@ -207,6 +207,7 @@ def test_sitl_build_info_is_this_checkout() -> None:
 
     from sitl.runtime.build_info import build_info
 
+    build_info.cache_clear()  # (read once per process: a commit since would be missed)
     info = build_info()
     head = subprocess.run(
         ["git", "rev-parse", "HEAD"],

@@ -73,7 +73,7 @@ class MavProxy:
             f"--target-system={SYSID}",
             "--target-component=1",
             "--no-state",  # no logs, no aircraft directory
-            "--cmd=set param_ftp false",  # the FC has no MAVFTP: skip the FTP attempt
+            "--cmd=set param_ftp false",  # the PARAM_REQUEST_LIST path (FTP: test_fc_services)
         ]
         env = {**os.environ, "HOME": str(workdir), "PYTHONUNBUFFERED": "1"}  # no ~/.mavinit.scr
         self.process = subprocess.Popen(
