@@ -67,7 +67,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from fuzz_messages import AbsurdMessages, mutate, random_bytes, vicon_datagram  # noqa: E402
 
 from firmware_model.fc.fc_params import all_params  # noqa: E402
-from firmware_model.mavlink import dialect, make_mav  # noqa: E402
+from firmware_model.mavlink import dialect, make_mav, param_encoding  # noqa: E402
 from firmware_model.params import ParamDef  # noqa: E402
 from formation_sitl.testing import reserve_ports  # noqa: E402
 
@@ -384,7 +384,11 @@ class ParamSetLog:
                 raw = msg.param_id
                 name = raw.decode("latin-1") if isinstance(raw, bytes) else raw
                 name = name.split("\x00", 1)[0].strip()
-                self.sent.setdefault(name, set()).add(float(msg.param_value))
+                try:  # the number the FC takes from it (byte-wise by param_type)
+                    number = param_encoding.decode(float(msg.param_value), msg.param_type)
+                except param_encoding.ParamEncodingError:
+                    continue  # (a type the FC rejects: nothing is set)
+                self.sent.setdefault(name, set()).add(number)
             elif msg.get_type() == "MISSION_COUNT" and msg.count == 0:
                 self.clears += 1
 
