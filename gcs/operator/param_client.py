@@ -91,13 +91,14 @@ FLOAT32_MAX = 3.4028234663852886e38
 
 
 def wire_value(name: str, value: float, param_type: int | None) -> float:
-    """The PARAM_SET value for ``value`` of ``param_type`` (None: not known yet), which the
-    vehicle echoes when it accepts it; ValueError saying why the value cannot be sent.
+    """The number PARAM_SET carries for ``value`` of ``param_type`` (None: not known yet;
+    sent byte-wise by ``param_encoding.encode``), which the vehicle echoes when it accepts
+    it; ValueError saying why the value cannot be sent.
 
-    Every value must be a finite number within float32 (what PARAM_SET carries). An
-    integer type (C-cast) takes only whole numbers within its range that float32 holds
-    exactly: 1.5 for an INT32 parameter is refused, never rounded. A REAL32 value is sent
-    as the nearest float32. 64-bit types cannot travel in PARAM_SET's float field."""
+    Every value must be a finite number within float32. An integer type (8 to 32 bits)
+    takes only whole numbers within its range: 1.5 for an INT32 parameter is refused, never
+    rounded. A REAL32 value is the nearest float32. 64-bit types cannot travel in
+    PARAM_SET's float field."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f"{name}: {value!r} is not a number")
     try:
