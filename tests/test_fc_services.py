@@ -145,6 +145,18 @@ def test_ftp_session_rules(fc: FcStack) -> None:
     assert _ftp(gcs, 9, 0, ftp.OPEN_FILE_RO, b"@PARAM/param.pck\x00", target=5) == []
 
 
+def test_ftp_burst_is_bounded(fc: FcStack) -> None:
+    _, _, gcs = fc
+    (opened,) = _ftp(gcs, 1, 0, ftp.OPEN_FILE_RO, b"@PARAM/param.pck\x00")
+    session = _decoded(opened)[0][1]
+    whole = _ftp(gcs, 2, session, ftp.BURST_READ_FILE)  # size 0: 239-byte packets
+    assert len(whole) < ftp.MAX_BURST_PACKETS and _decoded(whole[-1])[0][5] == 1
+    burst = _ftp(gcs, 3, session, ftp.BURST_READ_FILE, b"x")  # size 1: one byte each
+    assert len(burst) == ftp.MAX_BURST_PACKETS
+    assert [_decoded(m)[0][5] for m in burst] == [0] * (ftp.MAX_BURST_PACKETS - 1) + [1]
+    assert [_decoded(m)[0][7] for m in burst] == list(range(ftp.MAX_BURST_PACKETS))
+
+
 def test_ftp_capability_is_claimed() -> None:
     assert tm.CAPABILITIES & D.MAV_PROTOCOL_CAPABILITY_FTP
 

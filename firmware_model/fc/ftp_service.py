@@ -11,8 +11,8 @@ session, ``req_opcode`` = the request's opcode, addressed to the requester
   session opened (it replaces an open one: one session, never locked by a client that
   left), ACK with the file size (uint32, size 4). Any other path: NAK FileNotFound (10).
 * ReadFile (5): ACK with up to ``size`` (at most 239) bytes at ``offset``; BurstReadFile
-  (15): such ACKs from ``offset`` to the end of the file, the last with
-  ``burst_complete`` 1. Past the end: NAK EOF (6); another session: NAK InvalidSession (4).
+  (15): such ACKs from ``offset`` to the end of the file (at most ``MAX_BURST_PACKETS``),
+  the last with ``burst_complete`` 1. Past the end: NAK EOF (6); another session: NAK InvalidSession (4).
 * TerminateSession (1), ResetSessions (2): the session closes; ACK, size 0.
 * ListDirectory (3): NAK FileNotFound (there are no directories to list).
 * Replies (ACK 128, NAK 129): ignored (a server never answers a reply).
@@ -49,6 +49,9 @@ ERR_UNKNOWN_COMMAND = 7
 ERR_FILE_NOT_FOUND = 10
 
 PARAM_FILE = "@PARAM/param.pck"
+MAX_BURST_PACKETS = 16
+"""A burst ends after this many packets (``burst_complete`` 1 there; the client asks for
+the rest): one request never makes an unbounded answer (``size`` 1 on a 500-byte file)."""
 
 Snapshot = Callable[[bool], bytes]
 """The packed parameter file now; the argument: with defaults."""
@@ -125,7 +128,7 @@ class FtpServer:
             chunk = min(size, DATA_BYTES) or DATA_BYTES
             if opcode == READ_FILE:
                 return [reply(ACK, self._file[offset : offset + chunk], at=offset)]
-            starts = range(offset, len(self._file), chunk)
+            starts = range(offset, len(self._file), chunk)[:MAX_BURST_PACKETS]
             return [
                 reply(
                     ACK,
