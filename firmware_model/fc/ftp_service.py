@@ -12,7 +12,8 @@ session, ``req_opcode`` = the request's opcode, addressed to the requester
   left), ACK with the file size (uint32, size 4). Any other path: NAK FileNotFound (10).
 * ReadFile (5): ACK with up to ``size`` (at most 239) bytes at ``offset``; BurstReadFile
   (15): such ACKs from ``offset`` to the end of the file (at most ``MAX_BURST_PACKETS``),
-  the last with ``burst_complete`` 1. Past the end: NAK EOF (6); another session: NAK InvalidSession (4).
+  the last with ``burst_complete`` 1. Past the end: NAK EOF (6); another session: NAK
+  InvalidSession (4).
 * TerminateSession (1), ResetSessions (2): the session closes; ACK, size 0.
 * ListDirectory (3): NAK FileNotFound (there are no directories to list).
 * Replies (ACK 128, NAK 129): ignored (a server never answers a reply).
