@@ -27,6 +27,7 @@ from firmware_model.fc import telemetry as tm
 from firmware_model.fc.command_service import CommandRequest, CommandService, FcCommands
 from firmware_model.fc.fc_params import all_params
 from firmware_model.fc.flash import Flash, MissionFlash, ParamFlash, SigningFlash
+from firmware_model.fc.ftp_service import FtpServer
 from firmware_model.fc.interface import VehicleInterface, VehicleReply
 from firmware_model.fc.mavlink_port import EndpointStats, MavlinkPort
 from firmware_model.fc.messages import FcMessages
@@ -37,8 +38,10 @@ from firmware_model.fc.mode_driver import (
     NAVIGATION_CHECK_PERIOD_S,
     ModeDriver,
 )
+from firmware_model.fc.param_pack import pack_params
 from firmware_model.fc.param_service import ParamService
 from firmware_model.fc.signing_service import SIGNING_STATUS, LinkPath, SigningService
+from firmware_model.fc.statustext import statustext
 from firmware_model.fc.telemetry import (
     BatteryState,
     FormationStatusData,
@@ -46,7 +49,7 @@ from firmware_model.fc.telemetry import (
     VehicleState,
 )
 from firmware_model.fc.timesync import TimeSync
-from firmware_model.geodesy import GeodeticOrigin
+from firmware_model.geodesy import GeodeticError, GeodeticOrigin
 from firmware_model.mavlink import Message, dialect
 from firmware_model.mission import MissionItem
 
@@ -110,6 +113,7 @@ class FlightControllerEndpoint:
         timesync_period_s: float = TIMESYNC_PERIOD_S,
         param_defaults: Mapping[str, float] | None = None,
         rtc_s: Callable[[], float] | None = None,
+        build: tm.BuildInfo | None = None,
     ) -> None:
         if not 1 <= sysid <= 254:
             raise ValueError(f"system id {sysid} must be 1-254")
@@ -117,7 +121,9 @@ class FlightControllerEndpoint:
         self.compid = compid
         self.vehicle = vehicle
         self.flash = flash
-        self.geodetic_origin = geodetic_origin or GeodeticOrigin()
+        self.build = build or tm.BuildInfo()
+        self._configured_origin = geodetic_origin or GeodeticOrigin()
+        self.geodetic_origin = self._configured_origin
         self._param_table = all_params(param_defaults)
         self.timesync = TimeSync(timesync_period_s)
         self._boot_time_s = boot_time_s
@@ -135,6 +141,9 @@ class FlightControllerEndpoint:
             "FORMATION_ELLIPSE": self._on_ellipse,
             "FORMATION_NEIGHBOUR_STATE": self._on_neighbour,
             "SETUP_SIGNING": self._on_setup_signing,
+            "SET_GPS_GLOBAL_ORIGIN": self._on_set_gps_global_origin,
+            "PING": self._on_ping,
+            "FILE_TRANSFER_PROTOCOL": lambda msg, now_s: self.ftp.handle(msg),
             **dict.fromkeys(_VISION, self._on_vision),
             **dict.fromkeys(_PARAM, self._on_param),
             **dict.fromkeys(_MISSION, self._on_mission),
@@ -156,6 +165,8 @@ class FlightControllerEndpoint:
         self.timesync = TimeSync(self.timesync.period_s)
         self._default_takeoff_alt = 1.5
         self._gcs_sysid = 255
+        self.battery_monitor = tm.BatteryMonitor()  # charge drawn since this boot
+        self.geodetic_origin = self._configured_origin  # a set origin is not persisted
         self.telemetry = tm.TelemetryScheduler(self.messages.builders, tm.DEFAULT_RATES_HZ)
         self.telemetry.phase = (self.sysid * 0.618034) % 1.0  # FCs do not boot in lockstep
         self.signing.boot()
@@ -166,6 +177,9 @@ class FlightControllerEndpoint:
             ParamFlash(self.flash, self.sysid, self._param_table),
             self._on_param_change,
             send_param_error=self._send_param_error,
+        )
+        self.ftp = FtpServer(  # @PARAM/param.pck: the parameters when opened
+            lambda defaults: pack_params(self._param_table, self.params.values, defaults)
         )
         self.missions = MissionService(
             MissionFlash(self.flash, self.sysid, self._mission_capacity),
@@ -186,6 +200,7 @@ class FlightControllerEndpoint:
             now_s=now_s,
         )
         self._now_s = now_s
+        self._arrival_s = now_s
         self._shown_modes = self._mode_pair()
         self.home_m = self.vehicle.state(now_s).position_m
         for name, value in self.params.values.items():
@@ -205,11 +220,17 @@ class FlightControllerEndpoint:
     # ---------------------------------------------------------------- public I/O
 
     def handle_datagram(
-        self, data: bytes, now_s: float, path: LinkPath = LinkPath.UNICAST
+        self,
+        data: bytes,
+        now_s: float,
+        path: LinkPath = LinkPath.UNICAST,
+        arrival_s: float | None = None,
     ) -> list[bytes]:
         """Parse one datagram that came by ``path``, handle its messages, return the encoded
-        replies."""
+        replies. ``arrival_s``: when it arrived (finer than the tick ``now_s``; the runtime
+        knows it), used only by TIMESYNC's clock readings."""
         self._now_s = now_s
+        self._arrival_s = now_s if arrival_s is None else arrival_s
         signing = self.signing
         admit = (lambda msg: signing.admit(msg, path)) if signing.keyed or signing.locked else None
         out = self.port.receive(data, now_s, admit)
@@ -281,13 +302,26 @@ class FlightControllerEndpoint:
 
     def _own_ns(self, now_s: float) -> int:
         """The FC's clock for TIMESYNC: time since boot, ns (the clock of time_boot_ms)."""
-        return round((now_s - self.boot_s) * 1e9)
+        return max(0, round((now_s - self.boot_s) * 1e9))
 
     def _on_timesync(self, msg: Msg, now_s: float) -> list[Msg]:
+        """tc1 is the FC's clock when the request arrived (not the tick's time)."""
+        arrival_ns = self._own_ns(self._arrival_s)
         if msg.tc1 == 0:  # a request: answer with our clock, echo theirs
-            return [dialect.MAVLink_timesync_message(self._own_ns(now_s), msg.ts1)]
-        self.timesync.on_reply(msg.tc1, msg.ts1, self._own_ns(now_s))
+            return [dialect.MAVLink_timesync_message(arrival_ns, msg.ts1)]
+        self.timesync.on_reply(msg.tc1, msg.ts1, arrival_ns)
         return []
+
+    def _on_ping(self, msg: Msg, now_s: float) -> list[Msg]:
+        """PING: a request (targets 0, 0) is echoed (time_usec, seq) to its sender; one with
+        targets is a response to somebody's ping (this FC sends none): ignored."""
+        if msg.target_system or msg.target_component:
+            return []
+        return [
+            dialect.MAVLink_ping_message(
+                msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        ]
 
     def _on_command(self, msg: Msg, now_s: float) -> list[Msg]:
         return self.commands.handle(msg, now_s)
@@ -360,6 +394,46 @@ class FlightControllerEndpoint:
         """FORMATION_SIGNING_STATUS at 1 Hz while the FC has a key (or is locked)."""
         on = self.signing.keyed or self.signing.locked
         self.telemetry.set_default_rate(SIGNING_STATUS, 1.0 if on else 0.0)
+
+    # ---------------------------------------------------------------- geodetic origin
+
+    def set_global_origin(
+        self, latitude_deg: float, longitude_deg: float, altitude_m: float, now_s: float
+    ) -> str:
+        """Move the hall's geodetic origin: "" if set, else why not (armed: the position
+        would jump in flight; or a value outside the projection's range). GPS_GLOBAL_ORIGIN
+        goes out either way (the spec: "irrespective of whether the origin is changed"), and
+        HOME_POSITION too when it moved. Not persisted (as PX4's EKF origin)."""
+        self.telemetry.request_once(tm.GPS_GLOBAL_ORIGIN)
+        if self.modes.state.armed:
+            return "armed (the origin is set on the ground, disarmed)"
+        try:
+            origin = GeodeticOrigin(latitude_deg, longitude_deg, altitude_m)
+        except GeodeticError as exc:
+            return str(exc)
+        if origin != self.geodetic_origin:
+            self.geodetic_origin = origin
+            self.telemetry.request_once(tm.HOME_POSITION)
+            log.info("FC %d: geodetic origin now %s", self.sysid, origin)
+        return ""
+
+    def _on_set_gps_global_origin(self, msg: Msg, now_s: float) -> list[Msg]:
+        """SET_GPS_GLOBAL_ORIGIN (legacy; no ACK exists): degE7 and mm, for this system only
+        (as PX4); a refusal is a STATUSTEXT."""
+        if msg.target_system != self.sysid:
+            self.port.drop(
+                "SET_GPS_GLOBAL_ORIGIN: not for this system",
+                f"SET_GPS_GLOBAL_ORIGIN for system {msg.target_system}",
+                warn=False,
+            )
+            return []
+        reason = self.set_global_origin(
+            msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0, now_s
+        )
+        if reason:
+            log.warning("SET_GPS_GLOBAL_ORIGIN refused: %s", reason)
+            return list(statustext(f"Origin not set: {reason}"))
+        return []
 
     # ---------------------------------------------------------------- parameters
 

@@ -32,6 +32,7 @@ from firmware_model.slots import (
     param_vector,
 )
 from firmware_model.trigger import predict
+from sitl.runtime.build_info import build_info
 from sitl.runtime.flash_files import FileFlash
 from sitl.runtime.truth_metrics import GROUP, TruthMetrics
 from sitl.scenario import Scenario
@@ -182,7 +183,13 @@ def build_fleet(
         flight = FormationFlight(sysid, guidance, Navigation(estimator, vision), body)
         defaults = guidance.param_values()
         endpoint = FlightControllerEndpoint(
-            sysid, flight, flash, param_defaults=defaults, rtc_s=time.time
+            sysid,
+            flight,
+            flash,
+            param_defaults=defaults,
+            rtc_s=time.time,
+            geodetic_origin=scenario.origin.geodetic(),
+            build=build_info(),
         )
         units.append(FleetUnit(body, flight, endpoint))
     metrics = TruthMetrics(units, physics, truth_path, scenario.metrics_after_s)
