@@ -7,12 +7,12 @@ from __future__ import annotations
 import math
 
 import pytest
-from fc_harness import FcStack, of_type, status_texts
 
 from firmware_model.fc import telemetry as tm
 from firmware_model.fc.telemetry import BatteryMonitor, BatteryState, VehicleState
 from firmware_model.geodesy import EARTH_RADIUS_M, GeodeticOrigin
 from firmware_model.mavlink import dialect, encode, make_mav, parse_datagram
+from formation_sitl.testing.endpoint import FcStack, of_type, status_texts
 
 D = dialect
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 import struct
 
 import pytest
-from fc_harness import FcStack, make_fc, of_type
 
 from firmware_model.fc import ftp_service as ftp
 from firmware_model.fc import telemetry as tm
@@ -14,9 +13,10 @@ from firmware_model.fc.fc_params import FC_PARAM_BY_NAME, all_params
 from firmware_model.fc.flash import MemoryFlash
 from firmware_model.mavlink import dialect
 from firmware_model.params import CONTROL_PARAM_BY_NAME
+from formation_sitl.testing.endpoint import FcStack, make_fc, of_type
 
 D = dialect
-GCS = (255, 190)  # fc_harness's GCS sysid / compid
+GCS = (255, 190)  # the endpoint double's GCS sysid / compid
 
 
 def test_ping_request_is_echoed_to_its_sender(fc: FcStack) -> None:

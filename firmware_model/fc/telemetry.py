@@ -403,8 +403,13 @@ def attitude_quaternion(vehicle: VehicleState, time_boot_ms: int) -> Msg:
     angles = (vehicle.roll_rad, vehicle.pitch_rad, _yaw_ned(vehicle))
     finite = all(math.isfinite(a) for a in angles)
     q = euler_to_quaternion(*angles) if finite else [math.nan] * 4
-    rates = _f32s((vehicle.roll_rate_rps, vehicle.pitch_rate_rps, -vehicle.heading_rate_rps))
-    return _S.MAVLink_attitude_quaternion_message(time_boot_ms, *q, *rates, [0.0] * 4)
+    roll_rate, pitch_rate, yaw_rate = _f32s(
+        (vehicle.roll_rate_rps, vehicle.pitch_rate_rps, -vehicle.heading_rate_rps)
+    )
+    q1, q2, q3, q4 = q
+    return _S.MAVLink_attitude_quaternion_message(
+        time_boot_ms, q1, q2, q3, q4, roll_rate, pitch_rate, yaw_rate, [0.0] * 4
+    )
 
 
 def vfr_hud(vehicle: VehicleState, origin: GeodeticOrigin) -> Msg:

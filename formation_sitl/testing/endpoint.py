@@ -25,6 +25,7 @@ from firmware_model.fc.endpoint import (
 )
 from firmware_model.fc.flash import Flash
 from firmware_model.mavlink import Message, dialect, make_mav
+from firmware_model.mavlink.statustext_join import StatusTextJoiner
 from firmware_model.mission import MissionItem
 from firmware_model.modes import Behaviour
 from sitl.runtime.flash_files import FileFlash
@@ -269,17 +270,10 @@ def of_type(messages: Sequence[Msg], kind: str) -> list[Msg]:
 
 
 def status_texts(messages: Sequence[Msg]) -> list[str]:
-    """The STATUSTEXTs among ``messages``, chunked ones joined (by ``id``, in order)."""
-    texts: list[str] = []
-    open_chunks: dict[int, int] = {}  # id -> index in texts
-    for m in of_type(messages, "STATUSTEXT"):
-        if m.id and m.id in open_chunks:
-            texts[open_chunks[m.id]] += m.text
-        else:
-            texts.append(m.text)
-            if m.id:
-                open_chunks[m.id] = len(texts) - 1
-    return texts
+    """The whole texts of the STATUSTEXTs among ``messages`` (chunked ones joined)."""
+    joiner = StatusTextJoiner()
+    texts = (joiner.add(m) for m in of_type(messages, "STATUSTEXT"))
+    return [text for text in texts if text is not None]
 
 
 def make_fc(flash: Path | Flash, sysid: int = 1, **kwargs: object) -> FcStack:
