@@ -263,12 +263,43 @@ def follower_control(
     neighbour estimates replaced since the last step (``estimate_jump``); with USDE_JUMP on,
     the speed filter is shifted by it so a new broadcast is not mistaken for a disturbance.
     """
+    arc, ell_x, ell_y = arc_coordinate(path, x, y)
+    follower_control_on_arc(
+        params, path, state, out, x, y, heading, vgx, vgy, dt_s, leader_arc_m, leader_weight,
+        nb_arc_m, nb_arc_rate, nb_weight, nb_slot_m, e_h_jump_m, arc, ell_x, ell_y,
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def follower_control_on_arc(
+    params: np.ndarray,
+    path: np.ndarray,
+    state: np.ndarray,
+    out: np.ndarray,
+    x: float,
+    y: float,
+    heading: float,
+    vgx: float,
+    vgy: float,
+    dt_s: float,
+    leader_arc_m: float,
+    leader_weight: float,
+    nb_arc_m: np.ndarray,
+    nb_arc_rate: np.ndarray,
+    nb_weight: np.ndarray,
+    nb_slot_m: np.ndarray,
+    e_h_jump_m: float,
+    arc: float,
+    ell_x: float,
+    ell_y: float,
+) -> None:
+    """``follower_control`` with ``arc_coordinate(path, x, y)`` = ``(arc, ell_x, ell_y)``
+    already known (the batch kernel has it from the truth when the estimate is exact)."""
     u0 = params[P_U0]
     vs_w = params[P_VS_W]
     vs_v = params[P_VS_V]
 
     # --- speed law (docs/control.md: cooperative arc error, speed law) ---
-    arc, ell_x, ell_y = arc_coordinate(path, x, y)
     e_h_bar = cooperative_arc_error(
         params, path, arc, leader_arc_m, leader_weight, nb_arc_m, nb_weight, nb_slot_m
     )

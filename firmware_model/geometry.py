@@ -15,7 +15,7 @@ import math
 import numpy as np
 from numba import njit
 
-from firmware_model.elliptic import ellipe_complete, ellipeinc
+from firmware_model.elliptic import ellipe_complete, ellipeinc_given_complete
 from firmware_model.layout import Layout
 
 _PATH = Layout(
@@ -30,6 +30,7 @@ _PATH = Layout(
     "M",  # elliptic parameter m_e = 1 - (a/b)^2
     "PERIMETER",
     "LAM",  # direction of travel: -1 clockwise, +1 counter-clockwise
+    "E_COMPLETE",  # complete elliptic integral E(m_e), for the arc coordinate
 )
 PATH_CX = _PATH["CX"]
 PATH_CY = _PATH["CY"]
@@ -42,6 +43,7 @@ PATH_R0 = _PATH["R0"]
 PATH_M = _PATH["M"]
 PATH_PERIMETER = _PATH["PERIMETER"]
 PATH_LAM = _PATH["LAM"]
+PATH_E_COMPLETE = _PATH["E_COMPLETE"]
 PATH_SIZE = _PATH.size
 
 _RHO_MIN = 1e-9
@@ -93,8 +95,10 @@ def make_path(
     path[PATH_R0] = math.sqrt(semi_major_m * semi_minor_m)
     m_e = 1.0 - (semi_major_m / semi_minor_m) ** 2
     path[PATH_M] = m_e
-    path[PATH_PERIMETER] = 4.0 * semi_minor_m * ellipe_complete(m_e)
+    e_complete = ellipe_complete(m_e)
+    path[PATH_PERIMETER] = 4.0 * semi_minor_m * e_complete
     path[PATH_LAM] = float(direction)
+    path[PATH_E_COMPLETE] = e_complete
     return path
 
 
@@ -243,7 +247,7 @@ def arc_coordinate(path: np.ndarray, x: float, y: float) -> tuple[float, float, 
     lam = path[PATH_LAM]
     perimeter = path[PATH_PERIMETER]
     ecc = math.atan2(q / b, p / a)
-    arc = (lam * b * ellipeinc(ecc, path[PATH_M])) % perimeter
+    arc = (lam * b * ellipeinc_given_complete(ecc, path[PATH_M], path[PATH_E_COMPLETE])) % perimeter
     sin_e = math.sin(ecc)
     cos_e = math.cos(ecc)
     jac = math.sqrt(a * a * sin_e * sin_e + b * b * cos_e * cos_e)

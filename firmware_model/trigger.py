@@ -84,9 +84,28 @@ def predict_arc(
 ) -> tuple[float, float]:
     """Predicted arc coordinate and arc rate of a neighbour at ``t_s``; past the horizon
     it moves on at ``late_rate_mps`` (u0, module docstring)."""
+    return predict_arc_from(
+        path, broadcast, t_s, predictor, horizon_s, late_rate_mps,
+        predict(broadcast, t_s, predictor),
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def predict_arc_from(
+    path: np.ndarray,
+    broadcast: np.ndarray,
+    t_s: float,
+    predictor: int,
+    horizon_s: float,
+    late_rate_mps: float,
+    prediction: tuple[float, float, float, float],
+) -> tuple[float, float]:
+    """``predict_arc`` with ``prediction`` = ``predict(broadcast, t_s, predictor)`` already
+    made (a caller that also needs the predicted position makes it once)."""
     late_s = t_s - broadcast[B_T] - horizon_s
-    t_pred = t_s - late_s if horizon_s > 0.0 and late_s > 0.0 else t_s
-    xh, yh, vxh, vyh = predict(broadcast, t_pred, predictor)
+    late = horizon_s > 0.0 and late_s > 0.0
+    t_pred = t_s - late_s if late else t_s
+    xh, yh, vxh, vyh = predict(broadcast, t_pred, predictor) if late else prediction
     arc, ex, ey = arc_coordinate(path, xh, yh)
     if t_pred < t_s:
         return arc + late_rate_mps * (t_s - t_pred), late_rate_mps

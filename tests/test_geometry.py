@@ -11,8 +11,14 @@ import scipy.special
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from firmware_model.elliptic import ellipe_complete, ellipeinc
+from firmware_model.elliptic import (
+    carlson_rf_rd,
+    ellipe_complete,
+    ellipeinc,
+    ellipeinc_given_complete,
+)
 from firmware_model.geometry import (
+    PATH_E_COMPLETE,
     PATH_PERIMETER,
     PATH_R0,
     anomaly_speed,
@@ -37,6 +43,26 @@ def test_ellipeinc_matches_scipy(phi: float, m: float) -> None:
     ours = ellipeinc(phi, m)
     ref = scipy.special.ellipeinc(phi, m)
     assert ours == pytest.approx(ref, rel=1e-13, abs=1e-13)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(0.0, 1e3), st.floats(1e-6, 1e3), st.floats(1e-6, 1e3))
+def test_carlson_rf_rd_match_scipy(x: float, y: float, z: float) -> None:
+    rf, rd = carlson_rf_rd(x, y, z)  # one duplication loop for both, each its own stop
+    assert rf == pytest.approx(scipy.special.elliprf(x, y, z), rel=1e-13)
+    assert rd == pytest.approx(scipy.special.elliprd(x, y, z), rel=1e-13)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-20.0, 20.0), st.floats(-50.0, 0.999))
+def test_ellipeinc_given_the_complete_integral_is_ellipeinc(phi: float, m: float) -> None:
+    assert ellipeinc_given_complete(phi, m, ellipe_complete(m)) == ellipeinc(phi, m)
+
+
+def test_the_path_carries_its_complete_integral() -> None:
+    m = 1 - 1.5**2
+    assert PAPER[PATH_E_COMPLETE] == ellipe_complete(m)
+    assert PAPER[PATH_PERIMETER] == 4 * 80 * PAPER[PATH_E_COMPLETE]
 
 
 def test_perimeter_of_the_paper_ellipse() -> None:

@@ -2,7 +2,8 @@
 
 Each run advances the world and the four flight controllers' guidance loops at the control
 rate, with the event-triggered broadcasts delivered over a perfect network (the link model
-is the SITL's job). Every FC runs ``firmware_model.controller.follower_control`` and
+is the SITL's job). Every FC runs ``firmware_model.controller.follower_control`` (given the
+truth's arc coordinate where its estimate is exact) and
 ``firmware_model.trigger.event_trigger``: the same code as a single emulated FC.
 
 Metrics are accumulated in-kernel (``A_*`` slots) so Monte-Carlo sweeps keep no histories;
@@ -16,7 +17,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from firmware_model.controller import estimate_jump, follower_control, sliding_variable
+from firmware_model.controller import estimate_jump, follower_control_on_arc, sliding_variable
 from firmware_model.geometry import (
     PATH_PERIMETER,
     arc_coordinate,
@@ -41,7 +42,13 @@ from firmware_model.slots import (
     P_U0,
     S_U,
 )
-from firmware_model.trigger import predict, predict_arc, trigger_and_broadcast, write_broadcast
+from firmware_model.trigger import (
+    predict,
+    predict_arc,
+    predict_arc_from,
+    trigger_and_broadcast,
+    write_broadcast,
+)
 from sitl.world.dynamics import (
     V_GUST_X,
     V_GUST_Y,
@@ -329,14 +336,17 @@ def run_steps(
                 pred_j = int(params[j, P_ETM_PRED])
                 horizon_j = params[j, P_ETM_HORIZON]
                 u0_j = params[j, P_U0]
-                arc_h, rate_h = predict_arc(path, broadcasts[r, j], t, pred_j, horizon_j, u0_j)
+                prediction = predict(broadcasts[r, j], t, pred_j)
+                arc_h, rate_h = predict_arc_from(
+                    path, broadcasts[r, j], t, pred_j, horizon_j, u0_j, prediction
+                )
                 nb_arc[j] = arc_h
                 nb_rate[j] = rate_h
                 nb_jump[j] = 0.0
                 if fresh[r, j] != 0.0:
                     nb_jump[j] = predict_arc(path, previous[r, j], t, pred_j, horizon_j, u0_j)[0]
                     fresh[r, j] = 0.0
-                xh, yh, _, _ = predict(broadcasts[r, j], t, pred_j)
+                xh, yh = prediction[0], prediction[1]
                 err = math.hypot(xh - vehicles[r, j, V_X], yh - vehicles[r, j, V_Y])
                 acc[r, j, A_NB_ERR_MAX] = max(acc[r, j, A_NB_ERR_MAX], err)
                 if step > 0:  # (step 0 predicts from the initial poses, not a broadcast)
@@ -351,7 +361,11 @@ def run_steps(
                 for j in range(n_followers):
                     if nb_jump[j] != 0.0 and adjacency[i, j] != 0.0:
                         jump += estimate_jump(path, adjacency[i, j], nb_jump[j], nb_arc[j])
-                follower_control(
+                if meas[i, 0] == vehicles[r, i, V_X] and meas[i, 1] == vehicles[r, i, V_Y]:
+                    arc, ell_x, ell_y = true_arc[i], true_grad[i, 0], true_grad[i, 1]
+                else:  # (a noisy estimate: its own projection)
+                    arc, ell_x, ell_y = arc_coordinate(path, meas[i, 0], meas[i, 1])
+                follower_control_on_arc(
                     params[i],
                     path,
                     st,
@@ -369,6 +383,9 @@ def run_steps(
                     adjacency[i],
                     slots,
                     jump,
+                    arc,
+                    ell_x,
+                    ell_y,
                 )
                 u = out[O_U]
                 omega = out[O_OMEGA]
