@@ -13,7 +13,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import overload
 
 from firmware_model.elliptic import ellipe_complete, ellipeinc_given_complete
 from firmware_model.layout import Layout
@@ -108,10 +109,36 @@ def wrap_angle(angle_rad: float) -> float:
     return math.atan2(math.sin(angle_rad), math.cos(angle_rad))
 
 
+def floor_mod(x: float | np.ndarray, period: float) -> float | np.ndarray:
+    """``x % period`` (Python's floor modulo) for ``period > 0``, scalars or arrays.
+
+    Compiled for a scalar, the common case |x| < period skips the library call: there the
+    remainder is x or x + period, the bits fmod and its sign correction give.
+    """
+    return x % period
+
+
+@overload(floor_mod)
+def _floor_mod_compiled(x, period):
+    """The compiled ``floor_mod`` for numba's argument types (numba compares the
+    implementation's signature with this one, so neither is annotated)."""
+    if not isinstance(x, types.Float):
+        return lambda x, period: x % period
+
+    def scalar(x, period):
+        if 0.0 < x < period:
+            return x
+        if -period < x < 0.0:
+            return x + period
+        return x % period
+
+    return scalar
+
+
 @njit(cache=True)
 def wrap_arc(d_m: float, perimeter_m: float) -> float:
     """Wrap an arc difference to [-P/2, P/2)."""
-    return (d_m + 0.5 * perimeter_m) % perimeter_m - 0.5 * perimeter_m
+    return floor_mod(d_m + 0.5 * perimeter_m, perimeter_m) - 0.5 * perimeter_m
 
 
 @njit(cache=True)
@@ -247,7 +274,8 @@ def arc_coordinate(path: np.ndarray, x: float, y: float) -> tuple[float, float, 
     lam = path[PATH_LAM]
     perimeter = path[PATH_PERIMETER]
     ecc = math.atan2(q / b, p / a)
-    arc = (lam * b * ellipeinc_given_complete(ecc, path[PATH_M], path[PATH_E_COMPLETE])) % perimeter
+    length = b * ellipeinc_given_complete(ecc, path[PATH_M], path[PATH_E_COMPLETE])
+    arc = floor_mod(lam * length, perimeter)
     sin_e = math.sin(ecc)
     cos_e = math.cos(ecc)
     jac = math.sqrt(a * a * sin_e * sin_e + b * b * cos_e * cos_e)

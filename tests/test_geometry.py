@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ import scipy.integrate
 import scipy.special
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from numba import njit
 
 from firmware_model.elliptic import (
     carlson_rf_rd,
@@ -25,6 +27,7 @@ from firmware_model.geometry import (
     arc_coordinate,
     desired_heading,
     desired_heading_rate,
+    floor_mod,
     make_path,
     path_function,
     path_hessian,
@@ -63,6 +66,26 @@ def test_the_path_carries_its_complete_integral() -> None:
     m = 1 - 1.5**2
     assert PAPER[PATH_E_COMPLETE] == ellipe_complete(m)
     assert PAPER[PATH_PERIMETER] == 4 * 80 * PAPER[PATH_E_COMPLETE]
+
+
+@njit
+def _compiled_floor_mod(x: float, period: float) -> float:
+    return floor_mod(x, period)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.one_of(
+        st.floats(allow_nan=True, allow_infinity=True),
+        st.floats(-2000.0, 2000.0),
+        st.sampled_from([0.0, -0.0, 634.5, -634.5, 1e-300, -1e-300, -1e-17, 1269.0]),
+    ),
+    st.sampled_from([634.5, 1.0, 3.75]),
+)
+def test_compiled_floor_mod_is_pythons_modulo_to_the_bit(x: float, period: float) -> None:
+    ours = _compiled_floor_mod(x, period)
+    expected = x % period
+    assert struct.pack("<d", ours) == struct.pack("<d", expected)
 
 
 def test_perimeter_of_the_paper_ellipse() -> None:

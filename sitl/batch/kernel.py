@@ -2,9 +2,13 @@
 
 Each run advances the world and the four flight controllers' guidance loops at the control
 rate, with the event-triggered broadcasts delivered over a perfect network (the link model
-is the SITL's job). Every FC runs ``firmware_model.controller.follower_control`` (given the
-truth's arc coordinate where its estimate is exact) and
+is the SITL's job). Every FC runs ``firmware_model.controller.follower_control`` and
 ``firmware_model.trigger.event_trigger``: the same code as a single emulated FC.
+
+Where an FC's estimate is exact (no sensor noise), the truth metrics take the projections
+the FC has already made instead of computing them again: the arc coordinate, and in the
+course law (mode W) the sliding variable and path error, which do not depend on the
+airspeed. The values are the same to the bit; the saving is about a third of a step.
 
 Metrics are accumulated in-kernel (``A_*`` slots) so Monte-Carlo sweeps keep no histories;
 run 0 can additionally record decimated histories (``R_*`` fields) and trigger instants.
@@ -21,23 +25,29 @@ from firmware_model.controller import estimate_jump, follower_control_on_arc, sl
 from firmware_model.geometry import (
     PATH_PERIMETER,
     arc_coordinate,
+    floor_mod,
     gap_error,
     wrap_angle,
     wrap_arc,
 )
 from firmware_model.layout import Layout
+from firmware_model.params import HEADING_MODE_PAPER
 from firmware_model.slots import (
     B_SEQ,
     B_T,
     O_DHAT,
     O_EH_BAR,
     O_FW_HAT,
+    O_H1,
+    O_M,
     O_OMEGA,
+    O_PATH_M,
     O_SIZE,
     O_TURN_GAIN,
     O_U,
     P_ETM_HORIZON,
     P_ETM_PRED,
+    P_HDG_MODE,
     P_SLOT,
     P_U0,
     S_U,
@@ -304,10 +314,12 @@ def run_steps(
         meas = np.empty((n_followers, 5))
         commands = np.empty((n_followers, 3))  # airspeed, turn rate, course-rate gain
         e_h_bar = np.empty(n_followers)
+        exact = np.empty(n_followers, dtype=np.bool_)  # the FC's estimate is the truth
+        fc_sliding = np.empty((n_followers, 3))  # the FC's m, h1 and metric path error
         for k in range(n_steps):
             step = k_start + k
             t = step * dt_s
-            leader_arc = (leader_arc0_m + u0 * t) % perimeter
+            leader_arc = floor_mod(leader_arc0_m + u0 * t, perimeter)
             late = t >= t_metrics_s
             recording = r == 0 and record.shape[0] > 0 and step % record_every == 0
             rec_row = step // record_every
@@ -331,6 +343,13 @@ def run_steps(
                     meas[i, 3] += noise_sd[SD_VEL] * noise[r, k, i, N_VX]
                     meas[i, 4] += noise_sd[SD_VEL] * noise[r, k, i, N_VY]
                 true_arc[i], true_grad[i, 0], true_grad[i, 1] = arc_coordinate(path, v[V_X], v[V_Y])
+                exact[i] = (
+                    meas[i, 0] == v[V_X]
+                    and meas[i, 1] == v[V_Y]
+                    and meas[i, 2] == v[V_THETA]
+                    and meas[i, 3] == vgx
+                    and meas[i, 4] == vgy
+                )
             # neighbour estimates from the last broadcasts (same for every receiver here)
             for j in range(n_followers):
                 pred_j = int(params[j, P_ETM_PRED])
@@ -361,7 +380,7 @@ def run_steps(
                 for j in range(n_followers):
                     if nb_jump[j] != 0.0 and adjacency[i, j] != 0.0:
                         jump += estimate_jump(path, adjacency[i, j], nb_jump[j], nb_arc[j])
-                if meas[i, 0] == vehicles[r, i, V_X] and meas[i, 1] == vehicles[r, i, V_Y]:
+                if exact[i]:
                     arc, ell_x, ell_y = true_arc[i], true_grad[i, 0], true_grad[i, 1]
                 else:  # (a noisy estimate: its own projection)
                     arc, ell_x, ell_y = arc_coordinate(path, meas[i, 0], meas[i, 1])
@@ -394,6 +413,9 @@ def run_steps(
                 commands[i, 2] = out[O_TURN_GAIN]
                 e_h_bar[i] = out[O_EH_BAR]
                 acc[r, i, A_FW_HAT] = out[O_FW_HAT]
+                fc_sliding[i, 0] = out[O_M]
+                fc_sliding[i, 1] = out[O_H1]
+                fc_sliding[i, 2] = out[O_PATH_M]
                 acc[r, i, A_DHAT] = out[O_DHAT]
                 if recording:
                     record[rec_row, i, R_U] = u
@@ -428,16 +450,21 @@ def run_steps(
             # truth metrics
             for i in range(n_followers):
                 v = vehicles[r, i]
-                m_true, h1_true, _, _, d_true = sliding_variable(
-                    params[i],
-                    path,
-                    v[V_X],
-                    v[V_Y],
-                    v[V_THETA],
-                    true_vg[i, 0],
-                    true_vg[i, 1],
-                    v[V_U],
-                )
+                if exact[i] and int(params[i, P_HDG_MODE]) != HEADING_MODE_PAPER:
+                    # the course law's terms do not depend on the airspeed: on an exact
+                    # estimate the FC's are the truth's, to the bit
+                    m_true, h1_true, d_true = fc_sliding[i, 0], fc_sliding[i, 1], fc_sliding[i, 2]
+                else:
+                    m_true, h1_true, _, _, d_true = sliding_variable(
+                        params[i],
+                        path,
+                        v[V_X],
+                        v[V_Y],
+                        v[V_THETA],
+                        true_vg[i, 0],
+                        true_vg[i, 1],
+                        v[V_U],
+                    )
                 along_true = true_grad[i, 0] * (wind_now[i, 0] + v[V_GUST_X]) + true_grad[i, 1] * (
                     wind_now[i, 1] + v[V_GUST_Y]
                 )
