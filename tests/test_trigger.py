@@ -27,6 +27,7 @@ from firmware_model.trigger import (
     new_broadcast,
     predict,
     predict_arc,
+    predict_arc_from,
     steps_for,
     write_broadcast,
 )
@@ -205,3 +206,23 @@ def test_constant_turn_predictor_triggers_far_less_on_a_circle() -> None:
     assert turn == 0
     assert bc[B_T] == 0.0
     assert params[P_ETM_MU] == 1e-4
+
+
+@pytest.mark.parametrize("predictor", [PREDICTOR_STRAIGHT, PREDICTOR_TURN])
+@pytest.mark.parametrize("t_s", [0.0, 0.3, 0.9, 2.5])
+def test_predict_arc_from_a_prediction_made_once(predictor: int, t_s: float) -> None:
+    """The kernel's shortcut (one prediction for the position and the arc): within the
+    horizon (0.5 s here) the arc and arc rate of the prediction given, past it the arc at
+    the horizon moved on at the late rate (20 m/s)."""
+    path = make_path(10.0, -70.0, 120.0, 80.0, 0.0, -1)
+    bc = new_broadcast()
+    write_broadcast(bc, 3.0, 4.0, 19.0, -6.0, 0.2, 0.0)
+    arc, rate = predict_arc_from(path, bc, t_s, predictor, 0.5, 20.0, predict(bc, t_s, predictor))
+    if t_s <= 0.5:
+        x, y, vx, vy = predict(bc, t_s, predictor)
+        expected, ex, ey = arc_coordinate(path, x, y)
+        assert (arc, rate) == (expected, ex * vx + ey * vy)
+    else:
+        x, y, _, _ = predict(bc, 0.5, predictor)
+        assert arc == pytest.approx(arc_coordinate(path, x, y)[0] + 20.0 * (t_s - 0.5))
+        assert rate == 20.0
