@@ -11,6 +11,7 @@ gamma = R0 (rho - 1) increases outwards and is ~metres near the curve; the lane
 from __future__ import annotations
 
 import math
+from typing import TypeVar
 
 import numpy as np
 from numba import njit, types
@@ -103,13 +104,16 @@ def make_path(
     return path
 
 
+_Real = TypeVar("_Real", float, np.ndarray)
+
+
 @njit(cache=True)
 def wrap_angle(angle_rad: float) -> float:
     """Wrap to (-pi, pi]."""
     return math.atan2(math.sin(angle_rad), math.cos(angle_rad))
 
 
-def floor_mod(x: float | np.ndarray, period: float) -> float | np.ndarray:
+def floor_mod(x: _Real, period: float) -> _Real:
     """``x % period`` (Python's floor modulo) for ``period > 0``, scalars or arrays.
 
     Compiled for a scalar, the common case |x| < period skips the library call: there the
