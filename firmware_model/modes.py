@@ -21,10 +21,12 @@ navigation fault) whose action switches the flight mode (HOLD or LAND), or keeps
     airborne --ellipse or GCS heartbeat timeout--> FAILSAFE (action CONTINUE / HOLD / LAND)
     airborne but LAND --navigation fault--> FAILSAFE (action HOLD / LAND; CONTINUE lands)
 
-MISSION and FORMATION both fly the formation (the only flight of a stored mission today:
-its orbit item); MISSION is what standard clients start (MISSION_START, PX4's
-AUTO.MISSION), FORMATION is the formation's own mode. The ellipse timeout applies in those
-two (no other phase uses the ellipse); the GCS heartbeat timeout applies in every airborne
+MISSION flies the stored mission (``firmware_model.mission_executor``: waypoints, holds,
+and the formation when its orbit item is current); it is what standard clients start
+(MISSION_START, PX4's AUTO.MISSION). FORMATION is the formation's own mode (the mission's
+orbit at once). The ellipse timeout applies in FORMATION, and in MISSION while the
+executor's leg is the formation (``MissionLeg``; the timeout counts from the leg's start
+too); no other phase uses the ellipse. The GCS heartbeat timeout applies in every airborne
 phase except LAND and RTL (both already bring the vehicle down). A timeout <= 0 disables
 that failsafe. Timeouts count from the later of the last packet and the phase entry, so
 entering the formation gives the GCS one full timeout to deliver the first ellipse.
@@ -190,6 +192,11 @@ class ModeState:
     navigation_fault: str = ""
     """Why the vehicle's state must not be flown on ("" when it may), from NavigationFault;
     cleared at disarm."""
+    waypoint_leg: bool = False
+    """MISSION flies a leg other than the formation (a waypoint, a hold): no ellipse needed
+    (MissionLeg)."""
+    leg_since_s: float = -math.inf
+    """When the MISSION's current leg began (the ellipse timeout counts from it)."""
 
     @property
     def armed(self) -> bool:
@@ -251,6 +258,14 @@ class SetMode:
 
 
 @dataclass(frozen=True)
+class MissionLeg:
+    """The mission executor's leg changed: ``formation`` when it is the orbit item's
+    formation flight (the ellipse-loss failsafe applies only then)."""
+
+    formation: bool
+
+
+@dataclass(frozen=True)
 class EllipseReceived:
     pass
 
@@ -279,6 +294,7 @@ ModeEvent = (
     | EllipseReceived
     | GcsHeartbeat
     | NavigationFault
+    | MissionLeg
 )
 
 
@@ -323,9 +339,9 @@ def _failsafe_causes(state: ModeState, config: ModeConfig, now_s: float) -> list
     """Why ``state`` (judged as its resume mode when in FAILSAFE) needs a failsafe now."""
     mode = state.resume_mode if state.mode is Phase.FAILSAFE else state.mode
     # In FAILSAFE, count from the last packet only (the failsafe entry is not fresh data).
-    since = -math.inf if state.mode is Phase.FAILSAFE else state.entered_s
+    since = -math.inf if state.mode is Phase.FAILSAFE else max(state.entered_s, state.leg_since_s)
     causes = []
-    if mode in FORMATION_PHASES and _timed_out(
+    if _needs_ellipse(mode, state) and _timed_out(
         state.last_ellipse_s, since, config.ellipse_timeout_s, now_s
     ):
         causes.append("ellipse lost")
@@ -336,6 +352,11 @@ def _failsafe_causes(state: ModeState, config: ModeConfig, now_s: float) -> list
     if state.navigation_fault and mode in AIRBORNE_MODES - {Phase.LAND}:
         causes.append(state.navigation_fault)
     return causes
+
+
+def _needs_ellipse(mode: Phase, state: ModeState) -> bool:
+    """FORMATION always flies the formation; MISSION only while its leg is the formation."""
+    return mode is Phase.FORMATION or (mode is Phase.MISSION and not state.waypoint_leg)
 
 
 def _failsafe_action(state: ModeState, config: ModeConfig) -> FailsafeAction:
@@ -378,8 +399,9 @@ def quiet_until_s(state: ModeState, config: ModeConfig, now_s: float) -> float:
     if state.navigation_fault and mode in AIRBORNE_MODES:
         return -math.inf  # the next Tick fails safe
     until = math.inf
-    if mode in FORMATION_PHASES and config.ellipse_timeout_s > 0:
-        until = max(state.last_ellipse_s, state.entered_s) + config.ellipse_timeout_s
+    if _needs_ellipse(mode, state) and config.ellipse_timeout_s > 0:
+        since = max(state.last_ellipse_s, state.entered_s, state.leg_since_s)
+        until = since + config.ellipse_timeout_s
     if mode in AIRBORNE_MODES - LANDING_PHASES and config.gcs_timeout_s > 0:
         gcs = max(state.last_gcs_s, state.entered_s) + config.gcs_timeout_s
         until = min(until, gcs)
@@ -563,6 +585,10 @@ def transition(state: ModeState, event: ModeEvent, config: ModeConfig, now_s: fl
         return Outcome(_replace(state, last_gcs_s=now_s))
     if isinstance(event, NavigationFault):
         return Outcome(_replace(state, navigation_fault=event.reason))
+    if isinstance(event, MissionLeg):
+        if state.waypoint_leg is not event.formation:
+            return Outcome(state)
+        return Outcome(_replace(state, waypoint_leg=not event.formation, leg_since_s=now_s))
     if isinstance(event, Arm):
         if state.mode is Phase.BOOT:
             return _reject(state, "still booting", temporary=True)

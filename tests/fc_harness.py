@@ -40,7 +40,7 @@ class FakeVehicle:
     last_s: float = 0.0
     calls: list[tuple] = field(default_factory=list)
     params: dict[str, float] = field(default_factory=dict)
-    reached: list[int] = field(default_factory=list)
+    xy: tuple[float, float] = (3.0, 4.0)
     outbound: list[Msg] = field(default_factory=list)
     ellipses: list[Msg] = field(default_factory=list)
     vision: list[Msg] = field(default_factory=list)
@@ -68,7 +68,7 @@ class FakeVehicle:
     def state(self, now_s: float) -> VehicleState:
         self._advance(now_s)
         return VehicleState(
-            position_m=(3.0, 4.0, self.z),
+            position_m=(*self.xy, self.z),
             velocity_mps=(0.5, -0.25, 0.0),
             heading_rad=0.0,
             heading_rate_rps=0.1,
@@ -111,6 +111,16 @@ class FakeVehicle:
             self.behaviour = Behaviour.HOLD
         return reply
 
+    def request_goto(
+        self, target_m: tuple[float, float, float], speed_mps: float, now_s: float
+    ) -> VehicleReply:
+        """GoTo: the fake is there at once."""
+        reply = self._reply("goto", target_m, speed_mps)
+        if reply.accepted:
+            self._advance(now_s)
+            self.xy, self.z, self.behaviour = target_m[:2], target_m[2], Behaviour.HOLD
+        return reply
+
     def request_return(self, home_m: tuple[float, float, float], now_s: float) -> VehicleReply:
         """RTL: the fake is over home at once and descends."""
         reply = self._reply("return", home_m)
@@ -127,10 +137,6 @@ class FakeVehicle:
             self._advance(now_s)
             self.behaviour = Behaviour.FORMATION
         return reply
-
-    def take_reached_items(self) -> Sequence[int]:
-        items, self.reached = self.reached, []
-        return items
 
     def take_outbound(self, now_s: float) -> Sequence[Msg]:
         out, self.outbound = self.outbound, []

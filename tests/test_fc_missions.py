@@ -79,12 +79,16 @@ def fc_with_mission(tmp_path: Path):
 def test_item_helpers_encode_frames() -> None:
     ned = fm.orbit_item(0, 1.0, -2.0, 3, 2, 0, 0, 1.5)
     assert (ned.x, ned.y) == (-20000, 10000)  # x north, y east, metres * 1e4
-    assert ned.world_xy() == (1.0, -2.0)
+    assert ned.z == -1.5  # LOCAL_NED z is down
+    ref = fm.FrameReference()
+    assert fm.item_target_world(ned, ref) == fm.ItemTarget((1.0, -2.0), 1.5)
     enu = fm.orbit_item(0, 1.0, -2.0, 3, 2, 0, 0, 1.5, frame=fm.FRAME_LOCAL_ENU)
-    assert (enu.x, enu.y) == (10000, -20000)
-    assert enu.world_xy() == (1.0, -2.0)
+    assert (enu.x, enu.y, enu.z) == (10000, -20000, 1.5)
+    assert fm.item_target_world(enu, ref) == fm.ItemTarget((1.0, -2.0), 1.5)
     assert validate_mission(formation_mission(), 10).ok
-    assert fm.takeoff_altitude(formation_mission()) == 1.5
+    assert fm.takeoff_altitude(formation_mission(), ref) == 1.5
+    land = fm.land_item(3)
+    assert land.is_here and fm.item_target_world(land, ref).xy_m is None
     assert fm.slot_failsafe_action(formation_mission()) == 1
 
 
@@ -108,7 +112,7 @@ def test_legacy_mission_item_upload_is_converted(fc: FcStack) -> None:
     endpoint, _, gcs = fc
     gcs.send(dialect.MAVLink_mission_count_message(1, 1, 1, MISSION))
     legacy = dialect.MAVLink_mission_item_message(
-        1, 1, 0, fm.FRAME_LOCAL_NED, fm.CMD_ORBIT, 0, 1, 3.0, 2.0, 0.0, 0.0, 1.25, -0.5, 1.5
+        1, 1, 0, fm.FRAME_LOCAL_NED, fm.CMD_ORBIT, 0, 1, 3.0, 2.0, 0.0, 0.0, 1.25, -0.5, -1.5
     )
     assert final_ack(gcs.send(legacy)) == dialect.MAV_MISSION_ACCEPTED
     assert (endpoint.missions.items[0].x, endpoint.missions.items[0].y) == (12500, -5000)
@@ -127,10 +131,13 @@ def expect_rejection(gcs: Gcs, items: list[MissionItem], code: int) -> None:
     ("bad", "code"),
     [
         (
-            MissionItem(1, dialect.MAV_CMD_NAV_WAYPOINT, fm.FRAME_LOCAL_NED),
+            MissionItem(1, dialect.MAV_CMD_DO_JUMP, fm.FRAME_MISSION),
             "MAV_MISSION_UNSUPPORTED",
         ),
-        (MissionItem(1, fm.CMD_TAKEOFF, dialect.MAV_FRAME_GLOBAL_INT, z=1.0), "UNSUPPORTED_FRAME"),
+        (
+            MissionItem(1, fm.CMD_TAKEOFF, dialect.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT, z=1.0),
+            "UNSUPPORTED_FRAME",
+        ),
         (MissionItem(1, fm.CMD_SLOT, fm.FRAME_LOCAL_NED, 0, 0, 1, 0), "UNSUPPORTED_FRAME"),
         (fm.orbit_item(1, 0, 0, 0.0, 2.0, 0, 0, 1.5), "INVALID_PARAM1"),
         (fm.orbit_item(1, 0, 0, 3.0, -2.0, 0, 0, 1.5), "INVALID_PARAM2"),
@@ -280,12 +287,8 @@ def test_set_current_reached_and_mission_current(fc_with_mission) -> None:
         gcs.send(dialect.MAVLink_mission_request_int_message(1, 1, 2, 0)), "MISSION_ITEM_INT"
     )
     assert item2[0].current == 1
-    vehicle.reached.append(2)
-    out = gcs.tick(gcs.now + 0.01)
-    assert [m.seq for m in of_type(out, "MISSION_ITEM_REACHED")] == [2]
-    assert fc.missions.current_seq == 3
     periodic = of_type(gcs.run(gcs.now + 1.1), "MISSION_CURRENT")
-    assert periodic and periodic[-1].seq == 3
+    assert periodic and periodic[-1].seq == 2
 
 
 def test_mission_persists_across_endpoints(fc_with_mission) -> None:

@@ -32,7 +32,12 @@ from firmware_model.fc import vehicle_modes
 from firmware_model.fc.statustext import statustext
 from firmware_model.mavlink import Message, dialect
 from firmware_model.mavlink.envelope import check_command
-from firmware_model.mission import MissionItem, slot_failsafe_action, takeoff_altitude
+from firmware_model.mission import (
+    FrameReference,
+    MissionItem,
+    slot_failsafe_action,
+    takeoff_altitude,
+)
 from firmware_model.modes import FlightMode, Phase
 from firmware_model.warn_once import WarnOnce
 
@@ -249,6 +254,8 @@ class FlightControl(Protocol):
 
     def mission_items(self) -> tuple[MissionItem, ...]: ...
 
+    def frame_reference(self) -> FrameReference: ...
+
     def set_mission_current(self, seq: int, now_s: float) -> Msg | None:
         """Make ``seq`` current; the MISSION_CURRENT to send, or None if out of range."""
         ...
@@ -319,7 +326,7 @@ class FcCommands:
     # ---- flight
 
     def _mission_alt(self) -> float:
-        alt = takeoff_altitude(self._fc.mission_items())
+        alt = takeoff_altitude(self._fc.mission_items(), self._fc.frame_reference())
         return alt if alt is not None and _valid_alt(alt) else self._fc.default_takeoff_alt_m()
 
     def _mission_action(self) -> modes.FailsafeAction | None:

@@ -30,6 +30,7 @@ from firmware_model.fc.flash import Flash, MissionFlash, ParamFlash, SigningFlas
 from firmware_model.fc.interface import VehicleInterface, VehicleReply
 from firmware_model.fc.mavlink_port import EndpointStats, MavlinkPort
 from firmware_model.fc.messages import FcMessages
+from firmware_model.fc.mission_runner import RUNNER_PARAMS, MissionRunner
 from firmware_model.fc.mission_service import MissionService
 from firmware_model.fc.mode_driver import (
     MODE_CHECK_PERIOD_S,
@@ -48,7 +49,7 @@ from firmware_model.fc.telemetry import (
 from firmware_model.fc.timesync import TimeSync
 from firmware_model.geodesy import GeodeticOrigin
 from firmware_model.mavlink import Message, dialect
-from firmware_model.mission import MissionItem
+from firmware_model.mission import FrameReference, MissionItem
 
 __all__ = [
     "MODE_CHECK_PERIOD_S",
@@ -172,13 +173,16 @@ class FlightControllerEndpoint:
             item_timeout_s=self._mission_item_timeout_s,
             max_retries=self._mission_retries,
             on_changed=lambda: self.modes.mission_changed(self._now_s),
+            frame_reference=self.frame_reference,
         )
+        self.mission_runner = MissionRunner(self.vehicle, self.missions, self.frame_reference)
         self._fc_commands = FcCommands(self)
         self.commands = CommandService(self._fc_commands.table())
         self.modes = ModeDriver(
             self.sysid,
             self.vehicle,
             self.missions,
+            self.mission_runner,
             self._on_armed,
             lambda: self.home_m,
             boot_time_s=self._boot_time_s,
@@ -226,8 +230,6 @@ class FlightControllerEndpoint:
             self._shown_modes = shown
             self.telemetry.request_once(tm.CURRENT_MODE)
         out += self.timesync.tick(now_s, self._own_ns)
-        for seq in self.vehicle.take_reached_items():
-            out += self.missions.item_reached(int(seq))
         out += self.params.tick(now_s)
         out += self.missions.tick(now_s)
         out += self.commands.tick(now_s)
@@ -349,6 +351,8 @@ class FlightControllerEndpoint:
     def _on_param_change(self, name: str, value: float) -> None:
         if name in MODE_PARAMS:
             self.modes.set_param(name, value)
+        elif name in RUNNER_PARAMS:
+            self.mission_runner.set_param(name, value)
         elif name == "TKO_ALT":
             self._default_takeoff_alt = value
         elif name == "SR_STATUS_HZ":
@@ -387,6 +391,10 @@ class FlightControllerEndpoint:
 
     def mission_items(self) -> tuple[MissionItem, ...]:
         return self.missions.items
+
+    def frame_reference(self) -> FrameReference:
+        """What mission positions resolve against: the geodetic origin and home."""
+        return FrameReference(self.geodetic_origin, self.home_m)
 
     def set_mission_current(self, seq: int, now_s: float) -> Msg | None:
         if not self.missions.set_current(seq):

@@ -25,6 +25,10 @@ FC_PARAMS: tuple[ParamDef, ...] = (
     ParamDef(
         "FS_VIS_TIMEOUT", 2.0, 0.2, 30.0, "s", "dead reckoning without vision -> DIVERGED, failsafe"
     ),
+    ParamDef("WPN_SPEED", 0.5, 0.05, 60.0, "m/s", "mission waypoint speed (DO_CHANGE_SPEED -2)"),
+    ParamDef("WPN_ACC_RAD", 0.3, 0.05, 100.0, "m", "default waypoint acceptance radius"),
+    ParamDef("WPN_ALT_RAD", 0.2, 0.05, 50.0, "m", "waypoint arrival: vertical tolerance"),
+    ParamDef("WPN_ACCEL", 0.5, 0.05, 20.0, "m/s^2", "waypoint approach deceleration"),
 )
 
 FC_PARAM_BY_NAME: dict[str, ParamDef] = {p.name: p for p in FC_PARAMS}

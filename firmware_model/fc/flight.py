@@ -43,8 +43,8 @@ from firmware_model.fc.telemetry import (
     VehicleState,
 )
 from firmware_model.formation import Broadcast, FormationGuidance, GuidanceOutput
-from firmware_model.mavlink import Message, dialect, mission_local_to_world
-from firmware_model.mission import MissionItem
+from firmware_model.mavlink import Message, dialect
+from firmware_model.mission import FrameReference, MissionItem, item_target_world
 from firmware_model.modes import Behaviour
 from firmware_model.params import CONTROL_PARAM_BY_NAME
 from firmware_model.schedule import TOLERANCE_S, Anchor, Periodic
@@ -59,6 +59,7 @@ from firmware_model.slots import (
     P_UMIN,
     P_WMAX,
 )
+from firmware_model.waypoint_guidance import WaypointGains, steer_to_point
 
 GUIDANCE_PERIOD_S = 0.01
 ELLIPSE_RESTART_S = 1.0
@@ -69,6 +70,8 @@ HOME_RADIUS_MIN_M = 0.2
 HOME_TURN_GAIN = 2.0
 """Go-home turn rate per radian of bearing error, 1/s (saturated at FORM_WMAX)."""
 Msg = Message
+_LOCAL = FrameReference()
+"""Orbit items reach the vehicle in a local frame (``mission_runner.local_items``)."""
 
 
 def home_radius_m(speed_min_mps: float, turn_rate_max_radps: float) -> float:
@@ -118,7 +121,6 @@ class FormationFlight:
         self.ellipse_time_s = -math.inf
         self.last_output: GuidanceOutput | None = None
         self._outbound: list[Msg] = []
-        self._reached: list[int] = []
         self._mission: Sequence[MissionItem] = ()
         self._guidance = Periodic(period_s=GUIDANCE_PERIOD_S, anchor=Anchor.FIRING)
         self._state_cache: tuple[float, VehicleState] | None = None
@@ -126,6 +128,8 @@ class FormationFlight:
         self._ellipse_direction = 0
         self._guidance_fault = ""  # latched in formation when a command was not finite
         self._home_xy = (0.0, 0.0)  # RETURN's target (world x, y)
+        self._goto: tuple[tuple[float, float, float], float] | None = None
+        """A mission GoTo leg: its target (world) and speed; flown in the HOLD phase."""
         self._set_phase(Behaviour.IDLE)
         self.navigation.reset(0.0)
 
@@ -140,6 +144,7 @@ class FormationFlight:
         self.phase = phase
         self.target_alt_m = target_alt_m
         self._guidance_fault = ""
+        self._goto = None
         formation = phase in (Behaviour.FORMATION, Behaviour.RETURN)  # the planar command
         if phase is Behaviour.CLIMB:
             vertical = (VerticalMode.CLIMB, target_alt_m, self.params.get("TKO_SPEED", 0.5))
@@ -164,6 +169,24 @@ class FormationFlight:
             self._guide(t_s)
         elif self.phase is Behaviour.RETURN and self._guidance.due(t_s):
             self._return(t_s)
+        elif self._goto is not None and self._guidance.due(t_s):
+            self._fly_to(t_s)
+
+    def _fly_to(self, t_s: float) -> None:
+        """A GoTo leg: waypoint guidance towards the target on the estimate (the altitude
+        follows the TO_ALT vertical mode); a non-finite estimate stops the vehicle."""
+        est = self.navigation.estimate(t_s)
+        if not math.isfinite(est.x_m + est.y_m + est.heading_rad):
+            self.airframe.command(0.0, 0.0)
+            return
+        (x, y, _), speed = self._goto  # type: ignore[misc]  # (set: the caller checked)
+        gains = WaypointGains(
+            speed_max_mps=speed,
+            accel_mps2=self.params.get("WPN_ACCEL", 0.5),
+            turn_gain_per_s=HOME_TURN_GAIN,
+            turn_rate_max_radps=self.guidance.params.item(P_WMAX),
+        )
+        self.airframe.command(*steer_to_point(x - est.x_m, y - est.y_m, est.heading_rad, gains))
 
     def _return(self, t_s: float) -> None:
         """RETURN: steer towards home; over it, descend (LAND, the mode machine's RTL
@@ -293,6 +316,24 @@ class FormationFlight:
         self._set_phase(Behaviour.HOLD, max(self.airframe.altitude_m(), 0.0))
         return VehicleReply()
 
+    def request_goto(
+        self, target_m: tuple[float, float, float], speed_mps: float, now_s: float
+    ) -> VehicleReply:
+        """Fly to ``target_m``: planar waypoint guidance at up to ``speed_mps``, the altitude
+        at TKO_SPEED up or LND_SPEED down (the HOLD phase: the mission's executor decides
+        arrival and asks for the hold)."""
+        if not all(math.isfinite(v) for v in (*target_m, speed_mps)) or speed_mps <= 0.0:
+            return VehicleReply(False, f"go-to target {target_m} at {speed_mps} m/s not finite")
+        self._set_phase(Behaviour.HOLD, max(self.airframe.altitude_m(), 0.0))
+        z = target_m[2]
+        climbing = z > self.airframe.altitude_m()
+        rate = self.params.get("TKO_SPEED", 0.5) if climbing else self.params.get("LND_SPEED", 0.3)
+        self.airframe.set_motion(True, VerticalMode.TO_ALT, z, rate)
+        self.target_alt_m = z
+        self._goto = (target_m, speed_mps)
+        self._guidance.restart(now_s)
+        return VehicleReply()
+
     def request_formation(
         self, mission: Sequence[MissionItem], start_seq: int, now_s: float
     ) -> VehicleReply:
@@ -305,22 +346,20 @@ class FormationFlight:
         altitude = max(self.airframe.altitude_m(), self.target_alt_m)
         self._set_phase(Behaviour.FORMATION, altitude)
         self._guidance.restart(now_s)
-        for item in self._mission:
-            if item.command == dialect.MAV_CMD_NAV_TAKEOFF:
-                self._reached.append(item.seq)
         return VehicleReply()
 
     def _apply_mission(self) -> None:
         for item in self._mission:
             if item.command == dialect.MAV_CMD_NAV_FORMATION_ORBIT:
-                cx, cy = mission_local_to_world(item.x, item.y)
+                target = item_target_world(item, _LOCAL)  # (local frames: the caller's)
+                (cx, cy), altitude = target.xy_m or (0.0, 0.0), target.z_m
                 direction = int(self.guidance.params[P_DIR])
-                ellipse = Ellipse(cx, cy, item.param1, item.param2, item.param3, item.z)
+                ellipse = Ellipse(cx, cy, item.param1, item.param2, item.param3, altitude)
                 self.mission_path = ellipse.to_path(direction)
                 if item.param4 > 0:
                     self.guidance.set_param("FORM_U0", item.param4)
-                if self.target_alt_m <= 0 and item.z > 0:
-                    self.target_alt_m = item.z
+                if self.target_alt_m <= 0 and altitude > 0:
+                    self.target_alt_m = altitude
             elif item.command == dialect.MAV_CMD_DO_FORMATION_SLOT:
                 self.guidance.set_param("FORM_LANE", item.param1)
                 self.guidance.set_param("FORM_SLOT", item.param2)
@@ -328,10 +367,6 @@ class FormationFlight:
                     self.guidance.set_param("FORM_DIR", item.param3)
         if self.guidance.path is None and self.mission_path is not None:
             self.guidance.set_path(self.mission_path)
-
-    def take_reached_items(self) -> Sequence[int]:
-        reached, self._reached = self._reached, []
-        return reached
 
     def take_outbound(self, now_s: float) -> Sequence[Msg]:
         out, self._outbound = self._outbound, []

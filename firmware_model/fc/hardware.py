@@ -30,6 +30,8 @@ class VerticalMode(IntEnum):
     """Down at the given rate to the floor."""
     HOVER = 3
     """Settle on the target altitude (formation, hold)."""
+    TO_ALT = 4
+    """Towards the target altitude at the given rate, up or down (a mission's GoTo leg)."""
 
 
 class Airframe(Protocol):

@@ -55,6 +55,13 @@ class VehicleInterface(Protocol):
 
     def request_hold(self, now_s: float) -> VehicleReply: ...
 
+    def request_goto(
+        self, target_m: tuple[float, float, float], speed_mps: float, now_s: float
+    ) -> VehicleReply:
+        """Fly to ``target_m`` (world frame) at up to ``speed_mps`` (waypoint guidance,
+        ``firmware_model.waypoint_guidance``), then hold there (a mission's GoTo leg)."""
+        ...
+
     def request_return(self, home_m: tuple[float, float, float], now_s: float) -> VehicleReply:
         """RTL: fly back over ``home_m`` (world frame) at the current altitude and land."""
         ...
@@ -62,10 +69,6 @@ class VehicleInterface(Protocol):
     def request_formation(
         self, mission: Sequence[MissionItem], start_seq: int, now_s: float
     ) -> VehicleReply: ...
-
-    def take_reached_items(self) -> Sequence[int]:
-        """Mission items reached since the last call (the executor's MISSION_ITEM_REACHED)."""
-        ...
 
     def take_outbound(self, now_s: float) -> Sequence[Msg]:
         """Messages the vehicle sends itself (e.g. FORMATION_NEIGHBOUR_STATE broadcasts)."""

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from firmware_model.fc.flash import MissionFlash
 from firmware_model.fc.statustext import statustext
 from firmware_model.mavlink import Message, dialect
-from firmware_model.mission import MissionItem, validate_item, validate_mission
+from firmware_model.mission import FrameReference, MissionItem, validate_item, validate_mission
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +74,7 @@ class MissionService:
         max_retries: int = 5,
         upload_timeout_s: float = 5.0,
         on_changed: Callable[[], None] | None = None,
+        frame_reference: Callable[[], FrameReference] = FrameReference,
     ) -> None:
         self._flash = flash
         self.capacity = capacity
@@ -81,6 +82,8 @@ class MissionService:
         self.max_retries = max_retries
         self.upload_timeout_s = upload_timeout_s
         self._on_changed = on_changed or (lambda: None)
+        self._frame_reference = frame_reference
+        """Origin, home and envelope the uploaded items are checked against."""
         report = flash.load()
         self.load_report = report
         self._items: tuple[MissionItem, ...] = report.items
@@ -90,6 +93,8 @@ class MissionService:
         """Last MISSION_ITEM_REACHED seq of the mission being flown (-1 none)."""
         self.executing = False
         """Set by the owner: the vehicle is flying the mission (MISSION_CURRENT state/mode)."""
+        self.complete = False
+        """Set by the owner: the mission ran to its end (MISSION_CURRENT COMPLETE)."""
 
     # ---- state
 
@@ -107,7 +112,7 @@ class MissionService:
         total = len(self._items)
         if total == 0:
             state, total = dialect.MISSION_STATE_NO_MISSION, UINT16_MAX
-        elif self.reached_seq >= total - 1:
+        elif self.complete:
             state = dialect.MISSION_STATE_COMPLETE
         elif executing:
             state = dialect.MISSION_STATE_ACTIVE
@@ -124,22 +129,13 @@ class MissionService:
             return False
         self.current_seq = seq
         self.reached_seq = min(self.reached_seq, seq - 1)
+        self.complete = False
         return True
-
-    def item_reached(self, seq: int) -> list[Msg]:
-        """The executor reached item ``seq``: MISSION_ITEM_REACHED, then the new current."""
-        if not 0 <= seq < len(self._items):
-            return []
-        self.reached_seq = seq
-        out: list[Msg] = [dialect.MAVLink_mission_item_reached_message(seq)]
-        if seq + 1 < len(self._items) and self.current_seq <= seq:
-            self.current_seq = seq + 1
-            out.append(self.mission_current())
-        return out
 
     def restart(self) -> None:
         """Mission (re)started from the current item: forget reached items after it."""
         self.reached_seq = self.current_seq - 1
+        self.complete = False
 
     # ---- protocol
 
@@ -218,7 +214,7 @@ class MissionService:
             up.last_request_s = now_s
             return [self._request(up)]
         item = MissionItem.from_message(msg)
-        check = validate_item(item)
+        check = validate_item(item, self._frame_reference())
         if not check.ok:
             return self._fail(up, check.result, f"item {seq}: {check.reason}")
         up.items.append(item)
@@ -227,7 +223,7 @@ class MissionService:
         if up.expected < up.count:
             return [self._request(up)]
         self._upload = None
-        final = validate_mission(up.items, self.capacity)
+        final = validate_mission(up.items, self.capacity, self._frame_reference())
         if not final.ok:
             return self._fail(up, final.result, final.reason)
         return [self._ack(up.peer, self._store(tuple(up.items), "upload"), TYPE_MISSION)]
@@ -235,7 +231,8 @@ class MissionService:
     def _fail(self, up: _Upload, result: int, reason: str) -> list[Msg]:
         log.warning("mission upload rejected (result %d): %s", result, reason)
         self._upload = None
-        return [self._ack(up.peer, result, TYPE_MISSION)]
+        ack = self._ack(up.peer, result, TYPE_MISSION)
+        return [*statustext(f"Mission rejected: {reason}"), ack]
 
     def _store(self, items: tuple[MissionItem, ...], what: str) -> int:
         """Persist then adopt ``items``; the MAV_MISSION_RESULT to acknowledge with."""
@@ -247,6 +244,7 @@ class MissionService:
         self._items = items
         self.current_seq = 0
         self.reached_seq = -1
+        self.complete = False
         self._on_changed()
         return dialect.MAV_MISSION_ACCEPTED
 

@@ -20,6 +20,7 @@ from dataclasses import replace
 
 from firmware_model import modes
 from firmware_model.fc.interface import VehicleInterface, VehicleReply
+from firmware_model.fc.mission_runner import MissionRunner
 from firmware_model.fc.mission_service import MissionService
 from firmware_model.fc.statustext import statustext
 from firmware_model.mavlink import Message, dialect
@@ -47,6 +48,7 @@ class ModeDriver:
         sysid: int,
         vehicle: VehicleInterface,
         missions: MissionService,
+        runner: MissionRunner,
         on_armed: Callable[[float], None],
         home_m: Callable[[], tuple[float, float, float]],
         *,
@@ -56,6 +58,7 @@ class ModeDriver:
         self.sysid = sysid
         self.vehicle = vehicle
         self.missions = missions
+        self.runner = runner
         self._on_armed = on_armed
         self._home_m = home_m
         self.state = modes.initial_state(now_s)
@@ -108,11 +111,22 @@ class ModeDriver:
         return modes.transition(self.state, modes.Arm(healthy), self.config, now_s).accepted
 
     def mission_changed(self, now_s: float) -> None:
-        """The stored mission or its current item changed: a flying vehicle takes it."""
+        """The stored mission or its current item changed: a flying vehicle takes it (MISSION
+        restarts its executor there, FORMATION flies the new mission's orbit)."""
         flying = modes.behaviour(self.state) is Behaviour.FORMATION
-        if flying and self.missions.items:
-            self.vehicle.request_formation(self.missions.items, self.missions.current_seq, now_s)
-        self.missions.executing = bool(self.missions.items) and flying
+        if flying and _flown_phase(self.state) is Phase.MISSION:
+            self._start_mission(now_s)
+        elif flying and self.missions.items:
+            self.vehicle.request_formation(
+                self.runner.formation_items(), self.missions.current_seq, now_s
+            )
+        if not (flying and _flown_phase(self.state) is Phase.MISSION):
+            self.missions.executing = bool(self.missions.items) and flying
+
+    def _start_mission(self, now_s: float) -> None:
+        reply = self.runner.start(now_s)
+        if not reply.accepted:
+            log.warning("FC %d: mission not started: %s", self.sysid, reply.reason)
 
     # ------------------------------------------------------------------ 50 Hz
 
@@ -121,6 +135,7 @@ class ModeDriver:
         if not self._checks.due(now_s):
             return []
         out = self._check_navigation(now_s)
+        out += self._mission_tick(now_s)
         state, config = self.state, self.config
         judged_state, judged_config = self._quiet_for
         if state is not judged_state or config is not judged_config:  # changed: ask again
@@ -148,6 +163,18 @@ class ModeDriver:
                 text = f"Failsafe: {new.failsafe_reason} -> {shown}"
             log.warning("FC %d: %s", self.sysid, text)
             out.extend(statustext(text, dialect.MAV_SEVERITY_CRITICAL))
+        return out
+
+    def _mission_tick(self, now_s: float) -> list[Msg]:
+        """The mission executor's step (MISSION mode); its mode event applied, its leg kind
+        told to the mode machine (``modes.MissionLeg``)."""
+        out, event = self.runner.tick(now_s)
+        if event is not None:
+            outcome = self.apply(event, now_s)
+            if not outcome.accepted:
+                log.warning("FC %d: mission's %s refused: %s", self.sysid, event, outcome.reason)
+        if self.runner.running:
+            self.note(modes.MissionLeg(self.runner.formation_leg), now_s)
         return out
 
     def _check_navigation(self, now_s: float) -> list[Msg]:
@@ -180,9 +207,13 @@ class ModeDriver:
             return v.request_arm(True, now_s)
         if after is Behaviour.CLIMB:
             return v.request_takeoff(new.takeoff_alt_m, now_s)
+        if after is Behaviour.FORMATION and _flown_phase(new) is Phase.MISSION:
+            return self.runner.start(now_s)
         if after is Behaviour.FORMATION:
             self.missions.restart()
-            return v.request_formation(self.missions.items, self.missions.current_seq, now_s)
+            return v.request_formation(
+                self.runner.formation_items(), self.missions.current_seq, now_s
+            )
         if after is Behaviour.HOLD:
             return v.request_hold(now_s)
         if after is Behaviour.RETURN:
@@ -194,9 +225,7 @@ class ModeDriver:
         self.state = new
         if new.armed and not old.armed:
             self._on_armed(now_s)
-        self.missions.executing = bool(self.missions.items) and (
-            modes.behaviour(new) is Behaviour.FORMATION
-        )
+        self._follow_mission(old, new, now_s)
         if new.mode is not old.mode:
             log.info(
                 "FC %d: %s -> %s (mode %s)",
@@ -205,3 +234,31 @@ class ModeDriver:
                 new.mode.name,
                 modes.flight_mode(new).name,
             )
+
+    def _follow_mission(self, old: modes.ModeState, new: modes.ModeState, now_s: float) -> None:
+        """Keep the mission runner in step with the committed mode: running while MISSION is
+        flown (and while its LAND / RTL item's mode lands), stopped otherwise."""
+        runner = self.runner
+        flying = modes.behaviour(new) is Behaviour.FORMATION
+        mission = flying and _flown_phase(new) is Phase.MISSION
+        if mission and not runner.running:
+            self._start_mission(now_s)  # (FORMATION -> MISSION: the same behaviour)
+        elif not mission:
+            landing_item = runner.handed_over and modes.behaviour(new) in (
+                Behaviour.LAND,
+                Behaviour.RETURN,
+            )
+            if not landing_item:
+                runner.stop()
+            if flying and _flown_phase(old) is Phase.MISSION and self.missions.items:
+                # MISSION -> FORMATION: the same behaviour, the formation flight at once
+                self.vehicle.request_formation(
+                    self.runner.formation_items(), self.missions.current_seq, now_s
+                )
+            if not landing_item:
+                self.missions.executing = bool(self.missions.items) and flying
+
+
+def _flown_phase(state: modes.ModeState) -> Phase:
+    """The phase whose flight the vehicle flies (FAILSAFE CONTINUE: the resumed one)."""
+    return state.resume_mode if state.mode is Phase.FAILSAFE else state.mode

@@ -57,6 +57,7 @@ VM_STILL = int(VerticalMode.STILL)
 VM_CLIMB = int(VerticalMode.CLIMB)
 VM_LAND = int(VerticalMode.LAND)
 VM_HOVER = int(VerticalMode.HOVER)
+VM_TO_ALT = int(VerticalMode.TO_ALT)
 
 FLOW_NONE = -1  # no flow sample this tick
 FLOW_INADMISSIBLE = -2  # invalid or below the minimum quality: not offered to the filter
@@ -134,6 +135,8 @@ def advance_fleet(
             z_m[i] = max(0.0, z_m[i] - rate * dt_s)
         elif mode == VM_HOVER and target > 0.0:
             z_m[i] += (target - z_m[i]) * min(1.0, 2.0 * dt_s)
+        elif mode == VM_TO_ALT and target > 0.0:
+            z_m[i] += min(rate * dt_s, max(-rate * dt_s, target - z_m[i]))
         vz_mps[i] = (z_m[i] - z_before) / dt_s
         vgx, vgy = ground_velocity(b, wx, wy)
         sensor_step(

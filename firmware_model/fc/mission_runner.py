@@ -1,0 +1,208 @@
+"""The FC's mission tick: the executor run in MISSION mode, its legs handed to the vehicle.
+
+:class:`MissionRunner` starts a :class:`~firmware_model.mission_executor.MissionExecutor`
+on the stored mission when MISSION mode begins (or the mission / its current item changes
+while flying it), steps it at the mode-check rate (50 Hz) on the vehicle's estimate, and:
+
+* hands each new leg to the vehicle: GoTo -> ``request_goto``, HoldAt -> ``request_hold``,
+  Formation -> ``request_formation`` (the orbit item's formation flight), and LandAt /
+  ReturnHome as mode events (LAND, RTL) the mode driver applies, so landing and the
+  automatic disarm are the mode machine's; the runner keeps watching for the touchdown
+  that reaches those items;
+* sends MISSION_ITEM_REACHED for each reached item and MISSION_CURRENT whenever the current
+  item or the mission state changes (the MissionService's 1 Hz stream does the rest);
+* tells the mode machine whether the leg is the formation (``modes.MissionLeg``: the
+  ellipse-loss failsafe applies only then);
+* a target outside the envelope at execution: STATUSTEXT and mode HOLD.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import replace
+
+from firmware_model import modes
+from firmware_model.fc.interface import VehicleInterface, VehicleReply
+from firmware_model.fc.mission_service import MissionService
+from firmware_model.fc.statustext import statustext
+from firmware_model.mavlink import Message, dialect
+from firmware_model.mission import FrameReference, MissionItem, local_items
+from firmware_model.mission_executor import (
+    ExecutorConfig,
+    ExecutorStep,
+    Formation,
+    GoTo,
+    HoldAt,
+    LandAt,
+    Leg,
+    MissionExecutor,
+    MissionState,
+    Pose,
+    ReturnHome,
+)
+
+log = logging.getLogger(__name__)
+
+Msg = Message
+
+RUNNER_PARAMS = frozenset({"WPN_SPEED", "WPN_ACC_RAD", "WPN_ALT_RAD"})
+"""The FC parameters of the mission executor."""
+
+
+class MissionRunner:
+    """One FC's mission execution (idle outside MISSION mode)."""
+
+    def __init__(
+        self,
+        vehicle: VehicleInterface,
+        missions: MissionService,
+        frame_reference: Callable[[], FrameReference],
+    ) -> None:
+        self.vehicle = vehicle
+        self.missions = missions
+        self._frame_reference = frame_reference
+        self.config = ExecutorConfig()
+        self.executor: MissionExecutor | None = None
+        self._leg: Leg | None = None
+        self._shown: tuple[int, MissionState] | None = None
+        self._outbox: list[Msg] = []
+        self._pending_event: modes.ModeEvent | None = None
+
+    @property
+    def running(self) -> bool:
+        return self.executor is not None
+
+    @property
+    def formation_leg(self) -> bool:
+        """The leg flown now is the formation (the ellipse is needed)."""
+        return isinstance(self._leg, Formation)
+
+    @property
+    def handed_over(self) -> bool:
+        """The leg is a mode of its own (LAND, RTL): the runner only waits for touchdown."""
+        return isinstance(self._leg, LandAt | ReturnHome)
+
+    def set_param(self, name: str, value: float) -> None:
+        """A :data:`RUNNER_PARAMS` parameter (applies from the next start)."""
+        field = {
+            "WPN_SPEED": "speed_mps",
+            "WPN_ACC_RAD": "acceptance_m",
+            "WPN_ALT_RAD": "altitude_radius_m",
+        }[name]
+        self.config = replace(self.config, **{field: value})
+
+    # ------------------------------------------------------------------ start / stop
+
+    def start(self, now_s: float) -> VehicleReply:
+        """MISSION begins (or restarts) at the stored current item: the first leg to the
+        vehicle (its reports and mode event come with the next :meth:`tick`). Refused
+        (nothing flown) when there is no mission or the vehicle refuses the leg."""
+        items = self.missions.items
+        if not items:
+            return VehicleReply(False, "no mission stored")
+        self.missions.restart()
+        pose = self._pose(now_s)
+        self.executor = MissionExecutor(
+            items, self.missions.current_seq, pose, self._frame_reference(), self.config, now_s
+        )
+        self._leg = None
+        self._shown = None
+        step = self.executor.step(now_s, pose)
+        reply, event = self._hand(step.leg, now_s)
+        if not reply.accepted:
+            self.stop()
+            return reply
+        self._outbox = self._report(step)
+        self._pending_event = event
+        return reply
+
+    def stop(self) -> None:
+        """MISSION left (another mode): the executor stops, the stored current item stays."""
+        if self.executor is not None:
+            self.missions.executing = False
+        self.executor = None
+        self._leg = None
+        self._outbox = []
+        self._pending_event = None
+
+    def resume(self, now_s: float) -> bool:
+        """Continue a PAUSED mission (autocontinue 0) at its current item."""
+        executor = self.executor
+        return executor is not None and executor.resume(now_s, self._pose(now_s))
+
+    def formation_items(self) -> tuple[MissionItem, ...]:
+        """The stored mission as the formation flight reads it (orbits in a local frame)."""
+        return local_items(self.missions.items, self._frame_reference())
+
+    @property
+    def paused(self) -> bool:
+        return self.executor is not None and self.executor.state is MissionState.PAUSED
+
+    # ------------------------------------------------------------------ 50 Hz
+
+    def tick(self, now_s: float) -> tuple[list[Msg], modes.ModeEvent | None]:
+        """Step the executor: reports, and a mode event for the mode driver (or None)."""
+        executor = self.executor
+        if executor is None:
+            return [], None
+        out, event = self._outbox, self._pending_event
+        self._outbox, self._pending_event = [], None
+        pose = self._pose(now_s)
+        if not math.isfinite(pose.x_m + pose.y_m + pose.z_m):
+            return out, event  # the FC fails safe on the navigation fault: nothing to steer on
+        path_error = None
+        if isinstance(self._leg, Formation):
+            status = self.vehicle.formation_status(now_s)
+            path_error = None if status is None else status.path_error
+        step = executor.step(now_s, pose, path_error)
+        out += self._report(step)
+        if step.leg != self._leg:
+            reply, event = self._hand(step.leg, now_s)
+            if not reply.accepted:
+                log.warning("mission leg %s refused: %s", type(step.leg).__name__, reply.reason)
+                out += statustext(f"Mission: {reply.reason}")
+                event = modes.SetMode(modes.FlightMode.HOLD, 0.0)
+        if step.state is MissionState.FAILED and step.error:
+            out += statustext(f"Mission stopped: {step.error}", dialect.MAV_SEVERITY_ERROR)
+            executor.error = ""  # announced once
+            event = modes.SetMode(modes.FlightMode.HOLD, 0.0)
+        return out, event
+
+    # ------------------------------------------------------------------ helpers
+
+    def _pose(self, now_s: float) -> Pose:
+        state = self.vehicle.state(now_s)
+        x, y, z = state.position_m
+        return Pose(x, y, z, state.landed)
+
+    def _hand(self, leg: Leg, now_s: float) -> tuple[VehicleReply, modes.ModeEvent | None]:
+        """Ask the vehicle to fly ``leg`` (or name the mode that flies it)."""
+        self._leg = leg
+        v = self.vehicle
+        if isinstance(leg, GoTo):
+            return v.request_goto(leg.target_m, leg.speed_mps, now_s), None
+        if isinstance(leg, HoldAt):
+            return v.request_hold(now_s), None
+        if isinstance(leg, Formation):
+            return v.request_formation(self.formation_items(), leg.seq, now_s), None
+        if isinstance(leg, LandAt):
+            return VehicleReply(), modes.Land()
+        return VehicleReply(), modes.SetMode(modes.FlightMode.RTL, 0.0)
+
+    def _report(self, step: ExecutorStep) -> list[Msg]:
+        """MISSION_ITEM_REACHED for each reached item; MISSION_CURRENT on a change."""
+        missions = self.missions
+        out: list[Msg] = []
+        for seq in step.reached:
+            missions.reached_seq = seq
+            out.append(dialect.MAVLink_mission_item_reached_message(seq))
+        missions.current_seq = step.current
+        missions.executing = step.state is MissionState.ACTIVE
+        missions.complete = step.state is MissionState.COMPLETE
+        shown = (step.current, step.state)
+        if shown != self._shown:
+            self._shown = shown
+            out.append(missions.mission_current())
+        return out
