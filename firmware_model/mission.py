@@ -205,6 +205,11 @@ class MissionItem:
         """A copy renumbered to ``seq``."""
         return MissionItem(**{**asdict(self), "seq": seq})
 
+    def world_xy(self) -> tuple[float, float]:
+        """x, y as world (x east, y north) metres, for LOCAL_NED or LOCAL_ENU items."""
+        a, b = self.x / MISSION_LOCAL_SCALE, self.y / MISSION_LOCAL_SCALE
+        return (b, a) if self.frame == FRAME_LOCAL_NED else (a, b)
+
     @property
     def is_here(self) -> bool:
         """x = y = INT32_MAX: the vehicle's current position."""
@@ -281,8 +286,9 @@ def local_items(items: Sequence[MissionItem], ref: FrameReference) -> tuple[Miss
 
 
 def takeoff_item(seq: int, altitude_m: float, frame: int = FRAME_LOCAL_NED) -> MissionItem:
-    """MAV_CMD_NAV_TAKEOFF to ``altitude_m`` (m above the hall origin; a local frame)."""
-    return MissionItem(seq, CMD_TAKEOFF, frame, x=HERE, y=HERE, z=_local_z(altitude_m, frame))
+    """MAV_CMD_NAV_TAKEOFF to ``altitude_m`` (m above the hall origin; a local frame; x, y
+    are ignored: the vehicle climbs in place)."""
+    return MissionItem(seq, CMD_TAKEOFF, frame, z=_local_z(altitude_m, frame))
 
 
 def waypoint_item(
@@ -390,10 +396,9 @@ def check_target(item: MissionItem, ref: FrameReference, *, needs_xy: bool) -> I
             return _bad(_P5, "x, y INT32_MAX (current position) not allowed for this command")
     else:
         limit = ref.max_horizontal_m
-        for code, name, value in (
-            (_P5, "x (east)", target.xy_m[0]),
-            (_P6, "y (north)", target.xy_m[1]),
-        ):
+        east_code, north_code = (_P5, _P6) if item.frame == FRAME_LOCAL_ENU else (_P6, _P5)
+        axes = ((east_code, "east", target.xy_m[0]), (north_code, "north", target.xy_m[1]))
+        for code, name, value in axes:
             if not abs(value) <= limit:
                 return _bad(code, f"{name} {value:.6g} m is outside the {limit:g} m envelope")
     if not (math.isfinite(target.z_m) and 0.0 < target.z_m <= MAX_ALTITUDE_M):

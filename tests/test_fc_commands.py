@@ -189,7 +189,12 @@ def test_retransmitted_takeoff_reports_in_progress_once_executed(fc) -> None:
 
 def test_mission_start_flies_the_mission(fc) -> None:
     endpoint, vehicle, gcs = fc
-    items = [fm.takeoff_item(0, 1.2), fm.slot_item(1, 0, -1, 1, 2), fm.land_item(2)]
+    items = [
+        fm.takeoff_item(0, 1.2),
+        fm.slot_item(1, 0, -1, 1, 2),
+        fm.orbit_item(2, 0, 0, 3, 2, 0, 0, 1.2),
+        fm.land_item(3),
+    ]
     for item in items:
         endpoint.missions._items += (item,)
     gcs.command(400, 1)
@@ -198,7 +203,7 @@ def test_mission_start_flies_the_mission(fc) -> None:
     assert endpoint.mode_state.flight_failsafe_action == 2
     gcs.run(gcs.now + 2.0, ellipse=True)
     assert endpoint.mode_state.mode is Phase.MISSION
-    assert vehicle.calls[-1] == ("formation", 3, 0)
+    assert vehicle.calls[-1] == ("formation", 4, 2)  # the orbit item is current
     current = of_type(gcs.run(gcs.now + 1.0, ellipse=True), "MISSION_CURRENT")[-1]
     assert current.mission_state == D.MISSION_STATE_ACTIVE and current.mission_mode == 1
     assert ack_of(gcs.command(300, 7), 300).result == D.MAV_RESULT_DENIED

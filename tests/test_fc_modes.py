@@ -160,7 +160,12 @@ def fly(gcs: Gcs, altitude: float = 1.0) -> None:
 
 def fly_mission(gcs: Gcs) -> None:
     fc = gcs.fc
-    for item in (fm.takeoff_item(0, 1.0), fm.slot_item(1, 0, -1, 1, 1), fm.land_item(2)):
+    for item in (
+        fm.takeoff_item(0, 1.0),
+        fm.slot_item(1, 0, -1, 1, 1),
+        fm.orbit_item(2, 0, 0, 3, 2, 0, 0, 1.0),
+        fm.land_item(3),
+    ):
         fc.missions._items += (item,)
     gcs.command(400, 1)
     assert ack_of(gcs.command(D.MAV_CMD_MISSION_START), 300).result == ACCEPTED

@@ -87,9 +87,9 @@ def test_wpl_columns_are_what_mavproxy_sends(tmp_path: Path) -> None:
 
 
 def test_wpl_reads_comments_spaces_and_nan() -> None:
-    text = "QGC WPL 110\n# a comment\n\n0 1 1 22 0 0 0 0 0.000000 0.000000 2.000000 1\n"
+    text = "QGC WPL 110\n# a comment\n\n0 1 1 22 0 0 0 0 0.000000 0.000000 -2.000000 1\n"
     (item,) = parse_wpl(text)
-    assert (item.command, item.z) == (dialect.MAV_CMD_NAV_TAKEOFF, 2.0)
+    assert (item.command, item.z) == (dialect.MAV_CMD_NAV_TAKEOFF, -2.0)
 
 
 @pytest.mark.parametrize(
@@ -98,12 +98,12 @@ def test_wpl_reads_comments_spaces_and_nan() -> None:
         ("", 1, "empty file"),
         ("QGC WPL 100\n", 1, "header"),
         ("QGC WPL 110\n0\t1\t1\t22\t0\t0\t0\n", 2, "12 fields"),
-        ("QGC WPL 110\n0 1 1 22 0 0 0 0 0 0 1.5 1\n2 0 1 21 0 0 0 0 0 0 0 1\n", 3, "seq 2"),
-        ("QGC WPL 110\n0 1 1 22 0 0 0 0 0 0 -1.5 1\n", 2, "altitude"),
-        ("QGC WPL 110\n0 1 0 16 0 0 0 0 47.1 8.5 10 1\n", 2, "not supported"),
+        ("QGC WPL 110\n0 1 1 22 0 0 0 0 0 0 -1.5 1\n2 0 1 21 0 0 0 0 0 0 0 1\n", 3, "seq 2"),
+        ("QGC WPL 110\n0 1 1 22 0 0 0 0 0 0 1.5 1\n", 2, "z is down"),
+        ("QGC WPL 110\n0 1 2 177 1 0 0 0 0 0 0 1\n", 2, "not supported"),
         ("QGC WPL 110\n0 1 2 22 0 0 0 0 0 0 1.5 1\n", 2, "frame 2"),
         ("QGC WPL 110\n0 1 1 22 0 zero 0 0 0 0 1.5 1\n", 2, "numbers"),
-        ("QGC WPL 110\n\n# c\n0 1 1 42800 -3 2 0 0 0 0 1.5 1\n", 4, "semi-major"),
+        ("QGC WPL 110\n\n# c\n0 1 1 42800 -3 2 0 0 0 0 -1.5 1\n", 4, "semi-major"),
     ],
 )
 def test_wpl_errors_name_file_and_line(text: str, line: int, words: str) -> None:
@@ -129,7 +129,7 @@ def test_minimal_formation_mission_gives_every_vehicle_the_lab_slots() -> None:
         assert (slot.param1, slot.param2) == (LAB_LANES_M[role], LAB_SLOTS_M[role])
         assert (slot.param3, slot.param4) == (-1.0, 1.0), "clockwise, failsafe HOLD"
         assert orbit.world_xy() == pytest.approx((0.5, -0.25))
-        assert (orbit.param1, orbit.param2, orbit.param4, orbit.z) == (3.0, 2.0, 0.5, 1.5)
+        assert (orbit.param1, orbit.param2, orbit.param4, orbit.z) == (3.0, 2.0, 0.5, -1.5)
     assert LAB_LANES_M == (0.0, 0.0, 0.5, 0.0, 0.5)  # sitl/scenarios/lab.toml
     assert LAB_SLOTS_M == (0.0, -0.5, -0.5, -1.0, -1.0)
 

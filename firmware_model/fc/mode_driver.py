@@ -114,14 +114,21 @@ class ModeDriver:
         """The stored mission or its current item changed: a flying vehicle takes it (MISSION
         restarts its executor there, FORMATION flies the new mission's orbit)."""
         flying = modes.behaviour(self.state) is Behaviour.FORMATION
-        if flying and _flown_phase(self.state) is Phase.MISSION:
+        if self._runs_mission(self.state):
             self._start_mission(now_s)
-        elif flying and self.missions.items:
+            return
+        self.runner.stop()
+        if flying and self.missions.items:
             self.vehicle.request_formation(
                 self.runner.formation_items(), self.missions.current_seq, now_s
             )
-        if not (flying and _flown_phase(self.state) is Phase.MISSION):
-            self.missions.executing = bool(self.missions.items) and flying
+        self.missions.executing = bool(self.missions.items) and flying
+
+    def _runs_mission(self, state: modes.ModeState) -> bool:
+        """MISSION flies the stored mission through the executor; without one (and in
+        FORMATION) the vehicle flies the formation on the FORMATION_ELLIPSE stream."""
+        flying = modes.behaviour(state) is Behaviour.FORMATION
+        return flying and _flown_phase(state) is Phase.MISSION and bool(self.missions.items)
 
     def _start_mission(self, now_s: float) -> None:
         reply = self.runner.start(now_s)
@@ -207,7 +214,7 @@ class ModeDriver:
             return v.request_arm(True, now_s)
         if after is Behaviour.CLIMB:
             return v.request_takeoff(new.takeoff_alt_m, now_s)
-        if after is Behaviour.FORMATION and _flown_phase(new) is Phase.MISSION:
+        if after is Behaviour.FORMATION and self._runs_mission(new):
             return self.runner.start(now_s)
         if after is Behaviour.FORMATION:
             self.missions.restart()
@@ -240,7 +247,7 @@ class ModeDriver:
         flown (and while its LAND / RTL item's mode lands), stopped otherwise."""
         runner = self.runner
         flying = modes.behaviour(new) is Behaviour.FORMATION
-        mission = flying and _flown_phase(new) is Phase.MISSION
+        mission = self._runs_mission(new)
         if mission and not runner.running:
             self._start_mission(now_s)  # (FORMATION -> MISSION: the same behaviour)
         elif not mission:
@@ -250,7 +257,7 @@ class ModeDriver:
             )
             if not landing_item:
                 runner.stop()
-            if flying and _flown_phase(old) is Phase.MISSION and self.missions.items:
+            if flying and self._runs_mission(old):
                 # MISSION -> FORMATION: the same behaviour, the formation flight at once
                 self.vehicle.request_formation(
                     self.runner.formation_items(), self.missions.current_seq, now_s
