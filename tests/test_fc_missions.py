@@ -6,7 +6,7 @@ import math
 from pathlib import Path
 
 import pytest
-from fc_harness import FcStack, Gcs, booted, make_fc, of_type
+from fc_harness import FcStack, Gcs, booted, make_fc, of_type, status_texts
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -348,3 +348,165 @@ def test_valid_missions_round_trip_exactly(tmp_path_factory, items) -> None:
 def _wire(gcs: Gcs, item: MissionItem):
     (msg,) = gcs.mav.parse_buffer(item.to_message(1, 1).pack(gcs.mav))
     return msg
+
+
+# ---------------------------------------------------------------- commands x frames
+
+ORIGIN = fm.FrameReference().origin
+LAT, LON, _ = ORIGIN.world_to_geodetic(1.0, 2.0, 0.0)  # world (1 east, 2 north)
+FRAME_XYZ = {
+    fm.FRAME_LOCAL_NED: (20000, 10000, -1.5),
+    fm.FRAME_LOCAL_ENU: (10000, 20000, 1.5),
+    fm.FRAME_GLOBAL: (round(LAT * 1e7), round(LON * 1e7), ORIGIN.altitude_m + 1.5),
+    fm.FRAME_GLOBAL_INT: (round(LAT * 1e7), round(LON * 1e7), ORIGIN.altitude_m + 1.5),
+    fm.FRAME_GLOBAL_RELATIVE_ALT: (round(LAT * 1e7), round(LON * 1e7), 1.5),
+    fm.FRAME_GLOBAL_RELATIVE_ALT_INT: (round(LAT * 1e7), round(LON * 1e7), 1.5),
+    fm.FRAME_MISSION: (0, 0, 0.0),
+}
+"""A position 1 m east, 2 m north, 1.5 m up in every frame (MISSION: no position)."""
+NAN = math.nan
+COMMAND_PARAMS = {
+    fm.CMD_WAYPOINT: (0.5, 1.0, 0.0, NAN),  # MAVSDK's upload
+    fm.CMD_LOITER_UNLIM: (0.0, 0.0, 0.0, NAN),
+    fm.CMD_LOITER_TIME: (5.0, 0.0, 2.0, NAN),
+    fm.CMD_RTL: (0.0, 0.0, 0.0, 0.0),
+    fm.CMD_LAND: (0.0, 0.0, 0.0, NAN),
+    fm.CMD_TAKEOFF: (0.0, 0.0, 0.0, NAN),
+    fm.CMD_DELAY: (2.0, -1.0, -1.0, -1.0),  # MAVSDK's loiter_time_s
+    fm.CMD_CHANGE_SPEED: (1.0, 0.5, -1.0, 0.0),
+    fm.CMD_ORBIT: (3.0, 2.0, 0.0, 0.0),
+    fm.CMD_SLOT: (0.0, 0.0, 1.0, 1.0),
+}
+POSITION_FREE = {fm.CMD_RTL, fm.CMD_DELAY, fm.CMD_CHANGE_SPEED}
+
+
+def _expected(command: int, frame: int) -> int:
+    if frame not in FRAME_XYZ:
+        return dialect.MAV_MISSION_UNSUPPORTED_FRAME
+    if command == fm.CMD_SLOT:
+        ok = frame == fm.FRAME_MISSION
+    else:
+        ok = frame != fm.FRAME_MISSION or command in POSITION_FREE
+    return dialect.MAV_MISSION_ACCEPTED if ok else dialect.MAV_MISSION_UNSUPPORTED_FRAME
+
+
+@pytest.mark.parametrize("frame", range(13))
+@pytest.mark.parametrize("command", sorted(COMMAND_PARAMS))
+def test_every_command_in_every_frame(command: int, frame: int) -> None:
+    x, y, z = FRAME_XYZ.get(frame, (0, 0, 1.5))
+    item = MissionItem(0, command, frame, *COMMAND_PARAMS[command], x=x, y=y, z=z)
+    check = validate_item(item)
+    assert check.result == _expected(command, frame), check.reason
+    if not check.ok:
+        assert f"frame {frame}" in check.reason
+
+
+def test_global_frames_resolve_to_the_same_world_point() -> None:
+    ref = fm.FrameReference(home_m=(0.0, 0.0, 0.0))
+    for frame, (x, y, z) in FRAME_XYZ.items():
+        if frame == fm.FRAME_MISSION:
+            continue
+        item = MissionItem(0, fm.CMD_WAYPOINT, frame, param4=NAN, x=x, y=y, z=z)
+        target = fm.item_target_world(item, ref)
+        assert target.xy_m == pytest.approx((1.0, 2.0), abs=0.02), frame
+        assert target.z_m == pytest.approx(1.5), frame
+    relative = MissionItem(0, fm.CMD_WAYPOINT, 6, param4=NAN, x=x, y=y, z=1.5)
+    moved = fm.FrameReference(home_m=(0.0, 0.0, 2.0))
+    assert fm.item_target_world(relative, moved).z_m == 3.5, "relative to home"
+    here = MissionItem(0, fm.CMD_WAYPOINT, 1, param4=NAN, x=fm.HERE, y=fm.HERE, z=-2.0)
+    assert fm.item_target_world(here, ref) == fm.ItemTarget(None, 2.0)
+
+
+def _item(command: int, **changes: float) -> MissionItem:
+    frame = fm.FRAME_MISSION if command in (fm.CMD_SLOT, fm.CMD_CHANGE_SPEED) else 1
+    x, y, z = FRAME_XYZ[frame]
+    p1, p2, p3, p4 = COMMAND_PARAMS[command]
+    base = MissionItem(0, command, frame, p1, p2, p3, p4, x, y, z)
+    return MissionItem(**{**base.__dict__, **changes})
+
+
+@pytest.mark.parametrize(
+    ("item", "code", "words"),
+    [
+        (_item(fm.CMD_WAYPOINT, param1=-1.0), "INVALID_PARAM1", "hold time"),
+        (_item(fm.CMD_WAYPOINT, param2=NAN), "INVALID_PARAM2", "acceptance"),
+        (_item(fm.CMD_WAYPOINT, param3=2.0), "INVALID_PARAM3", "pass radius"),
+        (_item(fm.CMD_WAYPOINT, param4=90.0), "INVALID_PARAM4", "yaw"),
+        (_item(fm.CMD_WAYPOINT, z=1.5), "INVALID_PARAM7", "z is down"),
+        (_item(fm.CMD_WAYPOINT, z=-600.0), "INVALID_PARAM7", "altitude 600"),
+        (_item(fm.CMD_WAYPOINT, z=NAN), "INVALID_PARAM7", "altitude"),
+        (_item(fm.CMD_WAYPOINT, x=200_000_000), "INVALID_PARAM5_X", "north 20000"),
+        (_item(fm.CMD_WAYPOINT, y=-200_000_000), "INVALID_PARAM6_Y", "east -20000"),
+        (
+            _item(fm.CMD_WAYPOINT, frame=5, x=950_000_000, y=0, z=490.0),
+            "INVALID_PARAM5_X",
+            "latitude",
+        ),
+        (_item(fm.CMD_LOITER_TIME, param1=math.inf), "INVALID_PARAM1", "loiter time"),
+        (_item(fm.CMD_LOITER_UNLIM, param4=0.0), "INVALID_PARAM4", "yaw"),
+        (_item(fm.CMD_LAND, param2=1.0), "INVALID_PARAM2", "precision"),
+        (_item(fm.CMD_LAND, x=fm.HERE, y=fm.HERE, param4=5.0), "INVALID_PARAM4", "yaw"),
+        (_item(fm.CMD_TAKEOFF, z=0.0), "INVALID_PARAM7", "altitude"),
+        (_item(fm.CMD_DELAY, param1=-2.0), "INVALID_PARAM1", "delay"),
+        (_item(fm.CMD_DELAY, param2=12.0), "INVALID_PARAM2", "time-of-day"),
+        (_item(fm.CMD_DELAY, param4=0.0), "INVALID_PARAM4", "time-of-day"),
+        (_item(fm.CMD_CHANGE_SPEED, param1=2.0), "INVALID_PARAM1", "speed type"),
+        (_item(fm.CMD_CHANGE_SPEED, param2=0.0), "INVALID_PARAM2", "speed"),
+        (_item(fm.CMD_CHANGE_SPEED, param2=1e9), "INVALID_PARAM2", "speed"),
+        (_item(fm.CMD_CHANGE_SPEED, param3=50.0), "INVALID_PARAM3", "throttle"),
+        (_item(fm.CMD_ORBIT, x=fm.HERE, y=fm.HERE), "INVALID_PARAM5_X", "INT32_MAX"),
+    ],
+)
+def test_bad_parameters_name_what_was_wrong(item: MissionItem, code: str, words: str) -> None:
+    check = validate_item(item)
+    assert check.result == getattr(dialect, f"MAV_MISSION_{code}"), check.reason
+    assert words in check.reason
+
+
+def test_rejected_upload_says_why_in_a_statustext(fc_with_mission) -> None:
+    _, _, gcs = fc_with_mission
+    out = upload(gcs, [fm.takeoff_item(0, 1.0), _item(fm.CMD_WAYPOINT, z=1.5).with_seq(1)])
+    assert final_ack(out) == dialect.MAV_MISSION_INVALID_PARAM7
+    (text,) = status_texts(out)
+    assert text.startswith("Mission rejected: item 1: z=1.5 in frame 1")
+
+
+# ---------------------------------------------------------------- flown on the fake vehicle
+
+
+def test_waypoint_mission_reports_reached_current_and_complete(fc: FcStack) -> None:
+    endpoint, vehicle, gcs = fc
+    items = [
+        fm.takeoff_item(0, 1.0),
+        fm.waypoint_item(1, 1.0, 0.0, 1.0),
+        MissionItem(2, fm.CMD_CHANGE_SPEED, fm.FRAME_MISSION, 1.0, 0.8, -1.0),
+        fm.waypoint_item(3, 2.0, 0.0, 1.0),
+    ]
+    assert final_ack(upload(gcs, items)) == dialect.MAV_MISSION_ACCEPTED
+    gcs.command(400, 1)
+    gcs.command(dialect.MAV_CMD_MISSION_START)
+    out = gcs.run(gcs.now + 3.0)
+    assert [m.seq for m in of_type(out, "MISSION_ITEM_REACHED")] == [0, 1, 3]
+    gotos = [c for c in vehicle.calls if c[0] == "goto"]
+    assert gotos == [("goto", (1.0, 0.0, 1.0), 0.5), ("goto", (2.0, 0.0, 1.0), pytest.approx(0.8))]
+    current = of_type(out, "MISSION_CURRENT")[-1]
+    assert current.seq == 3 and current.mission_state == dialect.MISSION_STATE_COMPLETE
+    assert endpoint.mode_state.mode.name == "MISSION", "COMPLETE holds in MISSION"
+    assert not of_type(out, "STATUSTEXT"), "no ellipse needed away from the formation"
+
+
+def test_rtl_item_switches_to_rtl_and_lands(fc: FcStack) -> None:
+    endpoint, vehicle, gcs = fc
+    items = [
+        fm.takeoff_item(0, 1.0),
+        fm.waypoint_item(1, 1.0, 0.0, 1.0),
+        MissionItem(2, fm.CMD_RTL, fm.FRAME_MISSION),
+    ]
+    assert final_ack(upload(gcs, items)) == dialect.MAV_MISSION_ACCEPTED
+    gcs.command(400, 1)
+    gcs.command(dialect.MAV_CMD_MISSION_START)
+    out = gcs.run(gcs.now + 2.0)
+    assert any(c[0] == "return" for c in vehicle.calls)
+    out += gcs.run(gcs.now + 3.0)
+    assert [m.seq for m in of_type(out, "MISSION_ITEM_REACHED")] == [0, 1, 2]
+    assert endpoint.mode_state.mode.name == "STANDBY", "landed and disarmed"
