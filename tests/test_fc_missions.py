@@ -510,3 +510,35 @@ def test_rtl_item_switches_to_rtl_and_lands(fc: FcStack) -> None:
     out += gcs.run(gcs.now + 3.0)
     assert [m.seq for m in of_type(out, "MISSION_ITEM_REACHED")] == [0, 1, 2]
     assert endpoint.mode_state.mode.name == "STANDBY", "landed and disarmed"
+
+
+def test_autocontinue_zero_pauses_until_mission_start(fc: FcStack) -> None:
+    endpoint, vehicle, gcs = fc
+    first = fm.waypoint_item(1, 1.0, 0.0, 1.0)
+    items = [
+        fm.takeoff_item(0, 1.0),
+        MissionItem(**{**first.__dict__, "autocontinue": 0}),
+        fm.waypoint_item(2, 2.0, 0.0, 1.0),
+    ]
+    assert final_ack(upload(gcs, items)) == dialect.MAV_MISSION_ACCEPTED
+    gcs.command(400, 1)
+    gcs.command(dialect.MAV_CMD_MISSION_START)
+    out = gcs.run(gcs.now + 3.0)
+    assert [m.seq for m in of_type(out, "MISSION_ITEM_REACHED")] == [0, 1]
+    current = of_type(out, "MISSION_CURRENT")[-1]
+    assert (current.seq, current.mission_state, current.mission_mode) == (
+        2,
+        dialect.MISSION_STATE_PAUSED,
+        2,
+    )
+    assert vehicle.xy == (1.0, 0.0)
+    gcs.command(dialect.MAV_CMD_MISSION_START, 2)  # p1: the first item (the paused current)
+    out = gcs.run(gcs.now + 1.0)
+    assert [m.seq for m in of_type(out, "MISSION_ITEM_REACHED")] == [2]
+    assert of_type(out, "MISSION_CURRENT")[-1].mission_state == dialect.MISSION_STATE_COMPLETE
+    endpoint.set_mission_current(1, gcs.now)  # DO_SET_MISSION_CURRENT: restart there
+    out = gcs.run(gcs.now + 1.0)
+    assert [m.seq for m in of_type(out, "MISSION_ITEM_REACHED")] == [1]
+    gcs.command(dialect.MAV_CMD_DO_SET_MODE, 1, 4, 4)  # MISSION again (PX4 split): go on
+    out = gcs.run(gcs.now + 1.0)
+    assert [m.seq for m in of_type(out, "MISSION_ITEM_REACHED")] == [2]

@@ -96,6 +96,8 @@ class ModeDriver:
         outcome = modes.transition(self.state, event, self.config, now_s)
         if not outcome.accepted:
             return outcome
+        if outcome.state is self.state and isinstance(event, modes.StartMission | modes.SetMode):
+            self.runner.resume(now_s)  # MISSION_START in MISSION: a paused mission goes on
         reply = self._enact(self.state, outcome.state, now_s)
         if not reply.accepted:
             return modes.Outcome(self.state, accepted=False, reason=reply.reason)
