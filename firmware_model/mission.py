@@ -395,23 +395,38 @@ def check_target(item: MissionItem, ref: FrameReference, *, needs_xy: bool) -> I
         if needs_xy:
             return _bad(_P5, "x, y INT32_MAX (current position) not allowed for this command")
     else:
-        limit = ref.max_horizontal_m
+        east, north = target.xy_m
         east_code, north_code = (_P5, _P6) if item.frame == FRAME_LOCAL_ENU else (_P6, _P5)
-        axes = ((east_code, "east", target.xy_m[0]), (north_code, "north", target.xy_m[1]))
-        for code, name, value in axes:
-            if not abs(value) <= limit:
+        for code, name, value in ((east_code, "east", east), (north_code, "north", north)):
+            if not abs(value) <= ref.max_horizontal_m:
+                limit = ref.max_horizontal_m
                 return _bad(code, f"{name} {value:.6g} m is outside the {limit:g} m envelope")
-    if not (math.isfinite(target.z_m) and 0.0 < target.z_m <= MAX_ALTITUDE_M):
-        hint = (
-            " (LOCAL_NED z is down: altitude 1.5 m is z = -1.5)"
-            if item.frame == FRAME_LOCAL_NED
-            else ""
-        )
+    if not _altitude_ok(target.z_m):
+        hint = ""
+        if item.frame == FRAME_LOCAL_NED:
+            hint = " (LOCAL_NED z is down: altitude 1.5 m is z = -1.5)"
         return _bad(
             _P7,
             f"z={item.z:g} in frame {item.frame} is altitude {target.z_m:.6g} m, "
             f"must be in (0, {MAX_ALTITUDE_M:g}]{hint}",
         )
+    return ItemCheck()
+
+
+def _altitude_ok(altitude_m: float) -> bool:
+    return math.isfinite(altitude_m) and 0.0 < altitude_m <= MAX_ALTITUDE_M
+
+
+def check_world_point(
+    east_m: float, north_m: float, altitude_m: float, ref: FrameReference
+) -> ItemCheck:
+    """A world point inside the envelope (the rule of :func:`check_target`)."""
+    limit = ref.max_horizontal_m
+    for code, name, value in ((_P5, "east", east_m), (_P6, "north", north_m)):
+        if not abs(value) <= limit:
+            return _bad(code, f"{name} {value:.6g} m is outside the {limit:g} m envelope")
+    if not _altitude_ok(altitude_m):
+        return _bad(_P7, f"altitude {altitude_m:.6g} m must be in (0, {MAX_ALTITUDE_M:g}]")
     return ItemCheck()
 
 

@@ -172,6 +172,13 @@ class MissionExecutor:
         reached, self._pending = tuple(self._pending), []
         return ExecutorStep(self._run.leg, reached, self.current, self.state, self.error)
 
+    def set_speed(self, speed_mps: float) -> None:
+        """DO_CHANGE_SPEED as a command: the speed of this and the next GoTo legs."""
+        self.speed_mps = speed_mps
+        leg = self._run.leg
+        if isinstance(leg, GoTo):
+            self._run.leg = replace(leg, speed_mps=speed_mps)
+
     def resume(self, now_s: float, pose: Pose) -> bool:
         """Continue a PAUSED mission at its current item; False if it is not paused."""
         if self.state is not MissionState.PAUSED:

@@ -41,6 +41,8 @@ class FakeVehicle:
     calls: list[tuple] = field(default_factory=list)
     params: dict[str, float] = field(default_factory=dict)
     xy: tuple[float, float] = (3.0, 4.0)
+    goto_arrives: bool = True
+    """GoTo: there at once (True) or staying put (a leg that stays current)."""
     outbound: list[Msg] = field(default_factory=list)
     ellipses: list[Msg] = field(default_factory=list)
     vision: list[Msg] = field(default_factory=list)
@@ -114,11 +116,13 @@ class FakeVehicle:
     def request_goto(
         self, target_m: tuple[float, float, float], speed_mps: float, now_s: float
     ) -> VehicleReply:
-        """GoTo: the fake is there at once."""
+        """GoTo: the fake is there at once (unless ``goto_arrives`` is off)."""
         reply = self._reply("goto", target_m, speed_mps)
         if reply.accepted:
             self._advance(now_s)
-            self.xy, self.z, self.behaviour = target_m[:2], target_m[2], Behaviour.HOLD
+            self.behaviour = Behaviour.HOLD
+            if self.goto_arrives:
+                self.xy, self.z = target_m[:2], target_m[2]
         return reply
 
     def request_return(self, home_m: tuple[float, float, float], now_s: float) -> VehicleReply:

@@ -542,3 +542,75 @@ def test_autocontinue_zero_pauses_until_mission_start(fc: FcStack) -> None:
     gcs.command(dialect.MAV_CMD_DO_SET_MODE, 1, 4, 4)  # MISSION again (PX4 split): go on
     out = gcs.run(gcs.now + 1.0)
     assert [m.seq for m in of_type(out, "MISSION_ITEM_REACHED")] == [2]
+
+
+# ---------------------------------------------------------------- commands 178, 192
+
+
+def _ack(out: list, command: int):
+    (ack,) = [m for m in of_type(out, "COMMAND_ACK") if m.command == command]
+    return ack
+
+
+def _flying_mission(gcs: Gcs) -> None:
+    items = [fm.takeoff_item(0, 1.0), fm.waypoint_item(1, 30.0, 0.0, 1.0)]
+    assert final_ack(upload(gcs, items)) == dialect.MAV_MISSION_ACCEPTED
+    gcs.command(400, 1)
+    gcs.command(dialect.MAV_CMD_MISSION_START)
+    gcs.run(gcs.now + 2.0)
+
+
+def test_change_speed_command_applies_to_the_flying_waypoint_leg(fc: FcStack) -> None:
+    endpoint, vehicle, gcs = fc
+    speed = dialect.MAV_CMD_DO_CHANGE_SPEED
+    ack = _ack(gcs.command(speed, 1, 2.0, -1), speed)
+    assert ack.result == dialect.MAV_RESULT_DENIED, "on the ground: nothing flies"
+    vehicle.goto_arrives = False  # the leg stays current
+    _flying_mission(gcs)
+    assert _ack(gcs.command(speed, 1, 2.0, -1), speed).result == dialect.MAV_RESULT_ACCEPTED
+    assert endpoint.mission_runner.executor.speed_mps == 2.0
+    for bad in ((2, 1.0, -1), (1, 0.0, -1), (1, 1.0, 40)):
+        out = gcs.command(speed, *bad)
+        assert _ack(out, speed).result == dialect.MAV_RESULT_DENIED
+        assert status_texts(out), "a refusal says why"
+
+
+def test_reposition_flies_there_in_hold_and_holds(fc: FcStack) -> None:
+    endpoint, vehicle, gcs = fc
+    cmd = dialect.MAV_CMD_DO_REPOSITION
+    assert _ack(gcs.command(cmd, -1, 1, 0, NAN, NAN, NAN, NAN), cmd).result == (
+        dialect.MAV_RESULT_DENIED
+    ), "on the ground"
+    gcs.command(400, 1)
+    gcs.command(dialect.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 1.0)
+    gcs.run(gcs.now + 2.0)
+    lat, lon, alt = ORIGIN.world_to_geodetic(5.0, 6.0, 2.0)
+    out = gcs.command(cmd, -1, 0, 0, NAN, lat, lon, alt)
+    assert _ack(out, cmd).result == dialect.MAV_RESULT_ACCEPTED, status_texts(out)
+    (name, target, speed) = [c for c in vehicle.calls if c[0] == "goto"][-1]
+    assert target == pytest.approx((5.0, 6.0, 2.0), abs=0.5) and speed == 0.5  # float32 degrees
+    gcs.run(gcs.now + 0.5)
+    assert vehicle.calls[-1] == ("hold",), "arrived: holds there"
+    out = gcs.command(cmd, 1.0, 0, 0, 90.0, NAN, NAN, NAN)
+    assert _ack(out, cmd).result == dialect.MAV_RESULT_DENIED and "yaw" in status_texts(out)[0]
+    far_lat, far_lon, _ = ORIGIN.world_to_geodetic(20000.0, 0.0, 0.0)
+    out = gcs.command(cmd, -1, 0, 0, NAN, far_lat, far_lon, NAN)
+    assert _ack(out, cmd).result == dialect.MAV_RESULT_DENIED and "envelope" in status_texts(out)[0]
+
+
+def test_reposition_needs_change_mode_outside_hold(fc: FcStack) -> None:
+    endpoint, vehicle, gcs = fc
+    cmd = dialect.MAV_CMD_DO_REPOSITION
+    vehicle.goto_arrives = False
+    _flying_mission(gcs)
+    assert endpoint.mode_state.mode.name == "MISSION"
+    out = gcs.command(cmd, -1, 0, 0, NAN, NAN, NAN, 3.0)
+    assert _ack(out, cmd).result == dialect.MAV_RESULT_DENIED
+    assert "CHANGE_MODE" in status_texts(out)[0]
+    out = gcs.command(cmd, 0.8, 1, 0, NAN, NAN, NAN, ORIGIN.altitude_m + 3.0)
+    assert _ack(out, cmd).result == dialect.MAV_RESULT_ACCEPTED
+    assert endpoint.mode_state.mode.name == "HOLD"
+    assert [c for c in vehicle.calls if c[0] == "goto"][-1][1:] == (
+        (3.0, 4.0, 3.0),
+        pytest.approx(0.8),
+    )

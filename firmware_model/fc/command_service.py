@@ -24,17 +24,24 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 from firmware_model import modes
 from firmware_model.fc import vehicle_modes
+from firmware_model.fc.interface import VehicleReply
 from firmware_model.fc.statustext import statustext
+from firmware_model.geodesy import GeodeticError
 from firmware_model.mavlink import Message, dialect
 from firmware_model.mavlink.envelope import check_command
 from firmware_model.mission import (
+    HERE,
+    POSITION_FRAMES,
     FrameReference,
     MissionItem,
+    check_change_speed,
+    check_world_point,
+    item_target_world,
     slot_failsafe_action,
     takeoff_altitude,
 )
@@ -256,6 +263,24 @@ class FlightControl(Protocol):
 
     def frame_reference(self) -> FrameReference: ...
 
+    def reposition(
+        self, target_m: tuple[float, float, float], speed_mps: float, now_s: float
+    ) -> VehicleReply:
+        """Fly to ``target_m`` in HOLD, then hold there."""
+        ...
+
+    def change_speed(self, speed_mps: float) -> str:
+        """DO_CHANGE_SPEED on the flying mission; "" if applied, else why not."""
+        ...
+
+    def waypoint_speed_mps(self) -> float:
+        """WPN_SPEED."""
+        ...
+
+    def vehicle_position_m(self, now_s: float) -> tuple[float, float, float]:
+        """The vehicle's estimated position, world frame."""
+        ...
+
     def set_mission_current(self, seq: int, now_s: float) -> Msg | None:
         """Make ``seq`` current; the MISSION_CURRENT to send, or None if out of range."""
         ...
@@ -312,6 +337,8 @@ class FcCommands:
             dialect.MAV_CMD_DO_SET_STANDARD_MODE: self.set_standard_mode,
             dialect.MAV_CMD_DO_SET_MISSION_CURRENT: self.set_mission_current,
             dialect.MAV_CMD_DO_FORMATION_SLOT: self.formation_slot,
+            dialect.MAV_CMD_DO_CHANGE_SPEED: self.change_speed,
+            dialect.MAV_CMD_DO_REPOSITION: self.reposition,
             dialect.MAV_CMD_REQUEST_MESSAGE: self.request_message,
             dialect.MAV_CMD_SET_MESSAGE_INTERVAL: self.set_message_interval,
             dialect.MAV_CMD_GET_MESSAGE_INTERVAL: self.get_message_interval,
@@ -449,6 +476,82 @@ class FcCommands:
         if shown is not FlightMode.MISSION and not (shown is FlightMode.HOLD and state.airborne):
             return _rejected(R.MAV_RESULT_DENIED, f"continue denied: {shown.name}, not paused")
         return self._set_flight_mode(FlightMode.MISSION, now_s)
+
+    def change_speed(self, req: CommandRequest, now_s: float) -> CommandOutcome:
+        """DO_CHANGE_SPEED: the speed of a flying mission's waypoint legs (p1 0/1 alike, p2
+        m/s, -1 no change, -2 WPN_SPEED; p3 -1/-2/NaN); denied elsewhere."""
+        invalid = (R.MAV_RESULT_DENIED,) * 3
+        check = check_change_speed(req.param(1), req.param(2), req.param(3), invalid)
+        if not check.ok:
+            return _rejected(R.MAV_RESULT_DENIED, f"change speed denied: {check.reason}")
+        if req.param(2) == -1.0:
+            return CommandOutcome(R.MAV_RESULT_ACCEPTED)  # no change
+        reason = self._fc.change_speed(req.param(2))
+        if reason:
+            return _rejected(R.MAV_RESULT_DENIED, f"change speed denied: {reason}")
+        return CommandOutcome(R.MAV_RESULT_ACCEPTED)
+
+    def reposition(self, req: CommandRequest, now_s: float) -> CommandOutcome:
+        """DO_REPOSITION: fly to a point and hold there (mode HOLD). p1 speed (-1/NaN:
+        WPN_SPEED), p2 bit CHANGE_MODE (else only in HOLD), p4 yaw NaN only; COMMAND_INT:
+        x, y, z by its frame (INT32_MAX: keep), COMMAND_LONG: p5/p6 latitude/longitude
+        degrees (NaN, or both 0: keep), p7 m AMSL (NaN: keep)."""
+        state = self._fc.mode_state
+        if not state.airborne:
+            return _rejected(R.MAV_RESULT_DENIED, "reposition denied: not airborne")
+        speed = req.param(1)
+        if math.isnan(speed) or speed == -1.0:
+            speed = self._fc.waypoint_speed_mps()
+        check = check_change_speed(1.0, speed, -1.0, (R.MAV_RESULT_DENIED,) * 3)
+        if not check.ok:
+            return _rejected(R.MAV_RESULT_DENIED, f"reposition denied: {check.reason}")
+        if not math.isnan(req.param(4)):
+            reason = f"reposition denied: yaw {req.param(4):g}: only NaN (no yaw in place)"
+            return _rejected(R.MAV_RESULT_DENIED, reason)
+        change_mode = int(req.param(2)) & dialect.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+        if not change_mode and modes.flight_mode(state) is not FlightMode.HOLD:
+            reason = "reposition denied: not in HOLD (set MAV_DO_REPOSITION_FLAGS_CHANGE_MODE)"
+            return _rejected(R.MAV_RESULT_DENIED, reason)
+        target = self._reposition_target(req, now_s)
+        if isinstance(target, str):
+            return _rejected(R.MAV_RESULT_DENIED, f"reposition denied: {target}")
+        if modes.flight_mode(state) is not FlightMode.HOLD:
+            outcome = self._fc.apply_mode_event(modes.SetMode(FlightMode.HOLD, 0.0), now_s)
+            if not outcome.accepted:
+                return _from_mode(outcome, "reposition denied")
+        reply = self._fc.reposition(target, speed, now_s)
+        if not reply.accepted:
+            return _rejected(R.MAV_RESULT_DENIED, f"reposition denied: {reply.reason}")
+        return CommandOutcome(R.MAV_RESULT_ACCEPTED)
+
+    def _reposition_target(
+        self, req: CommandRequest, now_s: float
+    ) -> tuple[float, float, float] | str:
+        """The world target of a DO_REPOSITION, or why it cannot be flown."""
+        x, y, z = req.param(5), req.param(6), req.param(7)
+        if req.frame is None:  # COMMAND_LONG: degrees, m AMSL
+            keep_xy = math.isnan(x) or math.isnan(y) or (x == 0.0 and y == 0.0)
+            if not keep_xy and not (abs(x) <= 90.0 and abs(y) <= 180.0):
+                return f"latitude {x:g} / longitude {y:g} outside the globe"
+            frame = dialect.MAV_FRAME_GLOBAL
+            xi, yi = (HERE, HERE) if keep_xy else (round(x * 1e7), round(y * 1e7))
+        elif req.frame in POSITION_FRAMES:
+            frame, xi, yi = req.frame, int(x), int(y)
+        else:
+            return f"frame {req.frame} not supported"
+        ref = self._fc.frame_reference()
+        item = MissionItem(0, dialect.MAV_CMD_NAV_WAYPOINT, frame, x=xi, y=yi, z=0.0)
+        if not math.isnan(z):
+            item = replace(item, z=z)
+        try:
+            target = item_target_world(item, ref)
+        except GeodeticError as exc:
+            return str(exc)
+        here = self._fc.vehicle_position_m(now_s)
+        east, north = target.xy_m if target.xy_m is not None else here[:2]
+        altitude = here[2] if math.isnan(z) else target.z_m
+        check = check_world_point(east, north, altitude, ref)
+        return (east, north, altitude) if check.ok else check.reason
 
     def set_mission_current(self, req: CommandRequest, now_s: float) -> CommandOutcome:
         seq = int(req.param(1))  # (the envelope: -1 or an item number)

@@ -392,6 +392,22 @@ class FlightControllerEndpoint:
     def mission_items(self) -> tuple[MissionItem, ...]:
         return self.missions.items
 
+    def reposition(
+        self, target_m: tuple[float, float, float], speed_mps: float, now_s: float
+    ) -> VehicleReply:
+        """DO_REPOSITION in HOLD: fly there, then hold (the mission runner)."""
+        return self.mission_runner.reposition(target_m, speed_mps, now_s)
+
+    def change_speed(self, speed_mps: float) -> str:
+        """DO_CHANGE_SPEED on the flying mission; "" if applied, else why not."""
+        return self.mission_runner.change_speed(speed_mps)
+
+    def waypoint_speed_mps(self) -> float:
+        return self.mission_runner.config.speed_mps
+
+    def vehicle_position_m(self, now_s: float) -> tuple[float, float, float]:
+        return self.vehicle.state(now_s).position_m
+
     def frame_reference(self) -> FrameReference:
         """What mission positions resolve against: the geodetic origin and home."""
         return FrameReference(self.geodetic_origin, self.home_m)

@@ -14,6 +14,10 @@ while flying it), steps it at the mode-check rate (50 Hz) on the vehicle's estim
 * tells the mode machine whether the leg is the formation (``modes.MissionLeg``: the
   ellipse-loss failsafe applies only then);
 * a target outside the envelope at execution: STATUSTEXT and mode HOLD.
+
+It also flies DO_REPOSITION in HOLD (:meth:`MissionRunner.reposition`: a GoTo, then the
+hold there once arrived, no mission reports) and applies DO_CHANGE_SPEED commands to a
+flying mission (:meth:`MissionRunner.change_speed`).
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ from firmware_model.mission_executor import (
     Pose,
     ReturnHome,
 )
+from firmware_model.waypoint_guidance import arrived
 
 log = logging.getLogger(__name__)
 
@@ -69,6 +74,8 @@ class MissionRunner:
         self._shown: tuple[int, MissionState] | None = None
         self._outbox: list[Msg] = []
         self._pending_event: modes.ModeEvent | None = None
+        self._reposition: GoTo | None = None
+        """A DO_REPOSITION being flown (in HOLD), until it arrives."""
 
     @property
     def running(self) -> bool:
@@ -126,6 +133,28 @@ class MissionRunner:
         self._leg = None
         self._outbox = []
         self._pending_event = None
+        self._reposition = None
+
+    def reposition(
+        self, target_m: tuple[float, float, float], speed_mps: float, now_s: float
+    ) -> VehicleReply:
+        """DO_REPOSITION (the mode is HOLD): fly to ``target_m``, then hold there."""
+        self.stop()
+        reply = self.vehicle.request_goto(target_m, speed_mps, now_s)
+        if reply.accepted:
+            self._reposition = GoTo(target_m, speed_mps, self.config.acceptance_m)
+        return reply
+
+    def change_speed(self, speed_mps: float) -> str:
+        """DO_CHANGE_SPEED as a command (``speed_mps`` > 0, or -2: WPN_SPEED); "" if applied,
+        else why not."""
+        executor = self.executor
+        if executor is None or self.handed_over:
+            return "no mission waypoint leg is flown (MISSION mode only)"
+        if isinstance(self._leg, Formation):
+            return "the formation's speed is the orbit's u0 (FORM_U0)"
+        executor.set_speed(self.config.speed_mps if speed_mps == -2.0 else speed_mps)
+        return ""
 
     def resume(self, now_s: float) -> bool:
         """Continue a PAUSED mission (autocontinue 0) at its current item."""
@@ -144,6 +173,8 @@ class MissionRunner:
 
     def tick(self, now_s: float) -> tuple[list[Msg], modes.ModeEvent | None]:
         """Step the executor: reports, and a mode event for the mode driver (or None)."""
+        if self._reposition is not None:
+            self._reposition_tick(now_s)
         executor = self.executor
         if executor is None:
             return [], None
@@ -169,6 +200,16 @@ class MissionRunner:
             executor.error = ""  # announced once
             event = modes.SetMode(modes.FlightMode.HOLD, 0.0)
         return out, event
+
+    def _reposition_tick(self, now_s: float) -> None:
+        leg = self._reposition
+        assert leg is not None  # (the caller checked)
+        pose = self._pose(now_s)
+        x, y, z = leg.target_m
+        dx, dy, dz = x - pose.x_m, y - pose.y_m, z - pose.z_m
+        if arrived(dx, dy, dz, leg.acceptance_m, self.config.altitude_radius_m):
+            self._reposition = None
+            self.vehicle.request_hold(now_s)
 
     # ------------------------------------------------------------------ helpers
 
