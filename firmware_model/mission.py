@@ -7,11 +7,11 @@ MISSION_ITEM_INT. Commands (parameters as the MAVLink spec defines them; docs/pr
 command                                vehicle rule
 =====================================  ==================================================
 MAV_CMD_NAV_WAYPOINT (16)              p1 hold s >= 0, p2 acceptance radius m (0 = WPN_ACC_RAD),
-                                       p3 pass radius 0 only, p4 yaw NaN only (no yaw in place)
-MAV_CMD_NAV_LOITER_UNLIM (17)          p3 radius ignored (multicopter), p4 yaw NaN only
-MAV_CMD_NAV_LOITER_TIME (19)           p1 s >= 0, p3 radius ignored, p4 yaw NaN only
+                                       p3 pass radius 0 only, p4 yaw deg (NED; NaN keep)
+MAV_CMD_NAV_LOITER_UNLIM (17)          p3 radius ignored (multicopter), p4 yaw as 16
+MAV_CMD_NAV_LOITER_TIME (19)           p1 s >= 0, p3 radius ignored, p4 yaw as 16
 MAV_CMD_NAV_RETURN_TO_LAUNCH (20)      no parameters (position fields ignored)
-MAV_CMD_NAV_LAND (21)                  p2 precision mode 0 only, p4 yaw NaN only; x/y or
+MAV_CMD_NAV_LAND (21)                  p2 precision mode 0 only, p4 yaw as 16; x/y or
                                        INT32_MAX (here); z ignored
 MAV_CMD_NAV_TAKEOFF (22)               z altitude per frame; x/y, p1, p4 ignored
 MAV_CMD_NAV_DELAY (93)                 p1 s >= 0; p2-p4 (time of day) -1 only
@@ -437,8 +437,8 @@ def _check_non_negative(code: int, name: str, value: float) -> ItemCheck:
 
 
 def _check_yaw(item: MissionItem) -> ItemCheck:
-    if not math.isnan(item.param4):
-        return _bad(_P4, f"yaw {item.param4} deg: only NaN (keep the heading; no yaw in place)")
+    if math.isinf(item.param4):
+        return _bad(_P4, f"yaw {item.param4} deg must be finite (or NaN: keep the heading)")
     return ItemCheck()
 
 

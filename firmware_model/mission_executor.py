@@ -6,32 +6,35 @@ vehicle flies now, the items reached in this step (MISSION_ITEM_REACHED), the cu
 and the mission state. Legs:
 
 * :class:`GoTo` ``(xyz, speed, acceptance)``: fly to a point (waypoint guidance);
-* :class:`HoldAt` ``(xyz, until_s)``: hold position there (until a time, or None: for ever);
+* :class:`HoldAt` ``(xyz, until_s, heading)``: hold position there (until a time, or None:
+  for ever), turning in place to ``heading`` first when it is set (the item's yaw, p4);
 * :class:`Formation` ``(seq)``: the formation flight of the orbit item ``seq``;
 * :class:`LandAt` ``(xy)``: land there (None: where the vehicle is);
 * :class:`ReturnHome`: the RTL mode (back over home, land).
 
-Items (docs/protocol.md §5): NAV_WAYPOINT and NAV_LOITER_TIME fly to their point, are
-reached on arrival (horizontal distance <= p2, or ``acceptance_m`` when p2 = 0, and vertical
-<= ``altitude_radius_m``), hold p1 s, then complete; NAV_LOITER_UNLIM holds for ever after
-arrival; NAV_TAKEOFF is reached at once when the vehicle is already within the altitude
-radius of (or above) its altitude, else climbs there in place; NAV_DELAY holds where it
-is, reached at once, complete after p1 s; NAV_LAND and NAV_RETURN_TO_LAUNCH end the mission,
-reached on touchdown; the orbit item starts the formation and is reached when the formation
-first reports a path error within the acceptance radius (it never completes: the operator
-moves on). DO items (DO_CHANGE_SPEED, DO_FORMATION_SLOT) apply and are passed in the same
-step. An item with ``autocontinue = 0`` pauses the mission after it completes (state
-PAUSED, hold, current = the next item) until :meth:`MissionExecutor.resume`. After the last
-item the mission is COMPLETE and the vehicle holds at the last point. A target outside the
-envelope at execution (a relative altitude against a moved home) stops the mission: state
-FAILED with the reason, hold where the vehicle is.
+Items (docs/protocol.md §5, docs/fc_services.md §5): NAV_WAYPOINT and NAV_LOITER_TIME fly
+to their point, are reached on arrival (horizontal distance <= p2, or ``acceptance_m`` when
+p2 = 0, and vertical <= ``altitude_radius_m``), turn in place to their yaw (p4, unless NaN)
+and hold p1 s, then complete (the turn and the time both done); NAV_LOITER_UNLIM holds for
+ever after arrival; NAV_TAKEOFF is reached at once when the vehicle is already within the
+altitude radius of (or above) its altitude, else climbs there in place; NAV_DELAY holds
+where it is, reached at once, complete after p1 s; NAV_LAND (over its point, turned to its
+yaw) and NAV_RETURN_TO_LAUNCH end the mission, reached on touchdown; the orbit item starts
+the formation and is reached when the formation first reports a path error within the
+acceptance radius (it never completes: the operator moves on). DO items (DO_CHANGE_SPEED,
+DO_FORMATION_SLOT) apply and are passed in the same step. An item with ``autocontinue = 0``
+pauses the mission after it completes (state PAUSED, hold, current = the next item) until
+:meth:`MissionExecutor.resume`. After the last item the mission is COMPLETE and the vehicle
+holds at the last point. A target outside the envelope at execution (a relative altitude
+against a moved home) stops the mission: state FAILED with the reason, hold where the
+vehicle is.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from enum import Enum
 
 from firmware_model import mission as mi
@@ -52,6 +55,8 @@ class GoTo:
 class HoldAt:
     target_m: Point
     until_s: float | None = None
+    heading_rad: float | None = None
+    """World heading (CCW from east) to turn to in place; None: keep the heading."""
 
 
 @dataclass(frozen=True)
@@ -88,6 +93,7 @@ class Pose:
     y_m: float
     z_m: float
     landed: bool = False
+    heading_rad: float = math.nan
 
     @property
     def point(self) -> Point:
@@ -119,7 +125,8 @@ class _Run:
     leg: Leg
     arrived: bool = False
     waits_for_touchdown: bool = False
-    reached: list[int] = field(default_factory=list)
+    land_after_turn: tuple[tuple[float, float] | None] | None = None
+    """NAV_LAND with a yaw: land at this (xy,) once the turn is done."""
 
 
 class MissionExecutor:
@@ -161,8 +168,10 @@ class MissionExecutor:
             elif isinstance(leg, GoTo):
                 if self._arrived(leg, pose):
                     self._arrive(now_s, pose)
-            elif isinstance(leg, HoldAt):
-                if leg.until_s is not None and now_s >= leg.until_s:
+            elif isinstance(leg, HoldAt) and _aligned(leg, pose):
+                if run.land_after_turn is not None:
+                    self._run = _Run(LandAt(run.land_after_turn[0]), waits_for_touchdown=True)
+                elif leg.until_s is not None and now_s >= leg.until_s:
                     self._complete_item(now_s, pose)
             elif isinstance(leg, Formation) and not run.arrived:
                 close = path_error_m is not None and abs(path_error_m) <= self.config.acceptance_m
@@ -211,17 +220,27 @@ class MissionExecutor:
         """The GoTo of the current item arrived: reached, then its hold."""
         item = self.items[self.current]
         target = self._run.leg.target_m  # type: ignore[union-attr]  # (a GoTo)
-        if item.command == mi.CMD_LAND:  # over the landing point: down
-            self._run = _Run(LandAt(target[:2]), waits_for_touchdown=True)
+        heading = _item_heading(item)
+        if item.command == mi.CMD_LAND:  # over the landing point: (turn,) down
+            self._land(target, heading)
             return
         self._reach()
         if item.command == mi.CMD_LOITER_UNLIM:
-            self._run = _Run(HoldAt(target), arrived=True)
+            self._run = _Run(HoldAt(target, None, heading), arrived=True)
         elif item.command in (mi.CMD_WAYPOINT, mi.CMD_LOITER_TIME) and item.param1 > 0.0:
-            self._run = _Run(HoldAt(target, now_s + item.param1), arrived=True)
+            self._run = _Run(HoldAt(target, now_s + item.param1, heading), arrived=True)
+        elif heading is not None:  # done once turned
+            self._run = _Run(HoldAt(target, now_s, heading), arrived=True)
         else:
             self._run = _Run(HoldAt(target), arrived=True)
             self._complete_item(now_s, pose)
+
+    def _land(self, point: Point, heading: float | None) -> None:
+        """LAND over ``point``: at once, or after turning to the item's yaw."""
+        if heading is None:
+            self._run = _Run(LandAt(point[:2]), waits_for_touchdown=True)
+        else:
+            self._run = _Run(HoldAt(point, None, heading), land_after_turn=(point[:2],))
 
     def _complete_item(self, now_s: float, pose: Pose) -> None:
         """The current NAV item is done: the next, or a pause (autocontinue 0)."""
@@ -290,8 +309,13 @@ class MissionExecutor:
             if xy is not None and far:  # fly over the landing point first, then land
                 point = (xy[0], xy[1], pose.z_m)
                 self._run = _Run(GoTo(point, self.speed_mps, self.config.acceptance_m))
+            elif xy is None and _item_heading(item) is None:
+                self._run = _Run(LandAt(None), waits_for_touchdown=True)
             else:
-                self._run = _Run(LandAt(xy), waits_for_touchdown=True)
+                x, y = xy if xy is not None else (pose.x_m, pose.y_m)
+                self._land((x, y, pose.z_m), _item_heading(item))
+                if xy is None and isinstance(self._run.leg, HoldAt):
+                    self._run.land_after_turn = (None,)
             return False
         error = self._envelope_error(item)
         if error:
@@ -315,3 +339,23 @@ class MissionExecutor:
             item = replace(item, x=mi.HERE, y=mi.HERE)
         check = mi.check_target(item, self.ref, needs_xy=False)
         return "" if check.ok else f"item {item.seq}: {check.reason}"
+
+
+YAW_TOLERANCE_RAD = 0.05
+"""A turn in place to an item's yaw is done within this heading error (about 3 deg)."""
+
+
+def _item_heading(item: MissionItem) -> float | None:
+    """The item's yaw (p4, degrees clockwise from north: NED) as a world heading (rad, CCW
+    from east), or None for NaN (keep the heading)."""
+    if math.isnan(item.param4):
+        return None
+    return math.remainder(math.pi / 2.0 - math.radians(item.param4), math.tau)
+
+
+def _aligned(leg: HoldAt, pose: Pose) -> bool:
+    """The hold's turn is done (or it has none)."""
+    if leg.heading_rad is None:
+        return True
+    error = math.remainder(leg.heading_rad - pose.heading_rad, math.tau)
+    return abs(error) <= YAW_TOLERANCE_RAD  # (False on a NaN heading)

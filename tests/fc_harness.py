@@ -41,6 +41,7 @@ class FakeVehicle:
     calls: list[tuple] = field(default_factory=list)
     params: dict[str, float] = field(default_factory=dict)
     xy: tuple[float, float] = (3.0, 4.0)
+    heading: float = 0.0
     goto_arrives: bool = True
     """GoTo: there at once (True) or staying put (a leg that stays current)."""
     outbound: list[Msg] = field(default_factory=list)
@@ -72,7 +73,7 @@ class FakeVehicle:
         return VehicleState(
             position_m=(*self.xy, self.z),
             velocity_mps=(0.5, -0.25, 0.0),
-            heading_rad=0.0,
+            heading_rad=self.heading,
             heading_rate_rps=0.1,
             landed=self.z <= 0.0 and self.behaviour is not Behaviour.CLIMB,
         )
@@ -123,6 +124,14 @@ class FakeVehicle:
             self.behaviour = Behaviour.HOLD
             if self.goto_arrives:
                 self.xy, self.z = target_m[:2], target_m[2]
+        return reply
+
+    def request_turn(self, heading_rad: float, now_s: float) -> VehicleReply:
+        """Turn: the fake faces ``heading_rad`` at once."""
+        reply = self._reply("turn", heading_rad)
+        if reply.accepted:
+            self._advance(now_s)
+            self.heading, self.behaviour = heading_rad, Behaviour.HOLD
         return reply
 
     def request_return(self, home_m: tuple[float, float, float], now_s: float) -> VehicleReply:

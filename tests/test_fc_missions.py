@@ -431,7 +431,7 @@ def _item(command: int, **changes: float) -> MissionItem:
         (_item(fm.CMD_WAYPOINT, param1=-1.0), "INVALID_PARAM1", "hold time"),
         (_item(fm.CMD_WAYPOINT, param2=NAN), "INVALID_PARAM2", "acceptance"),
         (_item(fm.CMD_WAYPOINT, param3=2.0), "INVALID_PARAM3", "pass radius"),
-        (_item(fm.CMD_WAYPOINT, param4=90.0), "INVALID_PARAM4", "yaw"),
+        (_item(fm.CMD_WAYPOINT, param4=math.inf), "INVALID_PARAM4", "yaw"),
         (_item(fm.CMD_WAYPOINT, z=1.5), "INVALID_PARAM7", "z is down"),
         (_item(fm.CMD_WAYPOINT, z=-600.0), "INVALID_PARAM7", "altitude 600"),
         (_item(fm.CMD_WAYPOINT, z=NAN), "INVALID_PARAM7", "altitude"),
@@ -443,9 +443,9 @@ def _item(command: int, **changes: float) -> MissionItem:
             "latitude",
         ),
         (_item(fm.CMD_LOITER_TIME, param1=math.inf), "INVALID_PARAM1", "loiter time"),
-        (_item(fm.CMD_LOITER_UNLIM, param4=0.0), "INVALID_PARAM4", "yaw"),
+        (_item(fm.CMD_LOITER_UNLIM, param4=-math.inf), "INVALID_PARAM4", "yaw"),
         (_item(fm.CMD_LAND, param2=1.0), "INVALID_PARAM2", "precision"),
-        (_item(fm.CMD_LAND, x=fm.HERE, y=fm.HERE, param4=5.0), "INVALID_PARAM4", "yaw"),
+        (_item(fm.CMD_LAND, x=fm.HERE, y=fm.HERE, param4=math.inf), "INVALID_PARAM4", "yaw"),
         (_item(fm.CMD_TAKEOFF, z=0.0), "INVALID_PARAM7", "altitude"),
         (_item(fm.CMD_DELAY, param1=-2.0), "INVALID_PARAM1", "delay"),
         (_item(fm.CMD_DELAY, param2=12.0), "INVALID_PARAM2", "time-of-day"),
@@ -614,3 +614,18 @@ def test_reposition_needs_change_mode_outside_hold(fc: FcStack) -> None:
         (3.0, 4.0, 3.0),
         pytest.approx(0.8),
     )
+
+
+def test_waypoint_yaw_turns_in_place_after_arrival(fc: FcStack) -> None:
+    endpoint, vehicle, gcs = fc
+    east = MissionItem(**{**fm.waypoint_item(1, 1.0, 0.0, 1.0).__dict__, "param4": 90.0})
+    items = [fm.takeoff_item(0, 1.0), east, fm.land_item(2)]
+    assert final_ack(upload(gcs, items)) == dialect.MAV_MISSION_ACCEPTED
+    gcs.command(400, 1)
+    gcs.command(dialect.MAV_CMD_MISSION_START)
+    out = gcs.run(gcs.now + 4.0)
+    turns = [c for c in vehicle.calls if c[0] == "turn"]
+    assert turns == [("turn", pytest.approx(0.0, abs=1e-12))], "yaw 90 deg (east) = heading 0"
+    names = [c[0] for c in vehicle.calls]
+    assert names.index("goto") < names.index("turn") < names.index("land")
+    assert [m.seq for m in of_type(out, "MISSION_ITEM_REACHED")] == [0, 1, 2]

@@ -194,3 +194,22 @@ def test_relative_altitude_resolves_against_home_at_execution() -> None:
     step = high.step(0.0, AIR)
     assert step.state is MissionState.FAILED and "altitude 500.5" in step.error
     assert step.leg == HoldAt(AIR.point)
+
+
+def test_yaw_turns_in_place_before_the_item_completes() -> None:
+    north_west = replace(fm.waypoint_item(0, 1.0, 0.0, 1.5), param4=-45.0)
+    ex = run([north_west, fm.waypoint_item(1, 2.0, 0.0, 1.5)])
+    step = ex.step(0.0, at(1.0, 0.0))
+    heading = math.radians(135.0)  # NED yaw -45 deg = world heading 135 deg
+    assert step.reached == (0,) and step.leg == HoldAt((1.0, 0.0, 1.5), 0.0, pytest.approx(heading))
+    assert ex.step(1.0, Pose(1.0, 0.0, 1.5, heading_rad=0.0)).current == 0, "still turning"
+    assert ex.step(2.0, Pose(1.0, 0.0, 1.5, heading_rad=heading - 0.04)).current == 1
+
+
+def test_land_with_yaw_turns_then_lands() -> None:
+    land = replace(fm.land_item(0), param4=0.0)  # north
+    ex = run([land])
+    step = ex.step(0.0, AIR)
+    assert step.leg == HoldAt(AIR.point, None, pytest.approx(math.pi / 2))
+    step = ex.step(1.0, Pose(0.0, 0.0, 1.5, heading_rad=math.pi / 2))
+    assert step.leg == LandAt(None)

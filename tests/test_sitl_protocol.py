@@ -372,11 +372,11 @@ SLOT = 42801  # MAV_CMD_DO_FORMATION_SLOT
 CENTRE = world_to_mission_local(0.5, -0.25)  # world x east 0.5 m, y north -0.25 m
 assert CENTRE == (-2500, 5000)  # LOCAL_NED: x = north * 1e4, y = east * 1e4
 
-TAKEOFF = Item(C.MAV_CMD_NAV_TAKEOFF, NED, z=1.5)
+TAKEOFF = Item(C.MAV_CMD_NAV_TAKEOFF, NED, z=-1.5)  # LOCAL_NED z is down
 GOOD_MISSION = [
     TAKEOFF,
     Item(SLOT, C.MAV_FRAME_MISSION, 0.5, -1.0, -1.0, 1.0),
-    Item(ORBIT, NED, 3.0, 2.0, 0.25, 0.0, *CENTRE, 1.5),
+    Item(ORBIT, NED, 3.0, 2.0, 0.25, 0.0, *CENTRE, -1.5),
     Item(C.MAV_CMD_NAV_LAND, NED),
 ]
 OTHER_MISSION = [
@@ -497,11 +497,11 @@ def _bad(items: list[Item], index: int, **changes: float) -> list[Item]:
 
 BAD_ITEMS = {
     "unsupported command": (
-        [TAKEOFF, Item(C.MAV_CMD_NAV_WAYPOINT, NED, z=1.5)],
+        [TAKEOFF, Item(C.MAV_CMD_DO_JUMP, C.MAV_FRAME_MISSION, 1.0, 1.0)],
         C.MAV_MISSION_UNSUPPORTED,
     ),
     "unsupported frame": (
-        _bad(GOOD_MISSION, 0, frame=C.MAV_FRAME_GLOBAL_RELATIVE_ALT),
+        _bad(GOOD_MISSION, 0, frame=C.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT),
         C.MAV_MISSION_UNSUPPORTED_FRAME,
     ),
     "slot item in a local frame": (
@@ -511,7 +511,10 @@ BAD_ITEMS = {
     "negative semi-major": (_bad(GOOD_MISSION, 2, param1=-3.0), C.MAV_MISSION_INVALID_PARAM1),
     "zero semi-minor": (_bad(GOOD_MISSION, 2, param2=0.0), C.MAV_MISSION_INVALID_PARAM2),
     "orbit speed too high": (_bad(GOOD_MISSION, 2, param4=100.0), C.MAV_MISSION_INVALID_PARAM4),
-    "NED-minded negative altitude": (_bad(GOOD_MISSION, 0, z=-1.5), C.MAV_MISSION_INVALID_PARAM7),
+    "altitude positive in LOCAL_NED (below ground)": (
+        _bad(GOOD_MISSION, 0, z=1.5),
+        C.MAV_MISSION_INVALID_PARAM7,
+    ),
     "slot direction 0": (_bad(GOOD_MISSION, 1, param3=0.0), C.MAV_MISSION_INVALID_PARAM3),
     "slot failsafe action 3": (_bad(GOOD_MISSION, 1, param4=3.0), C.MAV_MISSION_INVALID_PARAM4),
 }

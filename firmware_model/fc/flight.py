@@ -67,6 +67,8 @@ AIRBORNE_ABOVE_M = 0.02
 """Above this height the airframe is airborne (not landed)."""
 HOME_RADIUS_MIN_M = 0.2
 """RETURN is over home within max(this, two minimum-speed turn radii) of it."""
+TURN_DONE_RAD = 0.02
+"""A turn in place ends within this heading error (then the position hold)."""
 HOME_TURN_GAIN = 2.0
 """Go-home turn rate per radian of bearing error, 1/s (saturated at FORM_WMAX)."""
 Msg = Message
@@ -130,6 +132,8 @@ class FormationFlight:
         self._home_xy = (0.0, 0.0)  # RETURN's target (world x, y)
         self._goto: tuple[tuple[float, float, float], float] | None = None
         """A mission GoTo leg: its target (world) and speed; flown in the HOLD phase."""
+        self._turn_to: float | None = None
+        """A turn in place to this heading (world), then the hold (the HOLD phase)."""
         self._set_phase(Behaviour.IDLE)
         self.navigation.reset(0.0)
 
@@ -145,6 +149,7 @@ class FormationFlight:
         self.target_alt_m = target_alt_m
         self._guidance_fault = ""
         self._goto = None
+        self._turn_to = None
         formation = phase in (Behaviour.FORMATION, Behaviour.RETURN)  # the planar command
         if phase is Behaviour.CLIMB:
             vertical = (VerticalMode.CLIMB, target_alt_m, self.params.get("TKO_SPEED", 0.5))
@@ -171,6 +176,22 @@ class FormationFlight:
             self._return(t_s)
         elif self._goto is not None and self._guidance.due(t_s):
             self._fly_to(t_s)
+        elif self._turn_to is not None and self._guidance.due(t_s):
+            self._turn(t_s)
+
+    def _turn(self, t_s: float) -> None:
+        """A turn in place (zero airspeed, the unicycle's turn rate K_psi e, saturated at
+        FORM_WMAX); within TURN_DONE_RAD of the heading the airframe holds its position."""
+        est = self.navigation.estimate(t_s)
+        if not math.isfinite(est.heading_rad):
+            self.airframe.command(0.0, 0.0)
+            return
+        error = math.remainder(self._turn_to - est.heading_rad, math.tau)  # type: ignore[operator]
+        if abs(error) <= TURN_DONE_RAD:
+            self._set_phase(Behaviour.HOLD, self.target_alt_m)  # position hold
+            return
+        wmax = self.guidance.params.item(P_WMAX)
+        self.airframe.command(0.0, max(-wmax, min(wmax, HOME_TURN_GAIN * error)))
 
     def _fly_to(self, t_s: float) -> None:
         """A GoTo leg: waypoint guidance towards the target on the estimate (the altitude
@@ -331,6 +352,17 @@ class FormationFlight:
         self.airframe.set_motion(True, VerticalMode.TO_ALT, z, rate)
         self.target_alt_m = z
         self._goto = (target_m, speed_mps)
+        self._guidance.restart(now_s)
+        return VehicleReply()
+
+    def request_turn(self, heading_rad: float, now_s: float) -> VehicleReply:
+        """Turn in place to ``heading_rad``, then hold (a mission item's yaw)."""
+        if not math.isfinite(heading_rad):
+            return VehicleReply(False, f"heading {heading_rad} not finite")
+        altitude = max(self.airframe.altitude_m(), 0.0)
+        self._set_phase(Behaviour.HOLD, altitude)
+        self.airframe.set_motion(True, VerticalMode.HOVER, altitude, 0.0)
+        self._turn_to = heading_rad
         self._guidance.restart(now_s)
         return VehicleReply()
 

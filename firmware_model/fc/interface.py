@@ -66,6 +66,11 @@ class VehicleInterface(Protocol):
         """RTL: fly back over ``home_m`` (world frame) at the current altitude and land."""
         ...
 
+    def request_turn(self, heading_rad: float, now_s: float) -> VehicleReply:
+        """Hold here, turning in place to ``heading_rad`` (world, CCW from east) first (a
+        mission item's yaw)."""
+        ...
+
     def request_formation(
         self, mission: Sequence[MissionItem], start_seq: int, now_s: float
     ) -> VehicleReply: ...

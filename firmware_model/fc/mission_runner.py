@@ -4,11 +4,11 @@
 on the stored mission when MISSION mode begins (or the mission / its current item changes
 while flying it), steps it at the mode-check rate (50 Hz) on the vehicle's estimate, and:
 
-* hands each new leg to the vehicle: GoTo -> ``request_goto``, HoldAt -> ``request_hold``,
-  Formation -> ``request_formation`` (the orbit item's formation flight), and LandAt /
-  ReturnHome as mode events (LAND, RTL) the mode driver applies, so landing and the
-  automatic disarm are the mode machine's; the runner keeps watching for the touchdown
-  that reaches those items;
+* hands each new leg to the vehicle: GoTo -> ``request_goto``, HoldAt -> ``request_hold``
+  (``request_turn`` when it has a heading), Formation -> ``request_formation`` (the orbit
+  item's formation flight), and LandAt / ReturnHome as mode events (LAND, RTL) the mode
+  driver applies, so landing and the automatic disarm are the mode machine's; the runner
+  keeps watching for the touchdown that reaches those items;
 * sends MISSION_ITEM_REACHED for each reached item and MISSION_CURRENT whenever the current
   item or the mission state changes (the MissionService's 1 Hz stream does the rest);
 * tells the mode machine whether the leg is the formation (``modes.MissionLeg``: the
@@ -216,7 +216,7 @@ class MissionRunner:
     def _pose(self, now_s: float) -> Pose:
         state = self.vehicle.state(now_s)
         x, y, z = state.position_m
-        return Pose(x, y, z, state.landed)
+        return Pose(x, y, z, state.landed, state.heading_rad)
 
     def _hand(self, leg: Leg, now_s: float) -> tuple[VehicleReply, modes.ModeEvent | None]:
         """Ask the vehicle to fly ``leg`` (or name the mode that flies it)."""
@@ -224,6 +224,8 @@ class MissionRunner:
         v = self.vehicle
         if isinstance(leg, GoTo):
             return v.request_goto(leg.target_m, leg.speed_mps, now_s), None
+        if isinstance(leg, HoldAt) and leg.heading_rad is not None:
+            return v.request_turn(leg.heading_rad, now_s), None
         if isinstance(leg, HoldAt):
             return v.request_hold(now_s), None
         if isinstance(leg, Formation):
