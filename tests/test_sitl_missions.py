@@ -123,7 +123,16 @@ def test_local_ned_waypoint_mission_is_flown_through_every_waypoint(tmp_path: Pa
                 on_idle=idle,
             )
             assert done.seq == len(items) - 1 and done.total == len(items)
+            client.wait(  # COMPLETE: the vehicle settles on the last point and holds there
+                "LOCAL_POSITION_NED",
+                10.0,
+                lambda m: math.hypot(m.vx, m.vy) < 0.01,
+                on_idle=idle,
+            )
             truth.drain()
+            px, py, _ = truth.track[-1]
+            last = math.hypot(px - waypoints[-1][0], py - waypoints[-1][1])
+            assert last < 0.1, f"holds {last:.3f} m from the last waypoint"
             assert truth.track, "no Vicon truth received"
             for x, y in waypoints:
                 closest = min(math.hypot(px - x, py - y) for px, py, _ in truth.track)

@@ -67,6 +67,8 @@ AIRBORNE_ABOVE_M = 0.02
 """Above this height the airframe is airborne (not landed)."""
 HOME_RADIUS_MIN_M = 0.2
 """RETURN is over home within max(this, two minimum-speed turn radii) of it."""
+GOTO_SETTLE_M = 0.05
+"""A GoTo ends in the position hold this close to its target (horizontally)."""
 TURN_DONE_RAD = 0.02
 """A turn in place ends within this heading error (then the position hold)."""
 HOME_TURN_GAIN = 2.0
@@ -200,7 +202,10 @@ class FormationFlight:
         if not math.isfinite(est.x_m + est.y_m + est.heading_rad):
             self.airframe.command(0.0, 0.0)
             return
-        (x, y, _), speed = self._goto  # type: ignore[misc]  # (set: the caller checked)
+        (x, y, z), speed = self._goto  # type: ignore[misc]  # (set: the caller checked)
+        if math.hypot(x - est.x_m, y - est.y_m) <= GOTO_SETTLE_M:
+            self._set_phase(Behaviour.HOLD, z)  # there: hold the position (and the altitude)
+            return
         gains = WaypointGains(
             speed_max_mps=speed,
             accel_mps2=self.params.get("WPN_ACCEL", 0.5),
@@ -341,8 +346,8 @@ class FormationFlight:
         self, target_m: tuple[float, float, float], speed_mps: float, now_s: float
     ) -> VehicleReply:
         """Fly to ``target_m``: planar waypoint guidance at up to ``speed_mps``, the altitude
-        at TKO_SPEED up or LND_SPEED down (the HOLD phase: the mission's executor decides
-        arrival and asks for the hold)."""
+        at TKO_SPEED up or LND_SPEED down (the HOLD phase); within GOTO_SETTLE_M of it the
+        position hold takes over (the mission's executor decides arrival by its radii)."""
         if not all(math.isfinite(v) for v in (*target_m, speed_mps)) or speed_mps <= 0.0:
             return VehicleReply(False, f"go-to target {target_m} at {speed_mps} m/s not finite")
         self._set_phase(Behaviour.HOLD, max(self.airframe.altitude_m(), 0.0))

@@ -219,9 +219,14 @@ class MissionRunner:
         return Pose(x, y, z, state.landed, state.heading_rad)
 
     def _hand(self, leg: Leg, now_s: float) -> tuple[VehicleReply, modes.ModeEvent | None]:
-        """Ask the vehicle to fly ``leg`` (or name the mode that flies it)."""
-        self._leg = leg
+        """Ask the vehicle to fly ``leg`` (or name the mode that flies it). A hold at the
+        point the vehicle is flying to is left to the GoTo, which ends in the position hold
+        at the point itself (not where the acceptance radius was crossed)."""
+        previous, self._leg = self._leg, leg
         v = self.vehicle
+        settles = isinstance(previous, GoTo) and previous.target_m == getattr(leg, "target_m", None)
+        if isinstance(leg, HoldAt) and leg.heading_rad is None and settles:
+            return VehicleReply(), None
         if isinstance(leg, GoTo):
             return v.request_goto(leg.target_m, leg.speed_mps, now_s), None
         if isinstance(leg, HoldAt) and leg.heading_rad is not None:
