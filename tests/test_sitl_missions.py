@@ -142,3 +142,54 @@ def test_local_ned_waypoint_mission_is_flown_through_every_waypoint(tmp_path: Pa
         finally:
             truth.close()
             client.close()
+
+
+def test_rtl_item_returns_home_lands_and_disarms(tmp_path: Path) -> None:
+    with sitl_fleet(in_process=True, flash_dir=tmp_path, vicon=True, links="ideal") as fleet:
+        client = MavClient(fleet.vehicle(1).api_port)
+        truth = Truth(fleet.vicon_port, "fc1")
+
+        def idle() -> None:
+            client.heartbeat()
+            truth.drain()
+
+        try:
+            client.heartbeat()
+            start = client.wait("LOCAL_POSITION_NED", 10.0, on_idle=client.heartbeat)
+            home = (start.y, start.x)
+            items = [
+                fm.takeoff_item(0, ALTITUDE_M),
+                fm.waypoint_item(1, home[0] + 1.5, home[1] + 0.5, ALTITUDE_M),
+                fm.MissionItem(2, fm.CMD_RTL, fm.FRAME_MISSION),
+            ]
+            assert upload(client, items, 1) == dialect.MAV_MISSION_ACCEPTED
+            client.wait(
+                "HEARTBEAT",
+                20.0,
+                lambda m: m.system_status == dialect.MAV_STATE_STANDBY,
+                on_idle=idle,
+            )
+            assert _arm(client, idle).result == dialect.MAV_RESULT_ACCEPTED
+            ack = client.command(dialect.MAV_CMD_MISSION_START, target=1)
+            assert ack.result == dialect.MAV_RESULT_ACCEPTED
+            client.wait("MISSION_ITEM_REACHED", 60.0, lambda m: m.seq == 1, on_idle=idle)
+            client.wait(  # the RTL item: mode RTL
+                "HEARTBEAT",
+                5.0,
+                lambda m: m.custom_mode == dialect.FORMATION_CUSTOM_MODE_RTL,
+                on_idle=idle,
+            )
+            client.wait("MISSION_ITEM_REACHED", 60.0, lambda m: m.seq == 2, on_idle=idle)
+            client.wait(  # landed and disarmed
+                "HEARTBEAT",
+                10.0,
+                lambda m: not m.base_mode & dialect.MAV_MODE_FLAG_SAFETY_ARMED,
+                on_idle=idle,
+            )
+            truth.drain()
+            px, py, pz = truth.track[-1]
+            assert pz < 0.05, "on the floor"
+            assert math.hypot(px - home[0], py - home[1]) < 0.5, "back over home"
+        finally:
+            truth.close()
+            client.close()
