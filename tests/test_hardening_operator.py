@@ -24,7 +24,7 @@ from gcs.operator.wpl import parse_wpl, read_wpl
 
 CLI = [sys.executable, "-m", "formation_cli.main"]
 LAB = FormationMission(Ellipse(0.0, 0.0, 3.0, 2.0, 0.0), 1.5, 0.5)
-ORBIT_LINE = "0\t0\t1\t42800\t3\t2\t0\t0.5\t0\t0\t1.5\t1"
+ORBIT_LINE = "0\t0\t1\t42800\t3\t2\t0\t0.5\t0\t0\t-1.5\t1"  # LOCAL_NED z down
 """One valid item (an ORBIT in LOCAL_NED); its seq column is rewritten per line."""
 
 
@@ -340,7 +340,7 @@ def test_row16_mission_file_values_name_the_file_and_line(tmp_path: Path, record
     done = formation("mission", "upload", str(toml), *recorder.target())
     assert done.returncode == 2 and f"{toml}:1: center_x_m: must be <= 10000" in done.stderr
     wpl = tmp_path / "big.waypoints"
-    wpl.write_text("QGC WPL 110\n0\t0\t1\t42800\t3\t2\t1e39\t0.5\t0\t0\t1.5\t1\n")
+    wpl.write_text("QGC WPL 110\n0\t0\t1\t42800\t3\t2\t1e39\t0.5\t0\t0\t-1.5\t1\n")
     done = formation("mission", "upload", str(wpl), *recorder.target())
     assert done.returncode == 2, done.stderr
     assert f"{wpl}:2: item 0: param3 1e+39 is beyond the float32 range" in done.stderr
