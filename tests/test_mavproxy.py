@@ -39,12 +39,13 @@ STARTUP_TIMEOUT_S = 30.0
 # marks as having a location (TAKEOFF, LAND: latitude/longitude) and as int(x), unscaled,
 # for the others (the formation orbit, unknown to it). The FC expects local-frame metres *
 # 1e4 (docs/protocol.md), so through MAVProxy the orbit centre must be written already
-# scaled: x = north * 1e4, y = east * 1e4. Takeoff and land x/y are ignored (kept 0).
+# scaled: x = north * 1e4, y = east * 1e4; z is down (altitude 1.5 m: -1.5). Takeoff x/y
+# are ignored (kept 0); this land item's 0, 0 is the hall origin.
 # World centre (x east 0.5 m, y north -0.25 m) -> LOCAL_NED x = -2500, y = 5000.
 MISSION_FILE = """QGC WPL 110
-0\t1\t1\t22\t0\t0\t0\t0\t0\t0\t1.5\t1
+0\t1\t1\t22\t0\t0\t0\t0\t0\t0\t-1.5\t1
 1\t0\t2\t42801\t0.5\t-1\t-1\t1\t0\t0\t0\t1
-2\t0\t1\t42800\t3\t2\t0.25\t0\t-2500\t5000\t1.5\t1
+2\t0\t1\t42800\t3\t2\t0.25\t0\t-2500\t5000\t-1.5\t1
 3\t0\t1\t21\t0\t0\t0\t0\t0\t0\t0\t1
 """
 
@@ -196,17 +197,17 @@ def test_mavproxy_connects_fetches_sets_and_uploads(tmp_path: Path) -> None:
                 (dialect.MAV_CMD_NAV_LAND, dialect.MAV_FRAME_LOCAL_NED),
             ]
             takeoff, slot, orbit, land = items
-            assert (takeoff.x, takeoff.y, takeoff.z) == (0, 0, 1.5)
+            assert (takeoff.x, takeoff.y, takeoff.z) == (0, 0, -1.5)  # LOCAL_NED z down
             assert (slot.param1, slot.param2, slot.param3, slot.param4) == (0.5, -1.0, -1.0, 1.0)
             assert (orbit.param1, orbit.param2, orbit.param3, orbit.param4) == (3, 2, 0.25, 0)
-            assert (orbit.x, orbit.y, orbit.z) == (-2500, 5000, 1.5), "x/y passed unscaled"
+            assert (orbit.x, orbit.y, orbit.z) == (-2500, 5000, -1.5), "x/y passed unscaled"
             assert orbit.world_xy() == (0.5, -0.25)
             assert (land.x, land.y, land.z) == (0, 0, 0)
 
             # and MAVProxy downloads the same mission back
             proxy.send("wp list")
             proxy.expect(r"Requesting 4 waypoints")
-            proxy.expect(r"42800 1 -2500\.0+ 5000\.0+ 1\.50+ p1=3\.0 p2=2\.0 p3=0\.2 ", 10.0)
+            proxy.expect(r"42800 1 -2500\.0+ 5000\.0+ -1\.50+ p1=3\.0 p2=2\.0 p3=0\.2 ", 10.0)
         finally:
             ended = proxy.close()
             client.close()
