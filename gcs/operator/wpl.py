@@ -30,6 +30,11 @@ from gcs.operator.mission_limits import MISSION_CAPACITY, item_problem
 from gcs.operator.text_lines import file_lines, text_lines
 
 HEADER = "QGC WPL 110"
+INT32_MAX = 2**31 - 1
+"""x = y = INT32_MAX: the vehicle's current position (firmware_model.mission.HERE)."""
+_SIX_DECIMALS = 10
+"""One step of a 6-decimal degree column ("%f") in units of 1e-7: INT32_MAX / 1e7 =
+214.7483647 comes back as 214.748365, 3 units above INT32_MAX."""
 LOCATION_SCALE = 1e7
 POSITIONAL_COMMANDS = frozenset(
     c
@@ -90,6 +95,8 @@ def _to_int(text: str, command: int, where: str, name: str) -> int:
     if command in POSITIONAL_COMMANDS:
         value *= LOCATION_SCALE
     scaled = round(value)
+    if command in POSITIONAL_COMMANDS and 0 <= scaled - INT32_MAX <= _SIX_DECIMALS:
+        scaled = INT32_MAX  # "here" (214.7483647) as MAVProxy's "%f" writes it: 214.748365
     if not -(2**31) <= scaled < 2**31:
         raise MissionFileError(f"{where}: {name} {text!r} does not fit MISSION_ITEM_INT")
     return scaled
