@@ -31,6 +31,7 @@ from firmware_model.fc.ftp_service import FtpServer
 from firmware_model.fc.interface import VehicleInterface, VehicleReply
 from firmware_model.fc.mavlink_port import EndpointStats, MavlinkPort
 from firmware_model.fc.messages import FcMessages
+from firmware_model.fc.mission_runner import RUNNER_PARAMS, MissionRunner
 from firmware_model.fc.mission_service import MissionService
 from firmware_model.fc.mode_driver import (
     MODE_CHECK_PERIOD_S,
@@ -51,7 +52,7 @@ from firmware_model.fc.telemetry import (
 from firmware_model.fc.timesync import TimeSync
 from firmware_model.geodesy import GeodeticError, GeodeticOrigin
 from firmware_model.mavlink import Message, dialect
-from firmware_model.mission import MissionItem
+from firmware_model.mission import FrameReference, MissionItem
 
 __all__ = [
     "MODE_CHECK_PERIOD_S",
@@ -187,13 +188,16 @@ class FlightControllerEndpoint:
             item_timeout_s=self._mission_item_timeout_s,
             max_retries=self._mission_retries,
             on_changed=lambda: self.modes.mission_changed(self._now_s),
+            frame_reference=self.frame_reference,
         )
+        self.mission_runner = MissionRunner(self.vehicle, self.missions, self.frame_reference)
         self._fc_commands = FcCommands(self)
         self.commands = CommandService(self._fc_commands.table())
         self.modes = ModeDriver(
             self.sysid,
             self.vehicle,
             self.missions,
+            self.mission_runner,
             self._on_armed,
             lambda: self.home_m,
             boot_time_s=self._boot_time_s,
@@ -248,8 +252,6 @@ class FlightControllerEndpoint:
             self._shown_modes = shown
             self.telemetry.request_once(tm.CURRENT_MODE)
         out += self.timesync.tick(now_s, self._own_ns)
-        for seq in self.vehicle.take_reached_items():
-            out += self.missions.item_reached(int(seq))
         out += self.params.tick(now_s)
         out += self.missions.tick(now_s)
         out += self.commands.tick(now_s)
@@ -440,6 +442,8 @@ class FlightControllerEndpoint:
     def _on_param_change(self, name: str, value: float) -> None:
         if name in MODE_PARAMS:
             self.modes.set_param(name, value)
+        elif name in RUNNER_PARAMS:
+            self.mission_runner.set_param(name, value)
         elif name == "TKO_ALT":
             self._default_takeoff_alt = value
         elif name == "MAV_GCS_SYSID":
@@ -480,6 +484,26 @@ class FlightControllerEndpoint:
 
     def mission_items(self) -> tuple[MissionItem, ...]:
         return self.missions.items
+
+    def reposition(
+        self, target_m: tuple[float, float, float], speed_mps: float, now_s: float
+    ) -> VehicleReply:
+        """DO_REPOSITION in HOLD: fly there, then hold (the mission runner)."""
+        return self.mission_runner.reposition(target_m, speed_mps, now_s)
+
+    def change_speed(self, speed_mps: float) -> str:
+        """DO_CHANGE_SPEED on the flying mission; "" if applied, else why not."""
+        return self.mission_runner.change_speed(speed_mps)
+
+    def waypoint_speed_mps(self) -> float:
+        return self.mission_runner.config.speed_mps
+
+    def vehicle_position_m(self, now_s: float) -> tuple[float, float, float]:
+        return self.vehicle.state(now_s).position_m
+
+    def frame_reference(self) -> FrameReference:
+        """What mission positions resolve against: the geodetic origin and home."""
+        return FrameReference(self.geodetic_origin, self.home_m)
 
     def set_mission_current(self, seq: int, now_s: float) -> Msg | None:
         if not self.missions.set_current(seq):
