@@ -72,7 +72,7 @@ def test_full_list_is_paced_complete_and_stable(fc: FcStack) -> None:
         values += got
     # 1 at once, then 8 per 10 ms tick: ~70 ms for the ~50 parameters of the table
     assert t - start <= math.ceil((N_PARAMS - 1) / 8) * 0.01 + 1e-9
-    assert t - start <= 0.07
+    assert t - start <= 0.07 + 1e-9
     assert max(per_tick) < N_PARAMS
     assert sorted(v.param_index for v in values) == list(range(N_PARAMS))
     assert {v.param_count for v in values} == {N_PARAMS}

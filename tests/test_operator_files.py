@@ -56,7 +56,7 @@ rotation_rad = 0.0
 altitude_m = 1.5
 speed_mps = 0.5
 """
-BAD_PLAN = format_plan(ITEMS).replace("1.5\n", '"high"\n', 1)
+BAD_PLAN = format_plan(ITEMS).replace("-1.5\n", '"high"\n', 1)
 """ITEMS as a .plan with the take-off altitude (params[6]) a string."""
 
 
