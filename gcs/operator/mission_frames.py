@@ -15,7 +15,7 @@ from firmware_model.geodesy import DEG_E7
 from firmware_model.mavlink import MISSION_LOCAL_SCALE, dialect
 
 INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
-GLOBAL_FRAMES = frozenset(
+DEGREE_XY_FRAMES = frozenset(
     {
         dialect.MAV_FRAME_GLOBAL,
         dialect.MAV_FRAME_GLOBAL_RELATIVE_ALT,
@@ -25,10 +25,8 @@ GLOBAL_FRAMES = frozenset(
         dialect.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
     }
 )
-"""Frames whose x, y are latitude, longitude."""
-RELATIVE_ALT_FRAMES = frozenset(
-    {dialect.MAV_FRAME_GLOBAL_RELATIVE_ALT, dialect.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT}
-)
+"""Frames whose x, y are latitude, longitude in a file (the terrain frames too, which the
+FC refuses; ``firmware_model.mission.GLOBAL_FRAMES`` are the frames it flies)."""
 TERRAIN_FRAMES = frozenset(
     {dialect.MAV_FRAME_GLOBAL_TERRAIN_ALT, dialect.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT}
 )
@@ -40,7 +38,7 @@ _AXIS = ("latitude", "longitude")
 
 def location_scale(frame: int) -> float:
     """MISSION_ITEM_INT integer per MISSION_ITEM unit for ``frame`` (1e7, 1e4 or 1)."""
-    if frame in GLOBAL_FRAMES:
+    if frame in DEGREE_XY_FRAMES:
         return DEG_E7
     if frame == dialect.MAV_FRAME_MISSION:
         return 1.0
@@ -61,7 +59,7 @@ def location_to_int(value: float, frame: int, axis: int) -> int:
         )
     if scaled == INT32_MAX:
         return scaled
-    if frame in GLOBAL_FRAMES and abs(value) > _BOUND_DEG[axis]:
+    if frame in DEGREE_XY_FRAMES and abs(value) > _BOUND_DEG[axis]:
         raise ValueError(
             f"{_AXIS[axis]} {value!r} degrees is beyond +-{_BOUND_DEG[axis]:g} "
             f"(frame {frame} is global)"

@@ -30,12 +30,11 @@ from typing import Any
 
 from firmware_model.geodesy import GeodeticOrigin
 from firmware_model.mavlink import dialect
-from firmware_model.mission import MissionItem
+from firmware_model.mission import RELATIVE_ALT_FRAMES, MissionItem
 from gcs.operator.mission_frames import (
-    GLOBAL_FRAMES,
+    DEGREE_XY_FRAMES,
     INT32_MAX,
     MAV_FRAMES,
-    RELATIVE_ALT_FRAMES,
     TERRAIN_FRAMES,
     int_to_location,
     location_to_int,
@@ -315,7 +314,7 @@ def _simple_item(item: MissionItem, index: int) -> dict[str, Any]:
         "params": [*(_value(getattr(item, f"param{k}")) for k in range(1, 5)), *xy, _value(item.z)],
         "type": "SimpleItem",
     }
-    if item.command in LOCATED_COMMANDS and item.frame in GLOBAL_FRAMES:
+    if item.command in LOCATED_COMMANDS and item.frame in DEGREE_XY_FRAMES:
         if item.frame in RELATIVE_ALT_FRAMES:
             mode = QGC_ALTITUDE_RELATIVE
         elif item.frame in TERRAIN_FRAMES:

@@ -29,7 +29,7 @@ from pathlib import Path
 
 from firmware_model.mavlink import dialect
 from firmware_model.mission import MissionItem
-from gcs.operator.mission_frames import GLOBAL_FRAMES, location_to_int
+from gcs.operator.mission_frames import DEGREE_XY_FRAMES, location_to_int
 from gcs.operator.mission_limits import MISSION_CAPACITY, item_problem
 from gcs.operator.text_lines import file_lines, text_lines
 
@@ -56,7 +56,7 @@ class MissionFileError(ValueError):
 
 def _in_degrees_e7(command: int, frame: int) -> bool:
     """Whether the x/y columns are the MISSION_ITEM_INT integer / 1e7 (else the integer)."""
-    return frame in GLOBAL_FRAMES or command in POSITIONAL_COMMANDS
+    return frame in DEGREE_XY_FRAMES or command in POSITIONAL_COMMANDS
 
 
 def _column(value: int, command: int, frame: int) -> str:
@@ -103,7 +103,7 @@ def _to_int(text: str, command: int, frame: int, where: str, axis: int) -> int:
         raise MissionFileError(f"{where}: {name} {text!r} is not a number") from None
     if not math.isfinite(value):
         raise MissionFileError(f"{where}: {name} {text!r} must be finite")
-    if frame in GLOBAL_FRAMES:
+    if frame in DEGREE_XY_FRAMES:
         try:
             return location_to_int(value, frame, axis)
         except ValueError as exc:
