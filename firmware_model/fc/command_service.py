@@ -218,8 +218,11 @@ class CommandService:
     def _execute(self, request: CommandRequest, now_s: float) -> CommandOutcome:
         handler = self._handlers.get(request.command)
         if handler is None:
-            log.info("command %d unsupported", request.command)
-            return CommandOutcome(R.MAV_RESULT_UNSUPPORTED)
+            reason = f"command {_command_name(request.command)} unsupported"
+            log.info(reason)
+            return CommandOutcome(
+                R.MAV_RESULT_UNSUPPORTED, reason, follow_up=statustext(reason, INFO)
+            )
         violation = check_command(request.command, request.params)
         if violation is not None:
             self.out_of_envelope.warn(violation.cause, "command denied: %s", violation.detail)
@@ -307,6 +310,15 @@ class FlightControl(Protocol):
         """Move the hall's geodetic origin (disarmed only); "" or why not. GPS_GLOBAL_ORIGIN
         is sent either way."""
         ...
+
+
+INFO = dialect.MAV_SEVERITY_INFO
+
+
+def _command_name(command: int) -> str:
+    """``MAV_CMD_NAV_WAYPOINT (16)``, or the number alone for an id the dialect lacks."""
+    entry = dialect.enums["MAV_CMD"].get(command)
+    return f"{entry.name} ({command})" if entry is not None else str(command)
 
 
 def _from_mode(outcome: modes.Outcome, what: str) -> CommandOutcome:
