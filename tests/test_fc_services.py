@@ -132,9 +132,10 @@ def test_ftp_session_rules(fc: FcStack) -> None:
     (again,) = _ftp(gcs, 1, 0, ftp.OPEN_FILE_RO, b"@PARAM/param.pck\x00")  # a retry
     assert list(first.payload) == list(again.payload), "a repeated request: the same reply"
     session = _decoded(first)[0][1]
-    (second,) = _ftp(gcs, 2, 0, ftp.OPEN_FILE_RO, b"@PARAM/param.pck\x00")  # a new open
+    assert session == 0, "the session is the client's number (MAVProxy routes replies by it)"
+    (second,) = _ftp(gcs, 2, 7, ftp.OPEN_FILE_RO, b"@PARAM/param.pck\x00")  # a new open
     newer = _decoded(second)[0][1]
-    assert newer != session and endpoint.ftp.session_open
+    assert newer == 7 and endpoint.ftp.session_open
     (stale,) = _ftp(gcs, 3, session, ftp.READ_FILE)  # the replaced session
     assert _decoded(stale)[1][0] == ftp.ERR_INVALID_SESSION
     (ok,) = _ftp(gcs, 4, newer, ftp.READ_FILE)

@@ -8,8 +8,9 @@ session, ``req_opcode`` = the request's opcode, addressed to the requester
 (``target_network`` 0); a NAK carries its error code in ``data[0]`` (size 1).
 
 * OpenFileRO (4) of ``@PARAM/param.pck``: a snapshot of the parameters is taken, a new
-  session opened (it replaces an open one: one session, never locked by a client that
-  left), ACK with the file size (uint32, size 4). Any other path: NAK FileNotFound (10).
+  session opened under the client's session number, as ArduPilot does (MAVProxy routes the
+  replies by the number it chose; it replaces an open one: one session, never locked by a
+  client that left), ACK with the file size (uint32, size 4). Any other path: NAK FileNotFound (10).
 * ReadFile (5): ACK with up to ``size`` (at most 239) bytes at ``offset``; BurstReadFile
   (15): such ACKs from ``offset`` to the end of the file (at most ``MAX_BURST_PACKETS``),
   the last with ``burst_complete`` 1. Past the end: NAK EOF (6); another session: NAK
@@ -64,7 +65,6 @@ class FtpServer:
     def __init__(self, param_file: Snapshot) -> None:
         self._param_file = param_file
         self._session: int | None = None
-        self._next_session = 0
         self._file = b""
         self._last: tuple[tuple[int, ...], list[Message]] | None = None
 
@@ -118,8 +118,7 @@ class FtpServer:
             if path != PARAM_FILE or query not in ("", "withdefaults=0", "withdefaults=1"):
                 return nak(ERR_FILE_NOT_FOUND)
             self._file = self._param_file(query == "withdefaults=1")
-            self._session = self._next_session
-            self._next_session = (self._next_session + 1) % 256
+            self._session = session  # the client's number (ArduPilot; MAVProxy routes by it)
             return [reply(ACK, struct.pack("<I", len(self._file)), sess=self._session)]
         if opcode in (READ_FILE, BURST_READ_FILE):
             if session != self._session:
