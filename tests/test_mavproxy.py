@@ -63,7 +63,8 @@ def require_mavproxy() -> None:
 class MavProxy:
     """A MAVProxy subprocess: commands to its stdin, its output line by line."""
 
-    def __init__(self, port: int, workdir: Path) -> None:
+    def __init__(self, port: int, workdir: Path, *, param_ftp: bool = False) -> None:
+        """``param_ftp`` True keeps MAVProxy's MAVFTP parameter download at connect."""
         self.command = [
             sys.executable,
             "-u",
@@ -76,6 +77,9 @@ class MavProxy:
             "--cmd=set param_ftp false",  # the FC has no MAVFTP: skip the FTP attempt
         ]
         env = {**os.environ, "HOME": str(workdir), "PYTHONUNBUFFERED": "1"}  # no ~/.mavinit.scr
+        if param_ftp:
+            self.command.remove("--cmd=set param_ftp false")
+        self.started_s = time.monotonic()
         self.process = subprocess.Popen(
             self.command,
             stdin=subprocess.PIPE,
