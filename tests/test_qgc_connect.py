@@ -11,7 +11,9 @@ N from the first answer) and CURRENT_MODE. Every step must complete on all five 
 
 from __future__ import annotations
 
+import math
 import struct
+import time
 
 import pytest
 from mav_client import MavClient
@@ -146,5 +148,86 @@ def test_the_qgc_connect_sequence_completes(sitl: SitlHandle, sysid: int) -> Non
     client = MavClient(sitl.api_port(sysid), sysid=QGC_SYSID)
     try:
         connect_like_qgc(client, sysid)
+    finally:
+        client.close()
+
+
+MISSION_SYSID = 1
+MISSION_ALT_M = 1.5
+WAYPOINT_OFFSETS_NE_M = ((1.0, 0.0), (1.0, 1.0), (0.0, 1.0))
+ACCEPTANCE_M = 0.3  # WPN_ACC_RAD's default (p2 = 0)
+INT32_MAX = 2**31 - 1  # x, y of a NAV_LAND: "here"
+
+
+def waypoint(sysid: int, seq: int, command: int, north_m: float, east_m: float, z: float):
+    """MISSION_ITEM_INT as QGC writes a local-frame item: x north, y east (m * 1e4), z down."""
+    return D.MAVLink_mission_item_int_message(
+        sysid, 1, seq, D.MAV_FRAME_LOCAL_NED, command, 0, 1, 0, 0, 0, float("nan"),
+        INT32_MAX if math.isnan(north_m) else round(north_m * 1e4),
+        INT32_MAX if math.isnan(east_m) else round(east_m * 1e4),
+        z, D.MAV_MISSION_TYPE_MISSION,
+    )  # fmt: skip
+
+
+def test_a_local_ned_waypoint_mission_with_z_negative_up_is_accepted_and_flown(
+    sitl: SitlHandle,
+) -> None:
+    client = MavClient(sitl.api_port(MISSION_SYSID), sysid=QGC_SYSID)
+    try:
+        client.heartbeat()
+        start = client.wait("LOCAL_POSITION_NED", TIMEOUT_S)
+        points = [(start.x + n, start.y + e) for n, e in WAYPOINT_OFFSETS_NE_M]
+        items = [
+            waypoint(MISSION_SYSID, k, D.MAV_CMD_NAV_WAYPOINT, n, e, -MISSION_ALT_M)
+            for k, (n, e) in enumerate(points)
+        ]
+        nan = float("nan")
+        items.append(waypoint(MISSION_SYSID, len(items), D.MAV_CMD_NAV_LAND, nan, nan, 0.0))
+        client.send(D.MAVLink_mission_count_message(MISSION_SYSID, 1, len(items), 0))
+        for item in items:
+            client.wait("MISSION_REQUEST_INT", TIMEOUT_S, lambda m, s=item.seq: m.seq == s)
+            client.send(item)
+        assert client.wait("MISSION_ACK", TIMEOUT_S).type == D.MAV_MISSION_ACCEPTED
+
+        prearm = D.MAV_SYS_STATUS_PREARM_CHECK
+        client.wait(
+            "SYS_STATUS",
+            60.0,
+            lambda m: m.onboard_control_sensors_health & prearm,
+            client.heartbeat,
+        )  # (QGC's "Ready To Fly")
+        arm = client.command(D.MAV_CMD_COMPONENT_ARM_DISARM, 1, target=MISSION_SYSID)
+        assert arm.result == D.MAV_RESULT_ACCEPTED
+        start_cmd = client.command(D.MAV_CMD_MISSION_START, 0, 0, target=MISSION_SYSID)
+        assert start_cmd.result == D.MAV_RESULT_ACCEPTED
+        closest_m = [math.inf] * len(points)
+        reached: list[int] = []
+        deadline = time.monotonic() + 120.0
+        while len(reached) < len(items):
+            assert time.monotonic() < deadline, f"reached only {reached}"
+            client.heartbeat()  # (QGC's 1 Hz heartbeat keeps the GCS-loss failsafe quiet)
+            client.pump(0.2)
+            for msg in client.inbox:
+                if msg.get_type() == "MISSION_ITEM_REACHED" and msg.seq not in reached:
+                    reached.append(msg.seq)
+                if msg.get_type() == "LOCAL_POSITION_NED":
+                    for k, (n, e) in enumerate(points):
+                        d = math.dist((msg.x, msg.y, msg.z), (n, e, -MISSION_ALT_M))
+                        closest_m[k] = min(closest_m[k], d)
+            client.inbox.clear()
+        assert reached == list(range(len(items)))
+        assert max(closest_m) <= ACCEPTANCE_M + 0.05, f"closest approaches {closest_m}"
+        client.wait(
+            "HEARTBEAT",
+            60.0,
+            lambda m: (
+                m.get_srcSystem() == MISSION_SYSID
+                and not m.base_mode & D.MAV_MODE_FLAG_SAFETY_ARMED
+            ),
+            client.heartbeat,
+        )  # landed at the last waypoint and disarmed
+        landed = client.wait("LOCAL_POSITION_NED", TIMEOUT_S)
+        assert math.dist((landed.x, landed.y), points[-1]) <= ACCEPTANCE_M + 0.05
+        assert abs(landed.z) < 0.05
     finally:
         client.close()
