@@ -67,6 +67,9 @@ PARAM_FETCH_LIMIT_S = 2.0
 
 
 def test_mavproxy_fetches_every_parameter_within_2_s(sitl: SitlHandle, tmp_path: Path) -> None:
+    """MAVFTP ``@PARAM/param.pck`` at connect. MAVProxy routes FTP replies by the session id
+    it chose (``mavproxy_ftp._packet_worker``): replies in another session are dropped and
+    it falls back to PARAM_REQUEST_LIST after ~11 s of retries."""
     require_mavproxy()
     count = len(all_params())
     proxy = MavProxy(sitl.api_port(SYSID), mapped_home(tmp_path), param_ftp=True)
