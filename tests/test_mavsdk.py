@@ -15,12 +15,15 @@ import time
 from collections.abc import Callable
 
 import pytest
+from mav_client import MavClient
 from sitl_harness import SitlHandle, running_sitl
 
 from firmware_model.fc.flight import home_radius_m
+from firmware_model.mavlink import dialect
 
 FLIGHT_SYSID = 3
 GCS_SYSID = 255  # MAV_GCS_SYSID's default
+SIDE_SYSID = 250  # a watching pymavlink client
 TAKEOFF_ALT_M = 2.0  # MAVSDK's takeoff() altitude (its local default; p7 of NAV_TAKEOFF)
 HOLD_WINDOW_S = 3.0
 HOLD_DRIFT_M = 0.05
@@ -317,3 +320,42 @@ def test_mavsdk_mission_plugin_uploads_downloads_and_flies_five_waypoints(
         assert abs(t.position().relative_altitude_m) < LANDED_ALT_M
     finally:
         vehicle.close()
+
+
+DEFAULT_ID_SYSID = 2
+FS_GCS_TIMEOUT_S = 5.0  # the FC's default
+
+
+def test_mavsdk_with_its_default_system_id_is_no_ground_station_to_the_failsafe(
+    sitl: SitlHandle,
+) -> None:
+    """MAVSDK's GROUND_STATION configuration is system 245; the FC takes the failsafe's GCS
+    heartbeat only from MAV_GCS_SYSID (255): airborne, the GCS-loss failsafe fires."""
+    from mavsdk import ComponentType, Configuration
+    from mavsdk import Mavsdk as MavsdkCore
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.telemetry import Telemetry
+
+    side = MavClient(sitl.api_port(DEFAULT_ID_SYSID), sysid=SIDE_SYSID)
+    mavsdk = MavsdkCore(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    try:
+        mavsdk.add_any_connection(f"udpout://127.0.0.1:{sitl.api_port(DEFAULT_ID_SYSID)}")
+        system = mavsdk.first_autopilot(30.0)
+        assert system is not None
+        telemetry, action = Telemetry(system), Action(system)
+        wait_for(lambda: telemetry.health().is_armable, 30.0, "is_armable")
+        side.heartbeat()
+        action.arm()
+        action.takeoff()
+        took_off_s = time.monotonic()
+        text = side.wait(
+            "STATUSTEXT", 30.0, lambda m: "GCS heartbeat lost" in m.text, side.heartbeat
+        )
+        after_s = time.monotonic() - took_off_s
+        assert after_s >= FS_GCS_TIMEOUT_S - 0.5, f"failsafe {after_s:.1f} s after takeoff"
+        assert text.severity <= dialect.MAV_SEVERITY_CRITICAL
+        action.land()
+        wait_for(lambda: not telemetry.armed(), 60.0, "landed and disarmed")
+    finally:
+        mavsdk.destroy()
+        side.close()
