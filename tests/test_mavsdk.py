@@ -197,12 +197,14 @@ def test_mavsdk_telemetry_yields_position_attitude_velocity_heading_battery_home
         assert math.sqrt(q.w**2 + q.x**2 + q.y**2 + q.z**2) == pytest.approx(1.0, abs=1e-3)
         yaw_deg = math.degrees(math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y**2 + q.z**2)))
         assert 0.0 <= t.heading().heading_deg < 360.0
-        assert (t.heading().heading_deg - yaw_deg) % 360.0 == pytest.approx(0.0, abs=1.0)
+        yaw_error_deg = (t.heading().heading_deg - yaw_deg + 180.0) % 360.0 - 180.0
+        assert yaw_error_deg == pytest.approx(0.0, abs=1.0)
         v = t.velocity_ned()
         assert math.sqrt(v.north_m_s**2 + v.east_m_s**2 + v.down_m_s**2) < 0.05  # standing
         battery = t.battery()
         assert 0.0 < battery.remaining_percent <= 100.0 and battery.voltage_v > 5.0
         assert t.flight_mode().name == "HOLD" and t.armed() is False
+        wait_for(lambda: t.health().is_armable, 30.0, "is_armable")
         vehicle.action.arm()  # home is where the vehicle is armed
         wait_for(lambda: t.armed(), 5.0, "armed")
         home = t.home()
