@@ -538,3 +538,55 @@ def test_restarted_links_keep_the_partitions_ahead_and_the_down_state() -> None:
         WifiMedium(None, LISTENERS, bypass=True).restart_links(
             0, load_profile("esp32"), np.random.default_rng(1), 0.0
         )
+
+
+@pytest.mark.parametrize("profile", ["esp32", "degraded", "esp32-powersave"])
+def test_scheduled_poll_delivers_exactly_as_a_scan_of_every_active_link(profile: str) -> None:
+    """The heap-driven poll against the scan of every link with something in flight (the
+    oracle): random telemetry, broadcasts (some the same bytes again) and GCS datagrams,
+    polls at irregular times (several at one time, long gaps past the tag horizon)."""
+    from medium_oracle import ScanningMedium
+
+    profiles = [load_profile(profile)] * len(LISTENERS)
+    fast = WifiMedium(profiles, LISTENERS, np.random.default_rng(5))
+    scan = ScanningMedium(profiles, LISTENERS, np.random.default_rng(5))
+    fcs = [Fc(s) for s in range(1, 6)]
+    plan = np.random.default_rng(11)
+    now, delivered = 0.0, 0
+    last: list[bytes | None] = [None] * 5
+    for k in range(3000):
+        now += (
+            0.0
+            if plan.random() < 0.1
+            else float(plan.choice([0.001, 0.005, 0.02, 11.0], p=[0.3, 0.6, 0.09, 0.01]))
+        )
+        for i, fc in enumerate(fcs):
+            r = plan.random()
+            if r < 0.4:
+                packet = fc.telemetry()
+                broadcast = False
+            elif r < 0.5:
+                packet = last[i] = fc.neighbour_state(k, now)
+                broadcast = True
+            elif r < 0.55:  # the same bytes again (a bridge's retry would look like this)
+                packet = last[i] or fc.neighbour_state(k, now)
+                broadcast = True
+            elif r < 0.7:
+                datagram = fc.ellipse(k)
+                fast.to_fc(i, now, datagram)
+                scan.to_fc(i, now, datagram)
+                continue
+            else:
+                continue
+            fast.from_fc(i, now, packet, broadcast)
+            scan.from_fc(i, now, packet, broadcast)
+        got, want = fast.poll(now), scan.poll(now)
+        assert got == want, f"poll {k} at {now:.3f} s"
+        delivered += len(got)
+        assert fast.next_event_s() == scan.next_event_s()
+    assert delivered > 5000
+    assert fast.broadcasts_delivered == scan.broadcasts_delivered
+    assert fast.broadcasts_relayed == scan.broadcasts_relayed
+    assert sum(fast.broadcasts_relayed) > 500
+    for i in range(5):
+        assert fast.stats(i) == scan.stats(i)

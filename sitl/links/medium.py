@@ -44,6 +44,7 @@ docs/links.md for the model and figures.
 
 from __future__ import annotations
 
+import heapq
 import math
 import operator
 from collections import deque
@@ -245,6 +246,10 @@ class WifiMedium:
                     raise ValueError(f"vehicle index {i}: bad listener index {j}")
         self.listeners: list[tuple[int, ...]] = [tuple(h) for h in listeners]
         self.partitions: list[tuple[int, float, float]] = []
+        self.delivers_at_once = self._some_link_delivers_at_once()
+        """Some link can deliver a datagram at the time it was sent (bypass, or a profile
+        such as ``ideal`` with no UART, airtime or latency): then what one FC sends in a
+        tick can reach another FC within that tick."""
         self.down: set[int] = set()
         """Vehicles whose links are off the air (``set_down``)."""
         # Broadcast packets in flight on each uplink (packet -> send time), and relayed
@@ -252,9 +257,13 @@ class WifiMedium:
         self._up_tags: list[dict[bytes, float]] = [{} for _ in range(n)]
         self._group_tags: list[dict[bytes, list]] = [{} for _ in range(n)]
         self._group_last = [-math.inf] * n
-        # The links with something in flight (uplinks, downlinks, group links): index -> the
-        # earliest time its poll can deliver or advance anything (-inf: sent to since).
-        self._active: list[dict[int, float]] = [{}, {}, {}]
+        # The links with something in flight, by kind (uplinks, downlinks, group links):
+        # index -> the earliest time its poll can deliver or advance anything (-inf: sent to
+        # since its last poll), and a heap of (time, kind, index) over them. An entry whose
+        # time is no longer the link's (it was sent to or polled since) is stale, skipped.
+        self._due_at: list[dict[int, float]] = [{}, {}, {}]
+        self._heap: list[tuple[float, int, int]] = []
+        self._last_poll_s = -math.inf
         self.broadcasts_sent = [0] * n
         """Broadcast packets each FC handed to the medium."""
         self.broadcasts_relayed = [0] * n
@@ -268,7 +277,7 @@ class WifiMedium:
     def to_fc(self, index: int, now_s: float, datagram: bytes) -> None:
         """A datagram from the network (GCS, API peer) to FC ``index``, sent at ``now_s``."""
         self.downlinks[index].send(now_s, datagram)
-        self._active[1][index] = -math.inf
+        self._mark(_DOWN, index, -math.inf)
 
     def from_fc(self, index: int, now_s: float, packet: bytes, broadcast: bool = False) -> None:
         """One MAVLink packet written by FC ``index`` at ``now_s``.
@@ -276,10 +285,30 @@ class WifiMedium:
         ``broadcast``: it is also a WLAN broadcast to the FCs that listen to ``index``.
         """
         if broadcast:
-            self._up_tags[index][packet] = now_s
+            _tag(self._up_tags[index], packet, now_s)
             self.broadcasts_sent[index] += 1
         self.uplinks[index].send(now_s, packet)
-        self._active[0][index] = -math.inf
+        self._mark(_UP, index, -math.inf)
+
+    def _mark(self, kind: int, index: int, t_s: float) -> None:
+        """Link ``index`` of ``kind`` can next deliver or advance something at ``t_s``."""
+        due_at = self._due_at[kind]
+        if due_at.get(index) != t_s:
+            due_at[index] = t_s
+            heapq.heappush(self._heap, (t_s, kind, index))
+
+    def _reschedule(self, kind: int, index: int, link: AnyLink) -> None:
+        """After a poll: when ``link`` can next do something (unscheduled once it is empty)."""
+        t = link.next_event_s()
+        if t is None:
+            del self._due_at[kind][index]
+        else:
+            self._mark(kind, index, t)
+
+    def _some_link_delivers_at_once(self) -> bool:
+        return self.bypass or not all(
+            p is not None and p.delays_every_datagram for p in self.profiles
+        )
 
     def partition(self, index: int, start_s: float, end_s: float) -> None:
         """Vehicle ``index`` off the air in ``[start_s, end_s)``: all its links drop."""
@@ -307,6 +336,7 @@ class WifiMedium:
         old = self.profiles[index]
         self.uplinks[index], self.downlinks[index], self.grouplinks[index] = up, down, group
         self.profiles[index] = profile
+        self.delivers_at_once = self._some_link_delivers_at_once()
         for _, start, end in [p for p in self.partitions if p[0] == index]:
             if end > now_s:
                 for link in (up, down, group):
@@ -321,62 +351,76 @@ class WifiMedium:
     def poll(self, now_s: float) -> list[Delivery]:
         """Every delivery due by ``now_s``, ordered by delivery time.
 
-        A link is polled only when something in it is due (its poll would return nothing
-        and change nothing else): most ticks have no delivery at all.
+        Only the links with something due are visited (the heap of their next event
+        times), uplinks, then downlinks, then group links, each kind in index order: a poll
+        with nothing due costs O(1), one with k due links O(k log n), whatever the fleet.
         """
         out: list[Delivery] = []
-        horizon = now_s - TAG_HORIZON_S
-        active_up, active_down, active_group = self._active
+        heap = self._heap
+        if not heap or heap[0][0] > now_s:
+            self._last_poll_s = now_s
+            return out
+        due: tuple[list[int], list[int], list[int]] = ([], [], [])
+        due_at = self._due_at
+        while heap and heap[0][0] <= now_s:
+            t, kind, i = heapq.heappop(heap)
+            if due_at[kind].get(i) == t:  # (not stale)
+                due_at[kind][i] = math.inf  # (listed: a second entry of the same time is stale)
+                due[kind].append(i)
+        # A tag is forgotten TAG_HORIZON_S after it was made; the tags (oldest first) of a
+        # link are only read when it delivers, so they are swept then, with the horizon of
+        # the previous poll (a sweep at every poll would leave exactly the same tags).
+        horizon = self._last_poll_s - TAG_HORIZON_S
+        self._last_poll_s = now_s
         relays: list[tuple[float, int, bytes, int]] = []
-        for i in sorted(active_up):
+        for i in sorted(due[_UP]):
             tags = self._up_tags[i]
-            if active_up[i] <= now_s:
-                link = self.uplinks[i]
-                for t, data in link.poll(now_s):
-                    out.append(Delivery(t, DeliveryKind.TO_EDGE, i, data))
-                    if tags:
-                        frames = [f for f in split_frames(data) if tags.pop(f, None) is not None]
-                        if frames:
-                            relays.append((t, i, b"".join(frames), len(frames)))
-                _due(active_up, i, link)
             if tags:
                 _forget_before(tags, horizon)
+            link = self.uplinks[i]
+            for t, data in link.poll(now_s):
+                out.append(Delivery(t, DeliveryKind.TO_EDGE, i, data))
+                if tags:
+                    frames = [f for f in split_frames(data) if tags.pop(f, None) is not None]
+                    if frames:
+                        relays.append((t, i, b"".join(frames), len(frames)))
+            self._reschedule(_UP, i, link)
         if relays:
             relays.sort(key=lambda r: r[0])
+            group_due = due[_GROUP]
             for t, src, data, count in relays:
                 self.broadcasts_relayed[src] += count
                 for j in self.listeners[src]:
                     t_send = max(t, self._group_last[j])
                     self.grouplinks[j].send(t_send, data)
                     self._group_last[j] = t_send
-                    self._group_tags[j][data] = [src, count, t_send, False]
-                    active_group[j] = -math.inf
-        for j in sorted(active_down):
-            if active_down[j] <= now_s:
-                link = self.downlinks[j]
-                for t, data in link.poll(now_s):
-                    out.append(Delivery(t, DeliveryKind.TO_FC, j, data))
-                _due(active_down, j, link)
-        for j in sorted(active_group):
+                    _tag(self._group_tags[j], data, [src, count, t_send, False])
+                    if due_at[_GROUP].get(j) != math.inf:
+                        due_at[_GROUP][j] = math.inf
+                        group_due.append(j)
+        for j in sorted(due[_DOWN]):
+            link = self.downlinks[j]
+            for t, data in link.poll(now_s):
+                out.append(Delivery(t, DeliveryKind.TO_FC, j, data))
+            self._reschedule(_DOWN, j, link)
+        for j in sorted(due[_GROUP]):
             relayed = self._group_tags[j]
-            if active_group[j] <= now_s:
-                link = self.grouplinks[j]
-                for t, data in link.poll(now_s):
-                    hit = relayed.get(data)
-                    src = -1
-                    if hit is not None:
-                        src = hit[0]
-                        if not hit[3]:  # the original, not a duplicate
-                            hit[3] = True
-                            self.broadcasts_delivered[src][j] += hit[1]
-                    out.append(Delivery(t, DeliveryKind.TO_LISTENER, j, data, src))
-                _due(active_group, j, link)
-            self._group_last[j] = now_s
             while relayed:  # forget relays old enough to be surely delivered or lost
                 first = next(iter(relayed))
                 if relayed[first][2] >= horizon:
                     break
                 del relayed[first]
+            link = self.grouplinks[j]
+            for t, data in link.poll(now_s):
+                hit = relayed.get(data)
+                src = -1
+                if hit is not None:
+                    src = hit[0]
+                    if not hit[3]:  # the original, not a duplicate
+                        hit[3] = True
+                        self.broadcasts_delivered[src][j] += hit[1]
+                out.append(Delivery(t, DeliveryKind.TO_LISTENER, j, data, src))
+            self._reschedule(_GROUP, j, link)
         if len(out) > 1:
             out.sort(key=_delivery_time)
         return out
@@ -388,8 +432,8 @@ class WifiMedium:
         """Earliest time at which :meth:`poll` can deliver or advance something, or None."""
         events = [
             self._links(kind)[i].next_event_s()
-            for kind, active in enumerate(self._active)
-            for i in active
+            for kind, scheduled in enumerate(self._due_at)
+            for i in scheduled
         ]
         times = [t for t in events if t is not None]
         return min(times) if times else None
@@ -442,16 +486,15 @@ class WifiMedium:
         }
 
 
-def _due(active: dict[int, float], index: int, link: AnyLink) -> None:
-    """After a poll: when ``link`` can next do something (inactive once it is empty)."""
-    t = link.next_event_s()
-    if t is None:
-        del active[index]
-    else:
-        active[index] = t
-
-
 _delivery_time = operator.itemgetter(0)
+_UP, _DOWN, _GROUP = 0, 1, 2  # the link kinds of the medium's schedule
+
+
+def _tag(tags: dict, key: bytes, value: object) -> None:
+    """Tag ``key`` with ``value`` as the newest entry: the tags stay in time order even
+    when the same bytes are sent again (a sweep from the oldest then finds every old one)."""
+    tags.pop(key, None)
+    tags[key] = value
 
 
 def _forget_before(tags: dict[bytes, float], horizon_s: float) -> None:

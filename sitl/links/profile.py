@@ -165,6 +165,17 @@ class LinkProfile:
             "must be < powersave_dtim_interval_ms",
         )
 
+    @property
+    def delays_every_datagram(self) -> bool:
+        """Nothing crosses the link in zero time: a UART stage, airtime or a base latency
+        puts every delivery after its send (the ``ideal`` profile delivers at once)."""
+        return (
+            self.uart_baud > 0
+            or self.radio_rate_mbps > 0
+            or self.airtime_overhead_us > 0
+            or self.base_latency_ms > 0
+        )
+
 
 def _rule(profile: LinkProfile, key: str, ok: bool, why: str) -> None:
     if not ok:

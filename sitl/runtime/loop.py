@@ -339,18 +339,28 @@ class Sitl:
         phase = (self.clock.ticks - self.config.first_vehicle) % ENDPOINT_EVERY
         units = self.fleet.units
         off = self.fleet.powered_off
+        each = self.medium.delivers_at_once  # (zero-delay links deliver within the tick:
+        # resolve after each FC, so the next one's tick sees it; else nothing sent now is
+        # due now, and one resolve after all FCs and reports finds everything)
+        emitted = False
         for index in range(phase, len(units), ENDPOINT_EVERY):  # spread the FCs (fleet-wide)
             if off and index in off:
                 continue
             packets = units[index].endpoint.tick(now)
-            if packets:  # (a zero-latency link delivers them within this tick)
+            if packets:
                 self._emit(index, packets)
-                self._resolve(now)
+                emitted = True
+                if each:
+                    self._resolve(now)
         for reporter in self._reporters:
             if reporter.due(now) and reporter.index not in off:
                 stats = self.medium.stats(reporter.index)
                 self._emit(reporter.index, reporter.packets(now, *stats))
-                self._resolve(now)
+                emitted = True
+                if each:
+                    self._resolve(now)
+        if emitted and not each:
+            self._resolve(now)
 
     # ------------------------------------------------------------------ faults
 
