@@ -92,3 +92,94 @@ def test_nothing_heard_and_nothing_sent() -> None:
     )  # fmt: skip
     assert e_h == pytest.approx(0.0, abs=1e-12)  # 1 m of arc from the leader: its slot
     assert own_error == 0.0 and held == -1.0
+
+
+class _PerFollowerTruth:
+    """The truth metrics as sampled before the fleet kernel (issue 18): one
+    ``follower_truth_sample`` call per follower, accumulated in Python (the oracle)."""
+
+    def __init__(self, units, after_s: float, truth_path: np.ndarray) -> None:
+        self.units, self.after_s, self.truth_path = units, after_s, truth_path
+        self.acc: dict[int, list[float]] = {}
+        self.start: dict[int, float] = {}
+        self.commanded: dict[int, np.ndarray] = {}
+
+    def sample(self, now_s: float) -> None:
+        from firmware_model.modes import Behaviour
+        from sitl.world.dynamics import V_X, V_Y
+
+        for g0 in range(0, len(self.units), 5):
+            group = [u.flight for u in self.units[g0 : g0 + 5]]
+            if any(v.phase is not Behaviour.FORMATION for v in group):
+                continue
+            bodies = [u.body.state for u in self.units[g0 : g0 + 5]]
+            slots = np.array([v.guidance.params[P_SLOT] for v in group])
+            for k, v in enumerate(group[1:], start=1):
+                start = self.start.setdefault(v.sysid, now_s)
+                if now_s - start < self.after_s:
+                    continue
+                g = v.guidance
+                path = g.path if g.path is not None else self.truth_path
+                arcs = np.array([arc_coordinate(path, b[V_X], b[V_Y])[0] for b in bodies])
+                tracks = list(g.neighbours.items())
+                d, e_h, own_error, held = follower_truth_sample(
+                    path, arcs, k, bodies[k][V_X], bodies[k][V_Y], now_s, g.params,
+                    g.leader_weight, g.own, g.neighbour_broadcasts, g.neighbour_predictors,
+                    np.array([t.index for _, t in tracks], dtype=np.int64),
+                    np.array([j - group[0].sysid for j, _ in tracks], dtype=np.int64),
+                    np.array([t.weight for _, t in tracks]), slots,
+                )  # fmt: skip
+                a = self.acc.setdefault(v.sysid, [0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+                a[0] += 1
+                a[1] = max(a[1], abs(d))
+                a[2] = max(a[2], abs(e_h))
+                a[3] = max(a[3], own_error)
+                a[4] = max(a[4], held)
+                a[5] += d * d
+                a[6] += e_h * e_h
+                self.commanded[v.sysid] = path
+
+
+def test_fleet_kernel_samples_exactly_as_one_call_per_follower(tmp_path) -> None:
+    """A flying 10-FC SITL (esp32 links, broadcasts lost and held), a new ellipse for some
+    followers mid-run: the fleet-wide kernel's accumulators equal, bit for bit, the
+    per-follower calls accumulated in Python."""
+    from seeded_sitl import SeededRun, free_port_base
+
+    from firmware_model.ellipse import Ellipse
+    from sitl.runtime.truth_metrics import TruthMetrics
+
+    run = SeededRun(
+        tmp_path, free_port_base(21), 10, ['links.profile="degraded"'], truth_metrics=False
+    )
+    sitl = run.sitl
+    try:
+        fleet = sitl.fleet
+        new = TruthMetrics(fleet.units, fleet.physics, fleet.truth_path, 0.5)
+        old = _PerFollowerTruth(fleet.units, 0.5, fleet.truth_path)
+        for k in range(2400):
+            run.step()
+            now = sitl.clock.now_s
+            if k == 1600:  # followers 2 and 8 take another ellipse
+                shifted = make_path(0.1, 0.0, 3.1, 2.0, 0.3)
+                for i in (1, 7):
+                    fleet.units[i].flight.guidance.set_path(shifted)
+            if k % 2 == 0:
+                new.sample_truth(now)
+                old.sample(now)
+        rows = {r["id"]: r for r in new.follower_rows()}
+        assert sum(1 for r in rows.values() if r["samples"] > 500) == 8
+        for sysid, a in old.acc.items():
+            r = rows[sysid]
+            assert r["samples"] == a[0]
+            assert (r["max_path_error_m"], r["max_arc_error_m"]) == (a[1], a[2])
+            assert r["neighbour_estimate_error_max_m"] == a[3]
+            assert r["neighbour_held_arc_error_max_m"] == a[4]
+            assert r["rms_path_error_m"] == math.sqrt(a[5] / a[0])
+            assert r["rms_arc_error_m"] == math.sqrt(a[6] / a[0])
+            path = Ellipse.from_path(old.commanded[sysid]).to_dict()
+            del path["center_z_m"]
+            assert r["commanded_ellipse"] == path
+        assert rows[2]["commanded_ellipse"] != rows[3]["commanded_ellipse"]
+    finally:
+        run.close()

@@ -33,12 +33,13 @@ from firmware_model.slots import (
 )
 from firmware_model.trigger import predict
 from sitl.runtime.flash_files import FileFlash
-from sitl.runtime.truth_metrics import GROUP, TruthMetrics
+from sitl.runtime.truth_metrics import TruthMetrics
 from sitl.scenario import Scenario
 from sitl.world.dynamics import limit_vector, wind_vector
 from sitl.world.fleet_physics import FleetPhysics
 from sitl.world.navigation import InternalVision, attach_sensors
 from sitl.world.sensors import SensorConfig, sensor_config_vector
+from sitl.world.truth_kernel import GROUP
 from sitl.world.vehicle import VehicleBody
 
 METRICS_PERIOD_S = 0.01
@@ -83,8 +84,9 @@ class Fleet:
             if not off or index not in off:
                 unit.flight.step(now_s)
         if self.measure_truth and self._sampling.due(now_s):
-            self.metrics.sample_truth(now_s)
-            self.metrics.sample_estimates(now_s)
+            in_formation = self.metrics.in_formation()
+            self.metrics.sample_truth(now_s, in_formation)
+            self.metrics.sample_estimates(now_s, in_formation)
 
     def listeners(self) -> list[list[int]]:
         """For each vehicle, the indices of the vehicles that listen to its broadcasts."""

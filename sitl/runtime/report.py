@@ -42,7 +42,6 @@ class MetricWindows:
         if from_s is not None:
             self._from_window = TruthMetrics(fleet.units, fleet.physics, fleet.truth_path, 0.0)
             self._windows.append((self._from_window, {}))
-        self._followers = sum(1 for u in fleet.units if not u.flight.guidance.is_leader)
 
     @property
     def has_from_window(self) -> bool:
@@ -59,10 +58,9 @@ class MetricWindows:
         ):
             window.sample_truth(now_s)  # the same sampler, with its own window
         for metrics, marks in self._windows:
-            if len(marks) < self._followers:
-                for sysid in metrics.followers:
-                    if sysid not in marks:
-                        marks[sysid] = self.medium.broadcast_deliveries(sysid - self.first_sysid)
+            if len(marks) < len(metrics.sampled):  # (followers measured since the last tick)
+                for sysid in metrics.sampled[len(marks) :]:
+                    marks[sysid] = self.medium.broadcast_deliveries(sysid - self.first_sysid)
 
     def follower_rows(self, window: int) -> list[dict]:
         """Truth metrics of one window, with each follower's broadcast delivery next to its

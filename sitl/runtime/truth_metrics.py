@@ -10,68 +10,43 @@ formation start + ``after_s``) and, with ``--metrics-from``, the runtime's secon
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numba.typed import List
 
 from firmware_model.ellipse import Ellipse
 from firmware_model.formation import FormationGuidance
-from firmware_model.geometry import arc_coordinate
+from firmware_model.geometry import PATH_SIZE
 from firmware_model.modes import Behaviour
-from firmware_model.slots import P_SLOT
-from sitl.world.dynamics import V_X, V_Y
 from sitl.world.fleet_physics import FleetPhysics
-from sitl.world.truth_kernel import follower_truth_sample
+from sitl.world.truth_kernel import (
+    A_ARC_SQ,
+    A_MAX_ARC,
+    A_MAX_NB_ERR,
+    A_MAX_NB_HELD,
+    A_MAX_PATH,
+    A_PATH_SQ,
+    A_SAMPLES,
+    A_SIZE,
+    GROUP,
+    fleet_truth_sample,
+)
 
 if TYPE_CHECKING:
     from sitl.runtime.fleet import FleetUnit
 
-GROUP = 5
-"""Vehicles per formation: a leader and four followers."""
-
-
-@dataclass
-class TruthAccumulator:
-    """Truth metrics of one follower, from its formation start + ``after_s``."""
-
-    max_path_m: float = 0.0
-    max_arc_m: float = 0.0
-    max_nb_err_m: float = 0.0
-    """Largest error of the prediction this follower's neighbours are meant to hold of it
-    (its own last broadcast, predicted; what the trigger bounds)."""
-    max_nb_held_err_m: float = 0.0
-    """Largest along-path error of what this follower actually holds of its neighbours
-    (the arc it predicts from the last broadcast it received from each, against their
-    true arc): with lost broadcasts this exceeds ``max_nb_err_m``."""
-    samples: int = 0
-    path_sq: float = 0.0
-    arc_sq: float = 0.0
-    triggers_at_start: int = -1
-    commanded_path: np.ndarray | None = None
-    """The ellipse the follower was measured on, at the last sample."""
-
-
-@dataclass
-class EstimateAccumulator:
-    """Position-estimate error of one FC against the truth."""
-
-    samples: int = 0
-    sum_sq_m2: float = 0.0
-    max_m: float = 0.0
-
-    def add(self, error_m: float) -> None:
-        self.samples += 1
-        self.sum_sq_m2 += error_m * error_m
-        self.max_m = max(self.max_m, error_m)
-
-    @property
-    def rms_m(self) -> float | None:
-        return math.sqrt(self.sum_sq_m2 / self.samples) if self.samples else None
-
 
 class TruthMetrics:
-    """The truth metrics of one window (module docstring)."""
+    """The truth metrics of one window (module docstring).
+
+    Per follower (rows in fleet order) its accumulators (``truth_kernel.A_*`` columns:
+    samples, largest path, arc, neighbour-prediction and held-neighbour errors, sums of
+    squares), its formation start and the path of its last sample; per FC its estimate
+    error's samples, sum of squares and largest value. The kernel reads the FCs' own
+    arrays (their parameters, broadcasts, neighbour stacks: no copies); a follower's path
+    is re-read when its FC takes a new one.
+    """
 
     def __init__(
         self,
@@ -85,120 +60,129 @@ class TruthMetrics:
         self.truth_path = truth_path
         self.after_s = after_s
         """A follower is measured from its formation start + this."""
-        self.followers: dict[int, TruthAccumulator] = {}
-        self.estimates: dict[int, EstimateAccumulator] = {}
-        self._formation_start: dict[int, float] = {}
-        self._layouts: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        rows = [i for i in range(len(units)) if i % GROUP]  # (member 0 leads its group)
+        self._guidance = [units[i].flight.guidance for i in rows]
+        self._unit = np.array(rows, dtype=np.int64)
+        self._first = self._unit - self._unit % GROUP
+        self._members = np.minimum(GROUP, len(units) - self._first)
+        most = max((len(g.neighbours) for g in self._guidance), default=0)
+        self._nb_rows = np.zeros((len(rows), most), dtype=np.int64)
+        self._nb_members = np.zeros((len(rows), most), dtype=np.int64)
+        self._nb_weights = np.zeros((len(rows), most))
+        self._nb_count = np.zeros(len(rows), dtype=np.int64)
+        for f, (i, g) in enumerate(zip(rows, self._guidance, strict=True)):
+            first_sysid = units[i - i % GROUP].flight.sysid
+            for n, (sysid, track) in enumerate(g.neighbours.items()):  # (its own order)
+                self._nb_rows[f, n] = track.index
+                self._nb_members[f, n] = sysid - first_sysid
+                self._nb_weights[f, n] = track.weight
+            self._nb_count[f] = len(g.neighbours)
+        self._leader_weight = np.array([g.leader_weight for g in self._guidance])
+        self._params = List([u.flight.guidance.params for u in units])
+        self._own = List([g.own for g in self._guidance])
+        self._nb_bc = List([g.neighbour_broadcasts for g in self._guidance])
+        self._nb_pred = List([g.neighbour_predictors for g in self._guidance])
+        self._path_used = [self._path_of(g) for g in self._guidance]
+        self._paths = List(self._path_used)
+        self._start = np.full(len(rows), np.nan)
+        self.accumulators = np.zeros((len(rows), A_SIZE))
+        self._commanded = np.zeros((len(rows), PATH_SIZE))
+        self._first_sample = np.zeros(len(rows), dtype=np.bool_)
+        self._triggers_at_start = [-1] * len(rows)
+        self.sampled: list[int] = []
+        """The followers' system ids in the order of their first sample."""
+        self._est_samples = np.zeros(len(units), dtype=np.int64)
+        self._est_sum_sq = np.zeros(len(units))
+        self._est_max = np.zeros(len(units))
+        self._est_rows = np.array([u.body.index for u in units], dtype=np.int64)
 
-    def sample_truth(self, now_s: float) -> None:
+    def _path_of(self, guidance: FormationGuidance) -> np.ndarray:
+        return guidance.path if guidance.path is not None else self.truth_path
+
+    def in_formation(self) -> np.ndarray:
+        """Each FC's flight phase is FORMATION (fleet order)."""
+        formation = Behaviour.FORMATION
+        return np.array([u.flight.phase is formation for u in self.units], dtype=np.bool_)
+
+    def sample_truth(self, now_s: float, in_formation: np.ndarray | None = None) -> None:
         """Add one sample of every in-formation follower to the truth metrics.
 
         Each follower is measured on the ellipse it was commanded (its FC's path: the
         ground station's fit, or the scenario's path when a test sends that), with its
-        true position and the true positions of its leader and neighbours.
+        true position and the true positions of its leader and neighbours; a follower
+        only when its whole group is in formation (``in_formation``: each FC's, computed
+        here if not given).
         """
-        for group_start in range(0, len(self.units), GROUP):
-            units = self.units[group_start : group_start + GROUP]
-            group = [u.flight for u in units]
-            if any(v.phase is not Behaviour.FORMATION for v in group):
-                continue
-            first_sysid = group[0].sysid
-            bodies = [u.body.state for u in units]
-            slots = np.array([v.guidance.params[P_SLOT] for v in group])
-            arcs_on: dict[bytes, np.ndarray] = {}  # path -> every member's true arc on it
-            for k, v in enumerate(group[1:], start=1):
-                start = self._formation_start.setdefault(v.sysid, now_s)
-                if now_s - start < self.after_s:
-                    continue
-                g = v.guidance
-                path = g.path if g.path is not None else self.truth_path
-                key = path.tobytes()
-                arcs = arcs_on.get(key)
-                if arcs is None:
-                    arcs = np.array([arc_coordinate(path, b[V_X], b[V_Y])[0] for b in bodies])
-                    arcs_on[key] = arcs
-                rows, members, weights = self._neighbour_layout(g, first_sysid)
-                d, e_h, own_error, held = follower_truth_sample(
-                    path, arcs, k, bodies[k][V_X], bodies[k][V_Y], now_s, g.params, g.leader_weight,
-                    g.own, g.neighbour_broadcasts, g.neighbour_predictors, rows, members,
-                    weights, slots,
-                )  # fmt: skip
-                acc = self.followers.setdefault(v.sysid, TruthAccumulator())
-                if acc.triggers_at_start < 0:
-                    acc.triggers_at_start = g.triggers
-                acc.arc_sq += e_h * e_h
-                acc.max_path_m = max(acc.max_path_m, abs(d))
-                acc.max_arc_m = max(acc.max_arc_m, abs(e_h))
-                acc.max_nb_err_m = max(acc.max_nb_err_m, own_error)
-                acc.max_nb_held_err_m = max(acc.max_nb_held_err_m, held)
-                acc.commanded_path = path
-                acc.samples += 1
-                acc.path_sq += d * d
+        if in_formation is None:
+            in_formation = self.in_formation()
+        used = self._path_used
+        for f, g in enumerate(self._guidance):  # (a new ellipse is a new array)
+            path = g.path if g.path is not None else self.truth_path
+            if path is not used[f]:
+                used[f] = path
+                self._paths[f] = path
+        new = fleet_truth_sample(
+            now_s, self.after_s, self.physics.bodies, in_formation, self._unit, self._first,
+            self._members, self._nb_rows, self._nb_members, self._nb_weights, self._nb_count,
+            self._leader_weight, self._params, self._paths, self._own, self._nb_bc,
+            self._nb_pred, self._start, self.accumulators, self._commanded, self._first_sample,
+        )  # fmt: skip
+        if new:
+            for f in np.flatnonzero(self._first_sample).tolist():
+                self._first_sample[f] = False
+                self._triggers_at_start[f] = self._guidance[f].triggers
+                self.sampled.append(self._guidance[f].sysid)
 
-    def _neighbour_layout(
-        self, guidance: FormationGuidance, first_sysid: int
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """A follower's neighbours (in its own order): stack rows, group members, weights."""
-        layout = self._layouts.get(guidance.sysid)
-        if layout is None:
-            tracks = list(guidance.neighbours.items())
-            layout = (
-                np.array([t.index for _, t in tracks], dtype=np.int64),
-                np.array([j - first_sysid for j, _ in tracks], dtype=np.int64),
-                np.array([t.weight for _, t in tracks]),
-            )
-            self._layouts[guidance.sysid] = layout
-        return layout
-
-    def sample_estimates(self, now_s: float) -> None:
+    def sample_estimates(self, now_s: float, in_formation: np.ndarray | None = None) -> None:
         """Add one sample of each in-formation FC's position-estimate error (3D, truth)."""
         del now_s  # the estimates are at the last IMU sample, the truth at this tick
-        errors = self.physics.estimate_errors_m()
-        for unit in self.units:
-            v = unit.flight
-            if v.phase is Behaviour.FORMATION:
-                acc = self.estimates.get(v.sysid)
-                if acc is None:
-                    acc = self.estimates[v.sysid] = EstimateAccumulator()
-                acc.add(errors[unit.body.index])
+        if in_formation is None:
+            in_formation = self.in_formation()
+        errors = np.array(self.physics.estimate_errors_m())[self._est_rows]
+        self._est_samples += in_formation
+        self._est_sum_sq += np.where(in_formation, errors * errors, 0.0)
+        self._est_max = np.where(in_formation & (errors > self._est_max), errors, self._est_max)
 
     def estimate_rows(self) -> list[dict]:
         """Per FC: RMS and max of its position-estimate error while in formation."""
-        return [
-            {"id": sysid, "samples": acc.samples, "rms_m": acc.rms_m, "max_m": acc.max_m}
-            for sysid, acc in sorted(self.estimates.items())
-        ]
+        rows = []
+        for i in sorted(range(len(self.units)), key=lambda i: self.units[i].sysid):
+            samples = int(self._est_samples[i])
+            if samples:
+                rms = math.sqrt(float(self._est_sum_sq[i]) / samples)
+                rows.append(
+                    {
+                        "id": self.units[i].sysid,
+                        "samples": samples,
+                        "rms_m": rms,
+                        "max_m": float(self._est_max[i]),
+                    }
+                )
+        return rows
 
     def follower_rows(self) -> list[dict]:
-        """Per follower (and a leader with samples): its truth metrics, JSON-ready."""
+        """Per follower: its truth metrics, JSON-ready."""
         rows = []
-        for unit in self.units:
-            v = unit.flight
-            acc = self.followers.get(v.sysid)
-            if v.guidance.is_leader and acc is None:
-                continue
-            acc = acc or TruthAccumulator()
+        for f, g in enumerate(self._guidance):
+            a = self.accumulators[f].tolist()
+            samples = int(a[A_SAMPLES])
             rows.append(
                 {
-                    "id": v.sysid,
-                    "samples": acc.samples,
-                    "max_path_error_m": acc.max_path_m,
-                    "rms_path_error_m": math.sqrt(acc.path_sq / acc.samples)
-                    if acc.samples
-                    else None,
-                    "max_arc_error_m": acc.max_arc_m,
-                    "rms_arc_error_m": (
-                        math.sqrt(acc.arc_sq / acc.samples) if acc.samples else None
-                    ),
+                    "id": g.sysid,
+                    "samples": samples,
+                    "max_path_error_m": a[A_MAX_PATH],
+                    "rms_path_error_m": math.sqrt(a[A_PATH_SQ] / samples) if samples else None,
+                    "max_arc_error_m": a[A_MAX_ARC],
+                    "rms_arc_error_m": math.sqrt(a[A_ARC_SQ] / samples) if samples else None,
                     "trigger_rate_hz": (
-                        (v.guidance.triggers - acc.triggers_at_start) / (acc.samples * 0.01)
-                        if acc.samples
+                        (g.triggers - self._triggers_at_start[f]) / (samples * 0.01)
+                        if samples
                         else None
                     ),
-                    "neighbour_estimate_error_max_m": acc.max_nb_err_m,
-                    "neighbour_held_arc_error_max_m": acc.max_nb_held_err_m,
-                    "commanded_ellipse": _ellipse_row(acc.commanded_path),
-                    "triggers": v.guidance.triggers,
+                    "neighbour_estimate_error_max_m": a[A_MAX_NB_ERR],
+                    "neighbour_held_arc_error_max_m": a[A_MAX_NB_HELD],
+                    "commanded_ellipse": _ellipse_row(self._commanded[f]) if samples else None,
+                    "triggers": g.triggers,
                 }
             )
         return rows
