@@ -112,11 +112,15 @@ def run_case(
     vicon: bool = False,
     workers: int = 1,
     truth: bool = False,
+    checkout: Path | None = None,
+    sitl_cpu: int | None = None,
 ) -> dict:
     """One SITL run; returns CPU share, deadlines and telemetry counts. ``vicon``: the SITL
     also streams its emulated Vicon (120 Hz) to a port nobody reads; ``workers``: the
     SITL's worker processes (CPU is the sum over them); ``truth``: it also samples its
-    truth metrics (100 Hz), as with a metrics report for its own sake."""
+    truth metrics (100 Hz), as with a metrics report for its own sake; ``checkout``: the
+    source tree the SITL runs (``PYTHONPATH``; default: the installed one); ``sitl_cpu``:
+    the one CPU the SITL process may run on (the ground station then runs on the others)."""
     tmp = Path(tempfile.mkdtemp())
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))
@@ -150,7 +154,10 @@ def run_case(
         "--metrics-json", str(metrics), "--truth-metrics" if truth else "--no-truth-metrics",
         "--vicon-port", str(_free_udp_port()) if vicon else "0", "--workers", str(workers),
     ]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    env = dict(os.environ, PYTHONPATH=str(checkout)) if checkout is not None else None
+    pin = None if sitl_cpu is None else (lambda: os.sched_setaffinity(0, {sitl_cpu}))
+    load = os.getloadavg()[0]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env, preexec_fn=pin)
     proc.stdout.readline()  # "SITL ready": imports and compilation are done
     start = time.monotonic()
     cpu_start = _cpu_s(proc.pid)
@@ -177,6 +184,7 @@ def run_case(
         "achieved": report["deadlines"]["achieved_speed"],
         "telemetry_per_vehicle_hz": received[0] / wall / vehicles,
         "flying": len(clock.in_formation),
+        "load": load,
     }
 
 
@@ -203,9 +211,20 @@ HEADER = (
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("case", choices=("cpu", "speed", "fleet"))
+    parser.add_argument("case", choices=("cpu", "speed", "fleet", "pace"))
     parser.add_argument("--seconds", type=float, default=40.0, help="simulated seconds per run")
+    parser.add_argument("--runs", type=int, default=5, help="pace: 40x runs per checkout")
+    parser.add_argument("--fleet-seconds", type=float, default=40.0, help="pace: 100 FCs at 1x")
+    parser.add_argument(
+        "--checkout",
+        action="append",
+        type=Path,
+        help="pace: a source tree to run (repeatable, alternating run by run; default: this)",
+    )
     args = parser.parse_args()
+    if args.case == "pace":
+        pace(args)
+        return
     print(f"machine: {os.cpu_count()} cores; scenario lab; formation flying from t = 2 s")
     print(HEADER)
     if args.case == "cpu":
@@ -220,6 +239,54 @@ def main() -> None:
     else:
         for vehicles, workers in ((25, 1), (50, 1), (100, 1), (100, 2), (125, 2), (150, 2)):
             print(_row(run_case(vehicles, 1.0, args.seconds, workers=workers)), flush=True)
+
+
+def pace(args: argparse.Namespace) -> None:
+    """Issue 18's paced figures: five FCs at 40x with the SITL alone on CPU 0 (the ground
+    station on the others), ``--runs`` runs of ``--seconds``; then 100 FCs at 1x in one
+    process for ``--fleet-seconds``; each checkout in turn, alternating run by run."""
+    checkouts = args.checkout or [Path(__file__).resolve().parents[1]]
+    others = set(range(os.cpu_count() or 1)) - {0}
+    if others:
+        os.sched_setaffinity(0, others)  # (this process: the ground station and the sink)
+    fast: dict[Path, list[dict]] = {c: [] for c in checkouts}
+    fleet: dict[Path, dict] = {}
+    for r in range(args.runs):
+        for c in checkouts if r % 2 == 0 else checkouts[::-1]:
+            fast[c].append(run_case(5, 40.0, args.seconds, checkout=c, sitl_cpu=0))
+    for c in checkouts:
+        fleet[c] = run_case(100, 1.0, args.fleet_seconds, checkout=c)
+    lines = [
+        f"`bench_sitl.py pace --seconds {args.seconds:g} --runs {args.runs} --fleet-seconds "
+        f"{args.fleet_seconds:g}`; {os.cpu_count()} logical CPUs; five FCs at 40x with the SITL "
+        "pinned to CPU 0 and the ground station on the other; late = ticks more than 10 ms "
+        "of wall time late; load = 1-minute load average at the run's start.",
+        "",
+        "| checkout | FCs | speed | runs | runs with no late tick | late ticks per run "
+        "| worst late | achieved | CPU (% of one core) | followers in formation | load |",
+        "|---|---:|---:|---:|---:|---|---|---|---|---:|---|",
+    ]
+    for c in checkouts:
+        runs = fast[c]
+
+        def each(key: str, fmt: str, scale: float = 1.0, runs: list[dict] = runs) -> str:
+            return ", ".join(format(scale * r[key], fmt) for r in runs)
+
+        lines.append(
+            f"| {c.name} | 5 | 40x | {len(runs)} | {sum(r['missed'] == 0 for r in runs)} | "
+            f"{each('missed', 'd')} of {runs[0]['ticks']} | {each('max_late_ms', '.1f')} ms | "
+            f"{each('achieved', '.2f')} | {each('cpu_share', '.0f', 100.0)} | "
+            f"{min(r['flying'] for r in runs)}/4 | {each('load', '.1f')} |"
+        )
+    for c in checkouts:
+        r = fleet[c]
+        lines.append(
+            f"| {c.name} | 100 | 1x | 1 | {int(r['missed'] == 0)} | {r['missed']} of "
+            f"{r['ticks']} ({100 * r['missed'] / max(1, r['ticks']):.2f} %) | "
+            f"{r['max_late_ms']:.1f} ms | {r['achieved']:.2f} | {100 * r['cpu_share']:.0f} | "
+            f"{r['flying']}/80 | {r['load']:.1f} |"
+        )
+    print("\n".join(lines))
 
 
 if __name__ == "__main__":

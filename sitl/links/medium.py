@@ -277,7 +277,8 @@ class WifiMedium:
     def to_fc(self, index: int, now_s: float, datagram: bytes) -> None:
         """A datagram from the network (GCS, API peer) to FC ``index``, sent at ``now_s``."""
         self.downlinks[index].send(now_s, datagram)
-        self._mark(_DOWN, index, -math.inf)
+        if self._due_at[_DOWN].get(index) != _NOW:
+            self._mark(_DOWN, index, _NOW)
 
     def from_fc(self, index: int, now_s: float, packet: bytes, broadcast: bool = False) -> None:
         """One MAVLink packet written by FC ``index`` at ``now_s``.
@@ -288,7 +289,8 @@ class WifiMedium:
             _tag(self._up_tags[index], packet, now_s)
             self.broadcasts_sent[index] += 1
         self.uplinks[index].send(now_s, packet)
-        self._mark(_UP, index, -math.inf)
+        if self._due_at[_UP].get(index) != _NOW:  # (most packets: already marked)
+            self._mark(_UP, index, _NOW)
 
     def _mark(self, kind: int, index: int, t_s: float) -> None:
         """Link ``index`` of ``kind`` can next deliver or advance something at ``t_s``."""
@@ -488,6 +490,7 @@ class WifiMedium:
 
 _delivery_time = operator.itemgetter(0)
 _UP, _DOWN, _GROUP = 0, 1, 2  # the link kinds of the medium's schedule
+_NOW = -math.inf  # a link's due time once it was sent to: its next poll
 
 
 def _tag(tags: dict, key: bytes, value: object) -> None:
