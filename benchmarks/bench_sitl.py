@@ -153,6 +153,7 @@ def run_case(
         "--local-base", "40000", "--flash-dir", str(tmp / "flash"),
         "--metrics-json", str(metrics), "--truth-metrics" if truth else "--no-truth-metrics",
         "--vicon-port", str(_free_udp_port()) if vicon else "0", "--workers", str(workers),
+        "--unsigned",  # (this ground station does not sign)
     ]  # fmt: skip
     env = dict(os.environ, PYTHONPATH=str(checkout)) if checkout is not None else None
     pin = None if sitl_cpu is None else (lambda: os.sched_setaffinity(0, {sitl_cpu}))

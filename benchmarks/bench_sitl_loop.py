@@ -158,16 +158,22 @@ def child(spec: dict) -> dict:
     return out
 
 
-def run_child(checkout: Path, spec: dict) -> dict:
+def run_child(checkout: Path, spec: dict, attempts: int = 2) -> dict:
+    """One child run; a failed one (on a shared machine: a port taken between the probe and
+    the bind) is reported with its error and run again."""
     env = dict(os.environ, PYTHONPATH=str(checkout))
-    proc = subprocess.run(
-        [sys.executable, __file__, "--child", json.dumps(spec)],
-        env=env,
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    for attempt in range(1, attempts + 1):
+        proc = subprocess.run(
+            [sys.executable, __file__, "--child", json.dumps(spec)],
+            env=env,
+            capture_output=True,
+            text=True,
+        )
+        if proc.returncode == 0:
+            return json.loads(proc.stdout.strip().splitlines()[-1])
+        tail = proc.stderr.strip().splitlines()[-1:] or ["(no output)"]
+        print(f"# run failed (attempt {attempt}): {tail[0]}", file=sys.stderr, flush=True)
+    raise RuntimeError(f"the run {spec} of {checkout} failed {attempts} times")
 
 
 def machine() -> str:
@@ -203,6 +209,11 @@ def main() -> None:
         help="a source tree to run (repeatable; default: this one), e.g. the code before",
     )
     parser.add_argument("--markdown", type=Path, help="also write the section here")
+    parser.add_argument(
+        "--from-log",
+        type=Path,
+        help="make the section from the per-run lines (stderr) of an earlier, maybe cut, run",
+    )
     parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -216,12 +227,19 @@ def main() -> None:
     lines = [
         f"Machine: {machine()}; `bench_sitl_loop.py {' '.join(sys.argv[1:])}`; lab, "
         f"{args.profile} links, {args.warm:g} s untimed then {args.seconds:g} s timed, "
-        f"{args.repeats} runs per row, alternating checkouts run by run; figures are "
+        f"up to {args.repeats} runs per row, alternating checkouts run by run; figures are "
         "median (min-max) over the runs; load = 1-minute load average at each run's start.",
         "",
     ]
     rows: dict[tuple[int, str], list[dict]] = {}
-    for n in counts:
+    if args.from_log:
+        for line in args.from_log.read_text().splitlines():
+            if line.startswith("# ") and " FCs, " in line:
+                head, result = line[2:].split(": ", 1)
+                n_text, name = head.split(" FCs, ")
+                rows.setdefault((int(n_text), name), []).append(json.loads(result))
+        counts = [n for n in counts if all((n, name) in rows for name in names)]
+    for n in counts if not args.from_log else []:
         spec = {
             "vehicles": n,
             "profile": args.profile,
