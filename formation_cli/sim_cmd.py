@@ -11,6 +11,9 @@ from typing import Any
 from formation_cli.arg_types import SEED, integer
 
 MAX_RUNS = 100_000
+MAX_POINTS = 100_000
+MAX_WORKERS = 256
+DEFAULT_CHUNK_RUNS = 250
 
 TABLE_COLUMNS = (
     ("max_path_error_after_30s_m", "path>30s m", "{:.3f}"),
@@ -58,6 +61,47 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--check", action="store_true", help="exit 1 if the nominal run misses a threshold"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sweep = p.add_argument_group(
+        "sweeps", "a design of scenarios, one Parquet row per run (docs/metrics.md, Sweeps)"
+    )
+    sweep.add_argument(
+        "--out", type=Path, help="fly a sweep: rows to this Parquet file (rerun to resume)"
+    )
+    sweep.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY=VALUES",
+        help="a grid axis: KEY=[v1, v2, ...] or KEY=LOW:HIGH:COUNT (repeatable: all combinations)",
+    )
+    sweep.add_argument(
+        "--random",
+        action="append",
+        default=[],
+        metavar="KEY=RANGE",
+        help="a random axis: KEY=LOW:HIGH (uniform) or KEY=[v1, v2, ...] (repeatable)",
+    )
+    sweep.add_argument(
+        "--samples",
+        type=integer(1, MAX_POINTS),
+        default=0,
+        help="random design points (each combined with every grid point)",
+    )
+    sweep.add_argument(
+        "--chunk-runs",
+        type=integer(2, MAX_RUNS),
+        default=DEFAULT_CHUNK_RUNS,
+        help=f"runs per vectorised chunk (one task; default {DEFAULT_CHUNK_RUNS})",
+    )
+    where = sweep.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers",
+        type=integer(1, MAX_WORKERS),
+        help="fly the chunks on a local Dask cluster of this many worker processes",
+    )
+    where.add_argument(
+        "--scheduler", metavar="ADDRESS", help="fly the chunks on the Dask cluster at ADDRESS"
+    )
     p.set_defaults(func=run)
 
 
@@ -95,6 +139,11 @@ def format_distribution(rows: list[dict[str, Any]]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    sweep = (args.grid, args.random, args.samples, args.workers, args.scheduler)
+    if args.out is not None or any(sweep):
+        from formation_cli.sim_sweep import run_sweep_command
+
+        return run_sweep_command(args)
     from sitl.batch.metrics import check_thresholds, distribution, follower_metrics, to_json
     from sitl.batch.run import run_batch
     from sitl.scenario import load_scenario
