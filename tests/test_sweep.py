@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
+from sitl_harness import free_port_block
 
 from sitl.batch.design import (
     DesignError,
@@ -67,9 +68,9 @@ def test_grid_and_random_axes_parse_and_combine() -> None:
         assert scenario.duration_s == 40
     assert design.total_runs == 12 * 4
     again = build_design("paper", SHORT, grid, [ranged], 3, 4, 2, seed=7)
-    assert again.identity() == design.identity()
+    assert again.identity == design.identity
     other = build_design("paper", SHORT, grid, [ranged], 3, 4, 2, seed=8)
-    assert other.identity() != design.identity()
+    assert other.identity != design.identity
     assert [v["wind.gust_std_mps"] for v in other.values] != gusts
 
 
@@ -82,6 +83,7 @@ def test_grid_and_random_axes_parse_and_combine() -> None:
         (["wind.scale=[0.5, nan]"], [], "--grid wind.scale: nan is not a finite number"),
         (["wind.scale=nan:1:3"], [], "--grid wind.scale: 'nan' is not a finite number"),
         (["wind.scale=0:1:1"], [], "COUNT must be an integer in 2..10000"),
+        (['topology=["chain", 1]'], [], "--grid topology: the values mix types (int, str)"),
         (["wind.scale=0.5"], [], "--grid wind.scale: expected [v1, v2, ...] or LOW:HIGH:COUNT"),
         ([], ["wind.scale=0:inf"], "--random wind.scale: 'inf' is not a finite number"),
         ([], ["wind.scale=2:1"], "--random wind.scale: LOW must be below HIGH"),
@@ -244,6 +246,42 @@ def test_a_dask_sweep_gives_the_rows_of_one_process(tmp_path: Path) -> None:
     a, b = pq.read_table(here), pq.read_table(dask)
     assert a.num_rows == 2 * 2 * 6
     assert a.equals(b)
+
+
+def test_a_sweep_on_a_running_cluster(tmp_path: Path) -> None:
+    """docs/metrics.md's commands: `dask scheduler`, `dask worker`, then `--scheduler`."""
+    from distributed import Client
+
+    port = free_port_block(1)
+    address = f"tcp://127.0.0.1:{port}"
+    dask = str(Path(sys.executable).with_name("dask"))
+    commands = [
+        [dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+        [dask, "worker", address, "--host", "127.0.0.1", "--nworkers", "2", "--nthreads", "1"]
+        + ["--no-dashboard"],
+    ]
+    services = []
+    try:
+        for k, command in enumerate(commands):
+            log = open(tmp_path / f"service{k}.log", "w")  # noqa: SIM115 (closed below)
+            services.append((subprocess.Popen(command, stdout=log, stderr=log), log))
+        with Client(address, timeout=60) as client:
+            client.wait_for_workers(2, timeout=120)
+        args = ["--runs", "8", "--chunk-runs", "2"]
+        here, there = tmp_path / "here.parquet", tmp_path / "there.parquet"
+        _sweep(here, *args)
+        done = _sweep(there, *args, "--scheduler", address)
+        assert f"flown on the Dask cluster at {address}" in done.stdout
+        assert pq.read_table(here).equals(pq.read_table(there))
+    finally:
+        for process, log in reversed(services):
+            process.terminate()
+            try:
+                process.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+            log.close()
 
 
 @pytest.mark.parametrize(

@@ -18,6 +18,7 @@ the chunks it did not finish.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import itertools
 import json
@@ -96,6 +97,7 @@ class Design:
     def total_runs(self) -> int:
         return sum(c.runs for c in self.chunks)
 
+    @functools.cached_property
     def identity(self) -> str:
         """A digest of everything that decides the rows (the spec, every point's scenario,
         the chunks and seeds): a resume continues only the same sweep."""
@@ -147,6 +149,10 @@ def _list(flag: str, key: str, rest: str) -> tuple[Any, ...]:
     for v in values:
         if isinstance(v, float) and not math.isfinite(v):
             raise DesignError(f"{where}: {v!r} is not a finite number")
+    kinds = {type(v) for v in values}
+    if len(kinds) > 1 and not kinds <= {int, float}:
+        names = ", ".join(sorted(k.__name__ for k in kinds))
+        raise DesignError(f"{where}: the values mix types ({names}): one column holds them")
     return tuple(values)
 
 

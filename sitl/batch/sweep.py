@@ -135,7 +135,7 @@ def fly_on_dask(
             design.scenarios[chunk.point],
             design.values[chunk.point],
             1,
-            key=f"chunk-{design.identity()[:12]}-{chunk.index}",
+            key=f"chunk-{design.identity[:12]}-{chunk.index}",
             pure=False,
         )
         futures[future] = chunk

@@ -64,7 +64,7 @@ class SweepStore:
         self.out = out
         self.parts = out.with_name(out.name + ".parts")
         self.design = design
-        self.identity = design.identity()
+        self.identity = design.identity
         self.schema = schema(design)
         self.metadata = {
             "identity": self.identity,
