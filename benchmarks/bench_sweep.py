@@ -1,10 +1,11 @@
 """Benchmark of sweeps (``formation sim ... --out``) on a local Dask cluster (issue 18).
 
-Measures, in one sitting:
+Measures, in one sitting, in this order:
+  * the scaling from 1 to 2 workers on a smaller sweep (default 1,000 runs), measured
+    side by side (1, 2 workers, ``--repeats`` times): efficiency = T1 / (2 T2), from the
+    best of each, the cluster's start timed apart, and the workers' CPU seconds per run;
   * a ``--runs`` sweep of the paper scenario (default 10,000 runs) on a LocalCluster of
     2 workers: wall time from the cluster's start to the merged Parquet file;
-  * the scaling from 1 to 2 workers on a smaller sweep (default 1,000 runs), measured
-    side by side (1, 2, 1, 2 workers): efficiency = T1 / (2 T2), from the best of each;
   * the single-machine path: one ``run_batch(paper, runs=N)`` against the same N runs as
     an in-process sweep (chunks one after another, the kernel on every core).
 Each line records the load average before and after: the machine may be shared.
@@ -115,21 +116,6 @@ def main() -> None:
         )
     rows.append(("efficiency T1 / (2 T2), best wall of each", f"{t1 / (2 * t2):.0%}", "", "", ""))
 
-    print("single machine, side by side:")
-    scenario = load_scenario("paper")
-    batch, load_b = measured(
-        f"run_batch(runs={args.local_runs})",
-        lambda: {"wall": _timed(lambda: run_batch(scenario, runs=args.local_runs, record=False))},
-    )
-    local, load_l = measured(
-        "in-process sweep",
-        lambda: {"wall": sweep_wall(args.local_runs, args.chunk_runs, None)},
-    )
-    rows.append(
-        (f"`run_batch(paper, runs={args.local_runs})`", f"{batch['wall']:.1f} s", "", "", load_b)
-    )
-    rows.append(("the same runs, in-process sweep", f"{local['wall']:.1f} s", "", "", load_l))
-
     print(f"{args.runs}-run sweep:")
     big, load_big = measured(
         "2 workers",
@@ -145,6 +131,21 @@ def main() -> None:
             load_big,
         )
     )
+
+    print("single machine, side by side:")
+    scenario = load_scenario("paper")
+    batch, load_b = measured(
+        f"run_batch(runs={args.local_runs})",
+        lambda: {"wall": _timed(lambda: run_batch(scenario, runs=args.local_runs, record=False))},
+    )
+    local, load_l = measured(
+        "in-process sweep",
+        lambda: {"wall": sweep_wall(args.local_runs, args.chunk_runs, None)},
+    )
+    rows.append(
+        (f"`run_batch(paper, runs={args.local_runs})`", f"{batch['wall']:.1f} s", "", "", load_b)
+    )
+    rows.append(("the same runs, in-process sweep", f"{local['wall']:.1f} s", "", "", load_l))
 
     print(
         "\n| measurement | wall | worker CPU ms per run | cluster start | load average |"

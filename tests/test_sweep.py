@@ -15,6 +15,7 @@ from sitl_harness import free_port_block
 
 from sitl.batch.design import (
     DesignError,
+    MissingExtraError,
     build_design,
     chunk_seed,
     chunk_sizes,
@@ -23,7 +24,7 @@ from sitl.batch.design import (
 )
 from sitl.batch.metrics import METRIC_KEYS, follower_metrics
 from sitl.batch.run import run_batch
-from sitl.batch.sweep import metric_column, run_sweep
+from sitl.batch.sweep import dask_client, metric_column, run_sweep
 from sitl.batch.sweep_store import SweepStore
 
 SHORT = ["duration_s=40"]
@@ -158,6 +159,30 @@ def test_the_store_refuses_another_sweeps_file_or_parts(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="s.parquet exists and holds another sweep"):
         SweepStore(out, other)
     assert SweepStore(out, design).complete
+
+
+def test_the_sweep_packages_are_an_extra_that_says_how_to_install_it(monkeypatch) -> None:
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
+
+    project = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
+    extras = project["project"]["optional-dependencies"]
+    names = {d.split(">")[0].split("=")[0] for d in extras["sweep"]}
+    assert names == {"dask", "distributed", "pyarrow"}
+    assert "formation-sitl[sweep]" in extras["test"]  # the suite runs these tests
+    assert not any(d.startswith(tuple(names)) for d in project["project"]["dependencies"])
+    design = build_design("paper", SHORT, [], [], 0, 2, 2, seed=0)
+    monkeypatch.setitem(sys.modules, "pyarrow", None)
+    with pytest.raises(MissingExtraError, match=r"pip install 'formation-sitl\[sweep\]'"):
+        SweepStore(Path("unused.parquet"), design)
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)
+    with (
+        pytest.raises(MissingExtraError, match="a distributed sweep needs dask.distributed"),
+        dask_client(1, None),
+    ):
+        pass
 
 
 # ------------------------------------------------------------------ the command
