@@ -29,6 +29,8 @@ from sitl.scenario import Scenario
 ChunkRows = dict[str, list[Any]]
 """Column name -> one value per run of a chunk."""
 INT_METRICS = {"triggers"}
+TICK_S = 0.5
+"""How often a Dask sweep's client wakes without a finished chunk (to write what waits)."""
 _KERNEL_LOCK = threading.Lock()
 """The threads of one worker process take turns at the kernel (numba's pool is per process)."""
 
@@ -123,9 +125,11 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
 
 def fly_on_dask(
     client: Any, design: Design, chunks: Iterable[Chunk]
-) -> Iterator[tuple[Chunk, ChunkRows]]:
-    """The chunks as Dask tasks (one kernel thread each), yielded as they finish."""
-    from dask.distributed import as_completed
+) -> Iterator[tuple[Chunk, ChunkRows] | None]:
+    """The chunks as Dask tasks (one kernel thread each), yielded as they finish; None
+    every :data:`TICK_S` without one (the store writes what waits)."""
+    from distributed import TimeoutError as WaitTimeoutError  # (asyncio's before 3.11)
+    from distributed import wait
 
     futures = {}
     for chunk in chunks:
@@ -139,9 +143,16 @@ def fly_on_dask(
             pure=False,
         )
         futures[future] = chunk
+    pending = set(futures)
     try:
-        for future in as_completed(futures):
-            yield futures[future], future.result()
+        while pending:
+            try:
+                done, pending = wait(pending, timeout=TICK_S, return_when="FIRST_COMPLETED")
+            except WaitTimeoutError:
+                yield None
+                continue
+            for future in done:
+                yield futures[future], future.result()
     finally:
         for future in futures:
             future.cancel()
@@ -162,7 +173,7 @@ def run_sweep(
         if workers is None and scheduler is None:
             _collect(fly_here(design, pending), store, progress)
         else:
-            if pending:
+            if pending and workers is not None:  # (a cluster's own workers compile apart)
                 warm_kernels(design.scenarios[pending[0].point])
             with dask_client(workers, scheduler) as client:
                 _collect(fly_on_dask(client, design, pending), store, progress)
@@ -171,9 +182,15 @@ def run_sweep(
 
 
 def _collect(
-    results: Iterator[tuple[Chunk, ChunkRows]], store: Any, progress: Callable[[int], None] | None
+    results: Iterator[tuple[Chunk, ChunkRows] | None],
+    store: Any,
+    progress: Callable[[int], None] | None,
 ) -> None:
-    for chunk, rows in results:
+    for result in results:
+        if result is None:
+            store.tick()
+            continue
+        chunk, rows = result
         store.add(chunk, rows)
         if progress is not None:
             progress(chunk.runs)

@@ -1,8 +1,9 @@
 """A sweep's results on disk: Parquet parts while it runs, one Parquet file when it is done.
 
-While a sweep runs, finished chunks are buffered and written as parts,
-``OUT.parts/part-NNNNNN.parquet``, each written to a ``.tmp`` file and renamed (a part is
-complete or absent, whatever kills the process), at least every :data:`FLUSH_S` seconds.
+While a sweep runs, finished chunks are written as parts, ``OUT.parts/part-NNNNNN.parquet``,
+each to a ``.tmp`` file, fsynced and renamed (a part is complete or absent, whatever kills
+the process): a chunk at once when the last write is :data:`FLUSH_S` old, else with the
+chunks that follow it within that second (so quick chunks do not make a file each).
 ``OUT.parts/sweep.json`` names the sweep (its design's identity). Rerun, the same sweep
 reads the parts, skips their chunks and flies the rest; another sweep is refused, naming
 the folder. When every chunk is there, the parts are merged into ``OUT`` (rows in chunk
@@ -23,7 +24,7 @@ from sitl.batch.design import Chunk, Design, MissingExtraError
 from sitl.batch.sweep import INT_METRICS, ChunkRows, metric_columns
 
 FLUSH_S = 1.0
-"""Longest a finished chunk waits in memory before it is written."""
+"""Finished chunks are written at most this often (each at once after a longer pause)."""
 METADATA_KEY = b"formation.sweep"
 
 
@@ -76,7 +77,7 @@ class SweepStore:
         self.done: set[int] = set()
         self.resumed_runs = 0
         self._buffer: list[Any] = []
-        self._buffered_at = 0.0
+        self._flushed_at = time.monotonic()
         self._next_part = 0
         self.complete = self._open()
 
@@ -134,13 +135,15 @@ class SweepStore:
     # ------------------------------------------------------------------ writing
 
     def add(self, chunk: Chunk, rows: ChunkRows) -> None:
-        """Buffer a finished chunk; written when the buffer is :data:`FLUSH_S` old."""
-        table = self._pa.Table.from_pydict(rows, schema=self.schema)
-        if not self._buffer:
-            self._buffered_at = time.monotonic()
-        self._buffer.append(table)
+        """Buffer a finished chunk; written at once if the last write is :data:`FLUSH_S`
+        old, else by the next :meth:`add` or :meth:`tick` after that."""
+        self._buffer.append(self._pa.Table.from_pydict(rows, schema=self.schema))
         self.done.add(chunk.index)
-        if time.monotonic() - self._buffered_at >= FLUSH_S:
+        self.tick()
+
+    def tick(self) -> None:
+        """Write the buffered chunks if the last write is :data:`FLUSH_S` old."""
+        if time.monotonic() - self._flushed_at >= FLUSH_S:
             self.flush()
 
     def flush(self) -> None:
@@ -154,6 +157,7 @@ class SweepStore:
         _fsync_rename(tmp, path)
         self._next_part += 1
         self._buffer = []
+        self._flushed_at = time.monotonic()
 
     def finish(self) -> Any:
         """Merge the parts into ``out`` (every chunk must be done) and remove them; the
