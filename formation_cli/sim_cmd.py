@@ -44,7 +44,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--runs",
         type=integer(1, MAX_RUNS),
         default=1,
-        help="randomised Monte-Carlo runs besides the nominal one (1: the nominal run only)",
+        help="randomised Monte-Carlo runs besides the nominal one (1: the nominal run only); "
+        "in a sweep, the runs of each design point",
     )
     p.add_argument("--seed", type=SEED, default=0, help="random seed")
     p.add_argument("--json", type=Path, help="write the metrics as JSON here")
