@@ -5,8 +5,10 @@ kernel compiled with another module's functions inlined (``advance_fleet`` calls
 estimator's kernels) keeps running the old code after that other module changed. So the
 cache folder is chosen by a fingerprint of every source file of the packages that hold
 compiled kernels (path, size and mtime, as numba itself stamps one file): any change to
-any of them compiles afresh, into a new folder. Older folders are pruned (the newest
-``KEEP`` stay, for switching between checkouts).
+any of them compiles afresh, into a new folder. Older folders are pruned: the newest
+``KEEP`` stay (for switching between checkouts), and so does any folder written to within
+``IN_USE_S`` (another checkout's process may be compiling into it right now: deleting it
+under that process fails its cache writes).
 
 ``configure()`` runs when ``firmware_model`` is imported, before any kernel is compiled.
 A user's ``NUMBA_CACHE_DIR`` is kept as the root (the fingerprint folder goes inside it).
@@ -17,11 +19,14 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import time
 from pathlib import Path
 
 KERNEL_PACKAGES = ("firmware_model", "sitl")
 """The top-level packages whose modules define or call numba kernels."""
 KEEP = 3
+IN_USE_S = 3600.0
+"""A cache folder modified this recently is never pruned."""
 
 
 def sources_fingerprint(root: Path, packages: tuple[str, ...] = KERNEL_PACKAGES) -> str:
@@ -50,8 +55,10 @@ def cache_dir(root: Path | None = None) -> Path:
 def _prune(folder: Path) -> None:
     siblings = [p for p in folder.parent.iterdir() if p.is_dir() and p != folder]
     siblings.sort(key=lambda p: p.stat().st_mtime, reverse=True)
+    in_use_after = time.time() - IN_USE_S
     for old in siblings[KEEP - 1 :]:
-        shutil.rmtree(old, ignore_errors=True)
+        if old.stat().st_mtime < in_use_after:
+            shutil.rmtree(old, ignore_errors=True)
 
 
 def configure() -> Path | None:

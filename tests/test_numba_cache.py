@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 from pathlib import Path
 
 from numba.core import config
@@ -51,3 +52,20 @@ def test_old_folders_are_pruned(tmp_path: Path, monkeypatch) -> None:
     left = sorted(p.name for p in tmp_path.iterdir())
     assert folder.name in left and len(left) == numba_cache.KEEP
     assert {"old4", "old3"} <= set(left)
+
+
+def test_folders_in_use_by_other_checkouts_are_kept(tmp_path: Path, monkeypatch) -> None:
+    for k in range(3):
+        old = tmp_path / f"old{k}"
+        old.mkdir()
+        os.utime(old, (k, k))
+    for k in range(1, 4):  # other checkouts' processes compiling into them just now
+        busy = tmp_path / f"busy{k}"
+        busy.mkdir()
+        os.utime(busy, (0, time.time() - 60.0 * k))
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(config, "CACHE_DIR", config.CACHE_DIR)
+    folder = numba_cache.configure()
+    assert folder is not None
+    left = {p.name for p in tmp_path.iterdir()}
+    assert left == {folder.name, "busy1", "busy2", "busy3"}  # beyond KEEP, but in use
