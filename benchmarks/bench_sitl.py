@@ -275,7 +275,7 @@ def pace(args: argparse.Namespace) -> None:
 
         lines.append(
             f"| {c.name} | 5 | 40x | {len(runs)} | {sum(r['missed'] == 0 for r in runs)} | "
-            f"{each('missed', 'd')} of {runs[0]['ticks']} | {each('max_late_ms', '.1f')} ms | "
+            f"{each('missed', '.0f')} of {runs[0]['ticks']} | {each('max_late_ms', '.1f')} ms | "
             f"{each('achieved', '.2f')} | {each('cpu_share', '.0f', 100.0)} | "
             f"{min(r['flying'] for r in runs)}/4 | {each('load', '.1f')} |"
         )
