@@ -20,6 +20,7 @@ from sitl_harness import running_sitl
 from test_mavproxy import STARTUP_TIMEOUT_S, SYSID, MavProxy, require_mavproxy
 
 from firmware_model.ellipse import Ellipse
+from firmware_model.fc.fc_params import all_params
 from gcs.operator import FormationMission, Operator
 from gcs.operator.mission_client import same_mission
 from gcs.operator.param_files import read_param_file
@@ -91,7 +92,17 @@ def test_mission_and_parameter_files_work_both_ways_with_mavproxy(tmp_path: Path
             proxy.send(f"param save {theirs_parm}")
             proxy.expect(rf"Saved {count} parameters to", 10.0)
             values = op_run(lambda op: op.fetch_params(SYSID))
+            # MAVProxy decodes INT32 values byte-wise only for a PX4 autopilot: from a
+            # PARAM_VALUE of this GENERIC one it keeps the raw float (FORM_DIR -1 -> nan,
+            # FS_ACTION 1 -> 1.4e-45; right only when they came by MAVFTP), so its file is
+            # compared on the REAL32 parameters (docs/connecting.md, fc_services.md section 3)
+            floats = {p.name for p in all_params() if p.kind != "int"}
+            lines = theirs_parm.read_text().splitlines()
+            kept = [line for line in lines if line.split()[:1] and line.split()[0] in floats]
+            theirs_parm.write_text("\n".join(kept) + "\n")
             read = {e.name: e.value for e in read_param_file(theirs_parm)}
-            assert read == pytest.approx(values, rel=1e-5, abs=1e-6)
+            assert set(read) == floats
+            expected = {name: value for name, value in values.items() if name in floats}
+            assert read == pytest.approx(expected, rel=1e-5, abs=1e-6)
         finally:
             proxy.close()
