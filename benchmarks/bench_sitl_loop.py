@@ -49,13 +49,12 @@ class Runner:
     """One in-process SITL with its ground station and GCS sink."""
 
     def __init__(self, vehicles: int, profile: str, truth: bool, tmp: str, overrides: list[str]):
-        from formation_links import free_port_base
-
         from firmware_model.mavlink import dialect, make_mav
+        from formation_sitl.testing import reserve_ports
         from sitl.runtime.loop import PortConfig, Sitl, SitlConfig
         from sitl.scenario import load_scenario
 
-        base = free_port_base(2 * vehicles + 1)
+        base = reserve_ports(2 * vehicles + 1).base  # (held until the child exits)
         ports = PortConfig(api_base=base, local_base=base + vehicles, gcs_port=base + 2 * vehicles)
         self.sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sink.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)

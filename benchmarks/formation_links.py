@@ -14,11 +14,11 @@ timing of their GCS datagrams. Prints one table per case (docs/links.md, "Measur
 from __future__ import annotations
 
 import argparse
-import socket
 import tempfile
 from pathlib import Path
 
 from firmware_model.mavlink import dialect, make_mav
+from formation_sitl.testing import reserve_ports
 from sitl.runtime.flash_files import store_params
 from sitl.runtime.loop import PortConfig, Sitl, SitlConfig
 from sitl.scenario import load_scenario
@@ -28,15 +28,6 @@ GCS_PERIOD_S = 0.05
 PARTITION = (3, 45.0, 50.0)
 
 
-def free_port_base(count: int) -> int:
-    """A base port with ``count`` ports above it that are probably free (loopback)."""
-    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    probe.bind(("127.0.0.1", 0))
-    base = probe.getsockname()[1]
-    probe.close()
-    return base if base + count < 65535 else 20000
-
-
 def fly(profile: str, seed_offset: int, partition: bool, overrides: list[str]) -> dict:
     """One run; returns the SITL's report."""
     duration_s = 95.0 if partition else 75.0
@@ -44,7 +35,7 @@ def fly(profile: str, seed_offset: int, partition: bool, overrides: list[str]) -
     if partition:
         sets.append(f"links.partitions=[[{PARTITION[0]}, {PARTITION[1]}, {PARTITION[2]}]]")
     scenario = load_scenario("lab", sets)
-    base = free_port_base(11)
+    base = reserve_ports(11).base  # (held until this script exits)
     with tempfile.TemporaryDirectory() as tmp:
         flash = Path(tmp)
         for sysid in range(1, 6):  # fly on through the partition (failsafe CONTINUE)

@@ -32,6 +32,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from formation_links import _gcs_messages  # noqa: E402
 
 from firmware_model.mavlink import make_mav  # noqa: E402
+from formation_sitl.testing import reserve_ports  # noqa: E402
 from sitl.runtime.loop import PortConfig, Sitl, SitlConfig  # noqa: E402
 from sitl.scenario import load_scenario  # noqa: E402
 
@@ -59,14 +60,6 @@ def sim_digest(scenario: str) -> str:
         report = json.loads(out.read_text())
     report.pop("wall_time_s", None)
     return _json_sha(report)
-
-
-def _free_base(count: int) -> int:
-    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    probe.bind(("127.0.0.1", 0))
-    base = probe.getsockname()[1]
-    probe.close()
-    return base if base + count < 65535 else 20000
 
 
 def _generators(sitl: Sitl) -> list[np.random.Generator]:
@@ -101,7 +94,7 @@ def _generators(sitl: Sitl) -> list[np.random.Generator]:
 
 def sitl_digests(seconds: float) -> dict[str, str]:
     """The in-process SITL run's report, telemetry, physics and random streams, hashed."""
-    base = _free_base(11)
+    base = reserve_ports(11).base  # (held until this script exits)
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
     sink.bind(("127.0.0.1", base + 10))

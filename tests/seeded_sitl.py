@@ -20,15 +20,6 @@ from sitl.scenario import load_scenario
 GCS_EVERY_TICKS = 10  # 20 Hz
 
 
-def free_port_base(count: int) -> int:
-    """A loopback base port with ``count`` ports above it that are probably free."""
-    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    probe.bind(("127.0.0.1", 0))
-    base = probe.getsockname()[1]
-    probe.close()
-    return base if base + count < 65535 else 20000
-
-
 class SeededRun:
     """One SITL with its GCS sink (module docstring)."""
 

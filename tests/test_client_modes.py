@@ -14,13 +14,12 @@ names, and ``mode TAKEOFF`` / ``mode RTL`` fly. Missing MAVSDK or MAVProxy is a 
 from __future__ import annotations
 
 import math
-import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 from mav_client import MavClient, param_number, param_set_message
+from mavsdk_session import MavsdkSession, wait_for
 from sitl_harness import SitlHandle, running_sitl
 from test_mavproxy import MavProxy, require_mavproxy
 
@@ -45,13 +44,6 @@ def sitl(tmp_path_factory):
         yield handle
 
 
-def wait_for(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < deadline, f"not within {timeout_s} s: {what}"
-        time.sleep(0.05)
-
-
 def upload(client: MavClient, sysid: int, items: list[fm.MissionItem]) -> None:
     """The mission upload protocol, MISSION_INT (the side client: MAVSDK's Mission plugin
     cannot upload the formation items yet)."""
@@ -69,52 +61,9 @@ def set_param(client: MavClient, sysid: int, name: str, value: float) -> None:
     assert param_number(echo) == value
 
 
-class MavsdkVehicle:
-    """MAVSDK 4.1 on one vehicle: actions, and the flight modes and positions it reports."""
-
-    def __init__(self, port: int) -> None:
-        from mavsdk import ComponentType, Configuration, Mavsdk, log_subscribe
-        from mavsdk.plugins.action import Action
-        from mavsdk.plugins.mission import Mission
-        from mavsdk.plugins.telemetry import Telemetry
-
-        log_subscribe(lambda level, text, file, line: level < 2)  # hide Debug/Info lines
-        self.mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-        self.mavsdk.add_any_connection(f"udpout://127.0.0.1:{port}")
-        system = self.mavsdk.first_autopilot(20.0)
-        assert system is not None and system.is_connected(), "MAVSDK found no vehicle"
-        self.telemetry, self.action, self.mission = (
-            Telemetry(system),
-            Action(system),
-            Mission(system),
-        )
-        self.modes: list[str] = []
-        self._lock = threading.Lock()
-        self.telemetry.subscribe_flight_mode(self._on_mode)
-
-    def _on_mode(self, mode, _user_data) -> None:
-        with self._lock:
-            if not self.modes or self.modes[-1] != mode.name:
-                self.modes.append(mode.name)
-
-    def mode(self) -> str:
-        with self._lock:
-            return self.modes[-1] if self.modes else ""
-
-    def wait_mode(self, name: str, timeout_s: float = 20.0) -> None:
-        wait_for(lambda: self.mode() == name, timeout_s, f"flight mode {name} ({self.modes})")
-
-    def ned_m(self) -> tuple[float, float, float]:
-        p = self.telemetry.position_velocity_ned().position
-        return p.north_m, p.east_m, p.down_m
-
-    def close(self) -> None:
-        self.mavsdk.destroy()
-
-
 def test_mavsdk_names_every_mode_and_hold_and_rtl_do_what_they_say(sitl: SitlHandle) -> None:
     side = MavClient(sitl.api_port(MAVSDK_SYSID), sysid=SIDE_SYSID)
-    vehicle = MavsdkVehicle(sitl.api_port(MAVSDK_SYSID))
+    vehicle = MavsdkSession(sitl.api_port(MAVSDK_SYSID), system_id=None)
     try:
         side.heartbeat()
         set_param(side, MAVSDK_SYSID, "FS_ELL_TIMEOUT", 0.0)  # no GCS ellipse in this test

@@ -19,11 +19,11 @@ from pathlib import Path
 import pymavlink
 import pytest
 from pymavlink.dialects.v20 import common
+from test_fc_modes import fly_mission
 
-from firmware_model import mission as fm
 from firmware_model.fc import telemetry as tm
 from firmware_model.mavlink import dialect
-from firmware_model.modes import Behaviour, Phase
+from firmware_model.modes import Phase
 from formation_sitl.testing.endpoint import FcStack, booted, of_type, status_texts
 
 D = dialect
@@ -61,19 +61,9 @@ DEFAULTS = _defaults()
 
 def flying(tmp_path: Path) -> FcStack:
     """A follower in MISSION on its formation orbit, the ellipse streaming."""
-    fc, vehicle, gcs = booted(tmp_path)
-    for item in (
-        fm.takeoff_item(0, 1.0),
-        fm.slot_item(1, 0, -1, 1, 1),
-        fm.orbit_item(2, 0, 0, 3, 2, 0, 0, 1.0),
-        fm.land_item(3),
-    ):
-        fc.missions._items += (item,)
-    gcs.command(D.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    gcs.command(D.MAV_CMD_MISSION_START)
-    gcs.run(gcs.now + 2.0, ellipse=True)
-    assert fc.mode_state.mode is Phase.MISSION and vehicle.behaviour is Behaviour.FORMATION
-    return fc, vehicle, gcs
+    stack = booted(tmp_path)
+    fly_mission(stack[2])
+    return stack
 
 
 def snapshot(stack: FcStack) -> dict[str, object]:

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import pytest
 from medium_oracle import ScanningMedium
-from seeded_sitl import SeededRun, free_port_base
+from seeded_sitl import SeededRun
+from sitl_harness import free_port_block
 
 import sitl.runtime.loop as loop
 
@@ -30,7 +31,7 @@ LINKS = [
 def test_one_resolve_and_the_scheduled_poll_fly_exactly_as_the_old_loop(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    base = free_port_base(4 * VEHICLES + 2)
+    base = free_port_block(4 * VEHICLES + 2)
     (tmp_path / "new").mkdir()
     (tmp_path / "old").mkdir()
     new = SeededRun(tmp_path / "new", base, VEHICLES, LINKS, metrics_from_s=6.0)

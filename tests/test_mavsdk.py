@@ -10,19 +10,17 @@ failure, not a skip.
 from __future__ import annotations
 
 import math
-import threading
 import time
-from collections.abc import Callable
 
 import pytest
 from mav_client import MavClient
+from mavsdk_session import MavsdkSession, wait_for
 from sitl_harness import SitlHandle, running_sitl
 
 from firmware_model.fc.flight import home_radius_m
 from firmware_model.mavlink import dialect
 
 FLIGHT_SYSID = 3
-GCS_SYSID = 255  # MAV_GCS_SYSID's default
 SIDE_SYSID = 250  # a watching pymavlink client
 TAKEOFF_ALT_M = 2.0  # MAVSDK's takeoff() altitude (its local default; p7 of NAV_TAKEOFF)
 HOLD_WINDOW_S = 3.0
@@ -39,60 +37,8 @@ def sitl(tmp_path_factory):
         yield handle
 
 
-def wait_for(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        assert time.monotonic() < deadline, f"not within {timeout_s} s: {what}"
-        time.sleep(0.05)
-
-
-class Mavsdk:
-    """MAVSDK connected to one vehicle's API port, its plugins, and the modes it saw."""
-
-    def __init__(self, port: int) -> None:
-        from mavsdk import Configuration, Mavsdk, log_subscribe
-        from mavsdk.plugins.action import Action
-        from mavsdk.plugins.mission import Mission
-        from mavsdk.plugins.param import Param
-        from mavsdk.plugins.telemetry import Telemetry
-
-        log_subscribe(lambda level, text, file, line: level < 2)  # hide Debug/Info lines
-        self.mavsdk = Mavsdk(Configuration.create_manual(GCS_SYSID, 190, True))
-        self.mavsdk.add_any_connection(f"udpout://127.0.0.1:{port}")
-        system = self.mavsdk.first_autopilot(30.0)
-        assert system is not None and system.is_connected(), "MAVSDK found no vehicle"
-        self.telemetry, self.action = Telemetry(system), Action(system)
-        self.mission, self.param = Mission(system), Param(system)
-        self.modes: list[str] = []
-        self._lock = threading.Lock()
-        self.telemetry.subscribe_flight_mode(self._on_mode)
-
-    def _on_mode(self, mode, _user_data) -> None:
-        with self._lock:
-            if not self.modes or self.modes[-1] != mode.name:
-                self.modes.append(mode.name)
-
-    def mode(self) -> str:
-        with self._lock:
-            return self.modes[-1] if self.modes else ""
-
-    def seen_modes(self) -> list[str]:
-        with self._lock:
-            return list(self.modes)
-
-    def wait_mode(self, name: str, timeout_s: float = 20.0) -> None:
-        wait_for(lambda: self.mode() == name, timeout_s, f"flight mode {name} ({self.modes})")
-
-    def ned_m(self) -> tuple[float, float, float]:
-        p = self.telemetry.position_velocity_ned().position
-        return p.north_m, p.east_m, p.down_m
-
-    def close(self) -> None:
-        self.mavsdk.destroy()
-
-
 def test_mavsdk_arms_takes_off_holds_returns_and_lands(sitl: SitlHandle) -> None:
-    vehicle = Mavsdk(sitl.api_port(FLIGHT_SYSID))
+    vehicle = MavsdkSession(sitl.api_port(FLIGHT_SYSID))
     try:
         vehicle.wait_mode("HOLD")  # named on the ground, never UNKNOWN
         assert vehicle.telemetry.armed() is False
@@ -179,7 +125,7 @@ def moved(lat0: float, lon0: float, north_m: float, east_m: float) -> tuple[floa
 def test_mavsdk_telemetry_yields_position_attitude_velocity_heading_battery_home(
     sitl: SitlHandle,
 ) -> None:
-    vehicle = Mavsdk(sitl.api_port(TELEMETRY_SYSID))
+    vehicle = MavsdkSession(sitl.api_port(TELEMETRY_SYSID))
     t = vehicle.telemetry
     try:
         wait_for(lambda: not math.isnan(t.position().latitude_deg), 15.0, "position()")
@@ -225,7 +171,7 @@ def _lat_lon(position) -> tuple[float, float]:
 def test_mavsdk_gets_and_sets_an_int_and_a_float_parameter(sitl: SitlHandle) -> None:
     from mavsdk.plugins.param import ParamError
 
-    vehicle = Mavsdk(sitl.api_port(PARAM_SYSID))
+    vehicle = MavsdkSession(sitl.api_port(PARAM_SYSID))
     p = vehicle.param
     try:
         assert p.get_param_int("FS_ACTION") == 1  # (byte-wise INT32: 1, not 1065353216)
@@ -276,7 +222,7 @@ def test_mavsdk_mission_plugin_uploads_downloads_and_flies_five_waypoints(
 ) -> None:
     from mavsdk.plugins.mission import MissionPlan
 
-    vehicle = Mavsdk(sitl.api_port(MISSION_SYSID))
+    vehicle = MavsdkSession(sitl.api_port(MISSION_SYSID))
     t = vehicle.telemetry
     try:
         wait_for(lambda: not math.isnan(t.position().latitude_deg), 15.0, "position()")
@@ -333,18 +279,10 @@ def test_mavsdk_with_its_default_system_id_is_no_ground_station_to_the_failsafe(
 ) -> None:
     """MAVSDK's GROUND_STATION configuration is system 245; the FC takes the failsafe's GCS
     heartbeat only from MAV_GCS_SYSID (255): airborne, the GCS-loss failsafe fires."""
-    from mavsdk import ComponentType, Configuration
-    from mavsdk import Mavsdk as MavsdkCore
-    from mavsdk.plugins.action import Action
-    from mavsdk.plugins.telemetry import Telemetry
-
     side = MavClient(sitl.api_port(DEFAULT_ID_SYSID), sysid=SIDE_SYSID)
-    mavsdk = MavsdkCore(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    vehicle = MavsdkSession(sitl.api_port(DEFAULT_ID_SYSID), system_id=None)
     try:
-        mavsdk.add_any_connection(f"udpout://127.0.0.1:{sitl.api_port(DEFAULT_ID_SYSID)}")
-        system = mavsdk.first_autopilot(30.0)
-        assert system is not None
-        telemetry, action = Telemetry(system), Action(system)
+        telemetry, action = vehicle.telemetry, vehicle.action
         wait_for(lambda: telemetry.health().is_armable, 30.0, "is_armable")
         side.heartbeat()
         action.arm()
@@ -359,5 +297,5 @@ def test_mavsdk_with_its_default_system_id_is_no_ground_station_to_the_failsafe(
         action.land()
         wait_for(lambda: not telemetry.armed(), 60.0, "landed and disarmed")
     finally:
-        mavsdk.destroy()
+        vehicle.close()
         side.close()

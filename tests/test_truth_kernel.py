@@ -144,13 +144,14 @@ def test_fleet_kernel_samples_exactly_as_one_call_per_follower(tmp_path) -> None
     """A flying 10-FC SITL (esp32 links, broadcasts lost and held), a new ellipse for some
     followers mid-run: the fleet-wide kernel's accumulators equal, bit for bit, the
     per-follower calls accumulated in Python."""
-    from seeded_sitl import SeededRun, free_port_base
+    from seeded_sitl import SeededRun
+    from sitl_harness import free_port_block
 
     from firmware_model.ellipse import Ellipse
     from sitl.runtime.truth_metrics import TruthMetrics
 
     run = SeededRun(
-        tmp_path, free_port_base(21), 10, ['links.profile="degraded"'], truth_metrics=False
+        tmp_path, free_port_block(21), 10, ['links.profile="degraded"'], truth_metrics=False
     )
     sitl = run.sitl
     try:
